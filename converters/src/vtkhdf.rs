@@ -1,0 +1,212 @@
+//! VTKHDF writers: ImageData, PolyData and UnstructuredGrid.
+//!
+//! Checked against VTK 9.x and ParaView 5.11: the root group `VTKHDF` carries `Version`
+//! (two ints) and `Type` as a fixed-length ASCII string (ParaView 5.11 rejects
+//! variable-length UTF-8); PolyData needs all four groups Vertices, Lines, Polygons and
+//! Strips even when empty; ImageData arrays are stored (z, y, x[, components]).
+//! Datasets are gzip + shuffle compressed (VTK cannot read LZF).
+
+use crate::{Attribute, CellArray, ImageGrid, PolyData, Result, UnstructuredGrid, Values};
+use hdf5::types::FixedAscii;
+use hdf5_metno as hdf5;
+use std::path::Path;
+
+fn h5err(path: &Path) -> impl Fn(hdf5::Error) -> crate::Error + '_ {
+    move |e| crate::Error::Hdf5 {
+        path: path.to_path_buf(),
+        msg: e.to_string(),
+    }
+}
+
+fn fixed_ascii(g: &hdf5::Group, name: &str, s: &str) -> hdf5::Result<()> {
+    fn put<const N: usize>(g: &hdf5::Group, name: &str, s: &str) -> hdf5::Result<()> {
+        let v = FixedAscii::<N>::from_ascii(s.as_bytes())
+            .map_err(|e| hdf5::Error::from(e.to_string()))?;
+        g.new_attr::<FixedAscii<N>>().create(name)?.write_scalar(&v)
+    }
+    match s.len() {
+        8 => put::<8>(g, name, s),
+        9 => put::<9>(g, name, s),
+        16 => put::<16>(g, name, s),
+        _ => put::<32>(g, name, s),
+    }
+}
+
+/// Writes a dataset of `shape` from `values`, compressed when large enough to chunk.
+fn put_values(g: &hdf5::Group, name: &str, values: &Values, shape: &[usize]) -> hdf5::Result<()> {
+    macro_rules! go {
+        ($v:expr) => {{
+            let arr = ndarray::ArrayView::from_shape(ndarray::IxDyn(shape), &$v[..])
+                .map_err(|e| hdf5::Error::from(e.to_string()))?;
+            let b = g.new_dataset_builder();
+            if $v.len() >= 1024 {
+                let mut chunk = shape.to_vec();
+                // about 1 Mi elements a chunk, along the first axis
+                let row: usize = shape[1..].iter().product::<usize>().max(1);
+                chunk[0] = (1usize << 20).div_ceil(row).clamp(1, shape[0].max(1));
+                b.with_data(&arr)
+                    .chunk(chunk)
+                    .shuffle()
+                    .deflate(4)
+                    .create(name)?;
+            } else {
+                b.with_data(&arr).create(name)?;
+            }
+            Ok(())
+        }};
+    }
+    match values {
+        Values::F32(v) => go!(v),
+        Values::F64(v) => go!(v),
+        Values::U8(v) => go!(v),
+        Values::U16(v) => go!(v),
+        Values::I32(v) => go!(v),
+        Values::U32(v) => go!(v),
+    }
+}
+
+fn put_i64(g: &hdf5::Group, name: &str, v: &[i64]) -> hdf5::Result<()> {
+    let arr = ndarray::ArrayView1::from(v);
+    if v.len() >= 1024 {
+        g.new_dataset_builder()
+            .with_data(&arr)
+            .chunk(v.len().min(1 << 20))
+            .shuffle()
+            .deflate(4)
+            .create(name)?;
+    } else {
+        g.new_dataset_builder().with_data(&arr).create(name)?;
+    }
+    Ok(())
+}
+
+fn put_points(g: &hdf5::Group, pts: &[[f32; 3]]) -> hdf5::Result<()> {
+    let flat: Vec<f32> = pts.iter().flatten().copied().collect();
+    put_values(g, "Points", &Values::F32(flat), &[pts.len(), 3])
+}
+
+fn put_arrays(
+    g: &hdf5::Group,
+    name: &str,
+    arrays: &[Attribute],
+    lead: &[usize],
+) -> hdf5::Result<()> {
+    let grp = g.create_group(name)?;
+    for a in arrays {
+        let mut shape = lead.to_vec();
+        if a.ncomp > 1 {
+            shape.push(a.ncomp);
+        }
+        put_values(&grp, &a.name, &a.values, &shape)?;
+    }
+    Ok(())
+}
+
+fn root(path: &Path, kind: &str, version: [i64; 2]) -> Result<(hdf5::File, hdf5::Group)> {
+    let f = hdf5::File::create(path).map_err(h5err(path))?;
+    let g = f.create_group("VTKHDF").map_err(h5err(path))?;
+    (|| -> hdf5::Result<()> {
+        g.new_attr_builder()
+            .with_data(&ndarray::arr1(&version))
+            .create("Version")?;
+        fixed_ascii(&g, "Type", kind)
+    })()
+    .map_err(h5err(path))?;
+    Ok((f, g))
+}
+
+/// Writes ImageData (`Type` = "ImageData", `Version` 1.0).
+pub fn write_image(path: &Path, img: &ImageGrid) -> Result<()> {
+    img.check()?;
+    let (f, g) = root(path, "ImageData", [1, 0])?;
+    let [nx, ny, nz] = img.dims;
+    let cells = [
+        nz.saturating_sub(1).max(1),
+        ny.saturating_sub(1).max(1),
+        nx.saturating_sub(1).max(1),
+    ];
+    (|| -> hdf5::Result<()> {
+        let ext = [0, nx as i64 - 1, 0, ny as i64 - 1, 0, nz as i64 - 1];
+        g.new_attr_builder()
+            .with_data(&ndarray::arr1(&ext))
+            .create("WholeExtent")?;
+        g.new_attr_builder()
+            .with_data(&ndarray::arr1(&img.origin))
+            .create("Origin")?;
+        g.new_attr_builder()
+            .with_data(&ndarray::arr1(&img.spacing))
+            .create("Spacing")?;
+        let dir = [1.0f64, 0., 0., 0., 1., 0., 0., 0., 1.];
+        g.new_attr_builder()
+            .with_data(&ndarray::arr1(&dir))
+            .create("Direction")?;
+        put_arrays(&g, "PointData", &img.point_data, &[nz, ny, nx])?;
+        put_arrays(&g, "CellData", &img.cell_data, &cells)?;
+        Ok(())
+    })()
+    .map_err(h5err(path))?;
+    f.close().map_err(h5err(path))
+}
+
+fn put_topology(g: &hdf5::Group, name: &str, c: &CellArray) -> hdf5::Result<()> {
+    let t = g.create_group(name)?;
+    let offsets = if c.offsets.is_empty() {
+        vec![0]
+    } else {
+        c.offsets.clone()
+    };
+    put_i64(&t, "NumberOfCells", &[c.len() as i64])?;
+    put_i64(
+        &t,
+        "NumberOfConnectivityIds",
+        &[c.connectivity.len() as i64],
+    )?;
+    put_i64(&t, "Offsets", &offsets)?;
+    put_i64(&t, "Connectivity", &c.connectivity)
+}
+
+/// Writes PolyData (`Type` = "PolyData", `Version` 2.0).
+pub fn write_polydata(path: &Path, p: &PolyData) -> Result<()> {
+    let (f, g) = root(path, "PolyData", [2, 0])?;
+    (|| -> hdf5::Result<()> {
+        put_i64(&g, "NumberOfPoints", &[p.points.len() as i64])?;
+        put_points(&g, &p.points)?;
+        put_topology(&g, "Vertices", &p.verts)?;
+        put_topology(&g, "Lines", &p.lines)?;
+        put_topology(&g, "Polygons", &p.polys)?;
+        put_topology(&g, "Strips", &CellArray::new())?;
+        put_arrays(&g, "PointData", &p.point_data, &[p.points.len()])?;
+        put_arrays(&g, "CellData", &p.cell_data, &[p.n_cells()])?;
+        Ok(())
+    })()
+    .map_err(h5err(path))?;
+    f.close().map_err(h5err(path))
+}
+
+/// Writes an UnstructuredGrid (`Type` = "UnstructuredGrid", `Version` 1.0).
+pub fn write_unstructured(path: &Path, u: &UnstructuredGrid) -> Result<()> {
+    let (f, g) = root(path, "UnstructuredGrid", [1, 0])?;
+    (|| -> hdf5::Result<()> {
+        put_i64(&g, "NumberOfPoints", &[u.points.len() as i64])?;
+        put_i64(&g, "NumberOfCells", &[u.types.len() as i64])?;
+        put_i64(
+            &g,
+            "NumberOfConnectivityIds",
+            &[u.cells.connectivity.len() as i64],
+        )?;
+        put_points(&g, &u.points)?;
+        let offsets = if u.cells.offsets.is_empty() {
+            vec![0]
+        } else {
+            u.cells.offsets.clone()
+        };
+        put_i64(&g, "Offsets", &offsets)?;
+        put_i64(&g, "Connectivity", &u.cells.connectivity)?;
+        put_values(&g, "Types", &Values::U8(u.types.clone()), &[u.types.len()])?;
+        put_arrays(&g, "PointData", &u.point_data, &[u.points.len()])?;
+        put_arrays(&g, "CellData", &u.cell_data, &[u.types.len()])?;
+        Ok(())
+    })()
+    .map_err(h5err(path))?;
+    f.close().map_err(h5err(path))
+}

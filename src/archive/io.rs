@@ -1,0 +1,758 @@
+//! Attribute and dataset helpers, typed artifact reads and writes, provenance, inspect.
+
+use super::Archive;
+use crate::capture::{Axis, Capture, FrameLayout, Frames};
+use crate::decode::{AxisCode, DecodeParams, Decoded};
+use crate::error::{Error, Result};
+use crate::range::{RangeImage, TriangulateParams};
+use crate::rig::{Camera, CodedAxes, Distortion, Pose, Projector, Station};
+use crate::schema::{DatasetSpec, Dim, Schema};
+use hdf5::types::{FloatSize, IntSize, TypeDescriptor, VarLenAscii, VarLenUnicode};
+use hdf5::H5Type;
+use hdf5_metno as hdf5;
+use nalgebra::{Matrix3, Matrix4, Vector3};
+use ndarray::{Array, Array1, Array2, Array3, ArrayView, Dimension};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::str::FromStr;
+
+/// The schema's dtype name of a dataset.
+pub(crate) fn dtype_name(ds: &hdf5::Dataset) -> String {
+    match ds.dtype().and_then(|t| t.to_descriptor()) {
+        Ok(TypeDescriptor::Unsigned(s)) => format!("uint{}", int_bits(s)),
+        Ok(TypeDescriptor::Integer(s)) => format!("int{}", int_bits(s)),
+        Ok(TypeDescriptor::Float(FloatSize::U4)) => "float32".into(),
+        Ok(TypeDescriptor::Float(FloatSize::U8)) => "float64".into(),
+        Ok(other) => format!("{other:?}"),
+        Err(e) => format!("unreadable type ({e})"),
+    }
+}
+
+fn int_bits(s: IntSize) -> u32 {
+    match s {
+        IntSize::U1 => 8,
+        IntSize::U2 => 16,
+        IntSize::U4 => 32,
+        IntSize::U8 => 64,
+    }
+}
+
+/// Checks a dataset against its spec; binds and checks shape symbols.
+pub(crate) fn check_dataset(
+    ds: &hdf5::Dataset,
+    spec: &DatasetSpec,
+    symbols: &mut BTreeMap<String, usize>,
+) -> std::result::Result<(), String> {
+    let dt = dtype_name(ds);
+    let allowed = spec.dtype.list();
+    if !allowed.contains(&dt.as_str()) {
+        return Err(format!("dtype is {dt}, expected {}", allowed.join(" or ")));
+    }
+    let shape = ds.shape();
+    if shape.len() != spec.shape.len() {
+        return Err(format!(
+            "shape is {shape:?} (rank {}), expected {} (rank {})",
+            shape.len(),
+            spec.shape_text(),
+            spec.shape.len()
+        ));
+    }
+    for (i, (d, &n)) in spec.shape.iter().zip(&shape).enumerate() {
+        match d {
+            Dim::Fixed(k) if *k != n => {
+                return Err(format!(
+                    "shape is {shape:?}, expected {} (axis {i} must be {k})",
+                    spec.shape_text()
+                ))
+            }
+            Dim::Symbol(s) => {
+                if let Some(&prev) = symbols.get(s) {
+                    if prev != n {
+                        return Err(format!(
+                            "shape is {shape:?}, expected {}: '{s}' is {prev} elsewhere in the group",
+                            spec.shape_text()
+                        ));
+                    }
+                } else {
+                    symbols.insert(s.clone(), n);
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// Reads a string-like attribute value.
+pub(crate) fn attr_string(a: &hdf5::Attribute) -> Option<String> {
+    if let Ok(s) = a.read_scalar::<VarLenUnicode>() {
+        return Some(s.as_str().to_string());
+    }
+    if let Ok(s) = a.read_scalar::<VarLenAscii>() {
+        return Some(s.as_str().to_string());
+    }
+    if let Ok(TypeDescriptor::FixedAscii(_) | TypeDescriptor::FixedUnicode(_)) =
+        a.dtype().and_then(|t| t.to_descriptor())
+    {
+        let bytes: Vec<u8> = a.as_byte_reader().ok().and_then(|r| {
+            use std::io::Read;
+            let mut r = r;
+            let mut v = Vec::new();
+            r.read_to_end(&mut v).ok().map(|_| v)
+        })?;
+        let s = String::from_utf8_lossy(&bytes)
+            .trim_end_matches('\0')
+            .to_string();
+        return Some(s);
+    }
+    None
+}
+
+/// Any attribute as JSON (strings, numbers, arrays of numbers).
+pub(crate) fn attr_json(a: &hdf5::Attribute) -> serde_json::Value {
+    if let Some(s) = attr_string(a) {
+        return serde_json::Value::String(s);
+    }
+    if let Ok(v) = a.read_raw::<f64>() {
+        let nums: Vec<serde_json::Value> = v.iter().map(|&x| serde_json::json!(x)).collect();
+        return if a.is_scalar() && nums.len() == 1 {
+            nums[0].clone()
+        } else {
+            serde_json::Value::Array(nums)
+        };
+    }
+    serde_json::Value::String(format!(
+        "<{}>",
+        a.dtype()
+            .and_then(|t| t.to_descriptor())
+            .map(|d| format!("{d:?}"))
+            .unwrap_or_default()
+    ))
+}
+
+fn join(group: &str, name: &str) -> String {
+    format!("{}/{}", group.trim_end_matches('/'), name)
+}
+
+impl Archive {
+    pub(crate) fn location(&self, object: &str) -> Result<hdf5::Location> {
+        if object == "/" || object.is_empty() {
+            return Ok((**self.file).clone());
+        }
+        if let Ok(g) = self.file.group(object) {
+            return Ok((*g).clone());
+        }
+        let ds = self
+            .file
+            .dataset(object)
+            .map_err(|_| self.err(object, "does not exist"))?;
+        Ok((**ds).clone())
+    }
+
+    /// Sets a UTF-8 string attribute (replacing it).
+    pub(crate) fn set_str(&self, object: &str, name: &str, value: &str) -> Result<()> {
+        let loc = self.location(object)?;
+        if loc
+            .attr_names()
+            .map(|n| n.iter().any(|x| x == name))
+            .unwrap_or(false)
+        {
+            loc.delete_attr(name).map_err(self.h5(object))?;
+        }
+        let v = VarLenUnicode::from_str(value)
+            .map_err(|e| self.err(object, format!("attribute {name}: {e}")))?;
+        loc.new_attr::<VarLenUnicode>()
+            .create(name)
+            .and_then(|a| a.write_scalar(&v))
+            .map_err(self.h5(object))
+    }
+
+    pub(crate) fn get_str(&self, object: &str, name: &str) -> Result<String> {
+        let loc = self.location(object)?;
+        let a = loc
+            .attr(name)
+            .map_err(|_| self.err(object, format!("missing attribute '{name}'")))?;
+        attr_string(&a)
+            .ok_or_else(|| self.err(object, format!("attribute '{name}' is not a string")))
+    }
+
+    pub(crate) fn get_json<T: serde::de::DeserializeOwned>(
+        &self,
+        object: &str,
+        name: &str,
+    ) -> Result<T> {
+        let s = self.get_str(object, name)?;
+        serde_json::from_str(&s).map_err(|e| {
+            self.err(
+                object,
+                format!("attribute '{name}': not the expected JSON: {e}"),
+            )
+        })
+    }
+
+    fn ensure_group(&self, group: &str) -> Result<hdf5::Group> {
+        if self.exists(group) {
+            self.file.group(group).map_err(self.h5(group))
+        } else {
+            self.file
+                .create_group(group.trim_start_matches('/'))
+                .map_err(self.h5(group))
+        }
+    }
+
+    /// Replaces a group (removing what was there) and marks its kind.
+    fn fresh_group(&self, group: &str, kind: &str) -> Result<hdf5::Group> {
+        if self.exists(group) {
+            self.file.unlink(group).map_err(self.h5(group))?;
+        }
+        let g = self.ensure_group(group)?;
+        self.set_str(group, "kind", kind)?;
+        Ok(g)
+    }
+
+    /// Writes a numeric dataset with its `units`; large ones chunked, gzip + shuffle.
+    pub(crate) fn write_array<T: H5Type, D: Dimension>(
+        &self,
+        group: &str,
+        name: &str,
+        arr: ArrayView<T, D>,
+        units: &str,
+        chunk: Option<Vec<usize>>,
+    ) -> Result<()> {
+        let g = self.ensure_group(group)?;
+        let path = join(group, name);
+        if g.link_exists(name) {
+            g.unlink(name).map_err(self.h5(&path))?;
+        }
+        let shape = arr.shape().to_vec();
+        let n: usize = shape.iter().product();
+        let b = g.new_dataset_builder();
+        let ds = if n >= 4096 && !shape.is_empty() {
+            let chunk = chunk.unwrap_or_else(|| {
+                let rest: usize = shape[1..].iter().product::<usize>().max(1);
+                let mut c = shape.clone();
+                c[0] = ((1usize << 20) / rest).clamp(1, shape[0]);
+                c
+            });
+            b.with_data(&arr)
+                .chunk(chunk)
+                .shuffle()
+                .deflate(4)
+                .create(name)
+        } else {
+            b.with_data(&arr).create(name)
+        }
+        .map_err(self.h5(&path))?;
+        drop(ds);
+        self.set_str(&path, "units", units)
+    }
+
+    /// Opens a dataset and checks it against the schema group of `kind`.
+    pub(crate) fn checked(
+        &self,
+        group: &str,
+        kind: &str,
+        name: &str,
+        symbols: &mut BTreeMap<String, usize>,
+    ) -> Result<hdf5::Dataset> {
+        let spec = Schema::get().group(kind);
+        let ds_spec = spec
+            .datasets
+            .iter()
+            .find(|d| d.name == name)
+            .unwrap_or_else(|| panic!("schema group {kind} has no dataset {name}"));
+        let path = join(group, name);
+        let ds = self.file.dataset(&path).map_err(|_| {
+            self.err(
+                &path,
+                format!(
+                    "missing dataset (expected {} {})",
+                    ds_spec.dtype.list().join("|"),
+                    ds_spec.shape_text()
+                ),
+            )
+        })?;
+        check_dataset(&ds, ds_spec, symbols).map_err(|m| self.err(&path, m))?;
+        Ok(ds)
+    }
+
+    pub(crate) fn read_checked<T: H5Type, D: Dimension>(
+        &self,
+        group: &str,
+        kind: &str,
+        name: &str,
+        symbols: &mut BTreeMap<String, usize>,
+    ) -> Result<Array<T, D>> {
+        let ds = self.checked(group, kind, name, symbols)?;
+        let path = join(group, name);
+        ds.read::<T, D>().map_err(self.h5(&path))
+    }
+
+    // ---- stations ----
+
+    pub fn write_station(&self, s: &Station, source: Option<&str>) -> Result<()> {
+        let g = format!("rig/stations/{}", s.name);
+        self.fresh_group(&g, "station")?;
+        if let Some(src) = source {
+            self.set_str(&g, "source", src)?;
+        }
+        let m3 = |m: &Matrix3<f64>| Array2::from_shape_fn((3, 3), |(i, j)| m[(i, j)]);
+        self.write_array(&g, "camera_matrix", m3(&s.camera.k).view(), "px", None)?;
+        self.write_array(
+            &g,
+            "camera_distortion",
+            Array1::from(s.camera.distortion.0.to_vec()).view(),
+            "1",
+            None,
+        )?;
+        self.write_array(
+            &g,
+            "camera_image_size",
+            Array1::from(vec![s.camera.width, s.camera.height]).view(),
+            "px",
+            None,
+        )?;
+        let pl = &s.projector.lens;
+        self.write_array(&g, "projector_matrix", m3(&pl.k).view(), "px", None)?;
+        self.write_array(
+            &g,
+            "projector_distortion",
+            Array1::from(pl.distortion.0.to_vec()).view(),
+            "1",
+            None,
+        )?;
+        self.write_array(
+            &g,
+            "projector_resolution",
+            Array1::from(vec![pl.width, pl.height]).view(),
+            "px",
+            None,
+        )?;
+        let c = s.projector.coded;
+        self.write_array(
+            &g,
+            "projector_coded_axes",
+            Array1::from(vec![c.column as u8, c.row as u8]).view(),
+            "1",
+            None,
+        )?;
+        self.write_array(
+            &g,
+            "cam_to_proj_rotation",
+            m3(&s.cam_to_proj.r).view(),
+            "1",
+            None,
+        )?;
+        self.write_array(
+            &g,
+            "cam_to_proj_translation",
+            Array1::from(s.cam_to_proj.t.as_slice().to_vec()).view(),
+            "mm",
+            None,
+        )?;
+        let w = s.station_to_world.to_matrix();
+        self.write_array(
+            &g,
+            "station_to_world",
+            Array2::from_shape_fn((4, 4), |(i, j)| w[(i, j)]).view(),
+            "mm",
+            None,
+        )
+    }
+
+    pub fn stations(&self) -> Vec<String> {
+        self.children("rig/stations")
+    }
+
+    pub fn read_station(&self, name: &str) -> Result<Station> {
+        let g = format!("rig/stations/{name}");
+        if !self.exists(&g) {
+            return Err(Error::MissingInput {
+                file: self.path.clone(),
+                msg: format!("/{g}: no such station (run `rangebody import calibration` first; stations: {})", list_or_none(&self.stations())),
+            });
+        }
+        let mut sy = BTreeMap::new();
+        let k = "station";
+        let m3 = |a: Array2<f64>| Matrix3::from_fn(|i, j| a[(i, j)]);
+        let d5 = |a: Array1<f64>| Distortion([a[0], a[1], a[2], a[3], a[4]]);
+        let cam_k = m3(self.read_checked(&g, k, "camera_matrix", &mut sy)?);
+        let cam_d = d5(self.read_checked(&g, k, "camera_distortion", &mut sy)?);
+        let size: Array1<u32> = self.read_checked(&g, k, "camera_image_size", &mut sy)?;
+        let pk = m3(self.read_checked(&g, k, "projector_matrix", &mut sy)?);
+        let pd = d5(self.read_checked(&g, k, "projector_distortion", &mut sy)?);
+        let pres: Array1<u32> = self.read_checked(&g, k, "projector_resolution", &mut sy)?;
+        let coded: Array1<u8> = self.read_checked(&g, k, "projector_coded_axes", &mut sy)?;
+        let r = m3(self.read_checked(&g, k, "cam_to_proj_rotation", &mut sy)?);
+        let t: Array1<f64> = self.read_checked(&g, k, "cam_to_proj_translation", &mut sy)?;
+        let w: Array2<f64> = self.read_checked(&g, k, "station_to_world", &mut sy)?;
+        let s = Station {
+            name: name.to_string(),
+            camera: Camera {
+                k: cam_k,
+                distortion: cam_d,
+                width: size[0],
+                height: size[1],
+            },
+            projector: Projector {
+                lens: Camera {
+                    k: pk,
+                    distortion: pd,
+                    width: pres[0],
+                    height: pres[1],
+                },
+                coded: CodedAxes {
+                    column: coded[0] != 0,
+                    row: coded[1] != 0,
+                },
+            },
+            cam_to_proj: Pose {
+                r,
+                t: Vector3::new(t[0], t[1], t[2]),
+            },
+            station_to_world: Pose::from_matrix(&Matrix4::from_fn(|i, j| w[(i, j)])),
+        };
+        s.check().map_err(|m| self.err(&g, m))?;
+        Ok(s)
+    }
+
+    // ---- captures ----
+
+    pub fn write_capture(
+        &self,
+        station: &str,
+        position: &str,
+        cap: &Capture,
+        source: &str,
+    ) -> Result<()> {
+        let g = format!("captures/{station}/{position}");
+        self.fresh_group(&g, "capture")?;
+        let [_, rows, cols] = cap.frames.shape();
+        let chunk = Some(vec![1, rows, cols]);
+        match &cap.frames {
+            Frames::U8(a) => self.write_array(&g, "frames", a.view(), "DN", chunk)?,
+            Frames::U16(a) => self.write_array(&g, "frames", a.view(), "DN", chunk)?,
+        }
+        let table = cap.layout.frame_table();
+        let t = Array2::from_shape_fn((table.len(), 3), |(i, j)| table[i][j]);
+        self.write_array(&g, "frame_table", t.view(), "1", None)?;
+        let layout = serde_json::to_string(&cap.layout).expect("layout serialises");
+        self.set_str(&g, "layout", &layout)?;
+        self.set_str(&g, "layout_name", &cap.layout.name)?;
+        self.set_str(&g, "source", source)
+    }
+
+    pub fn read_layout(&self, station: &str, position: &str) -> Result<FrameLayout> {
+        let g = format!("captures/{station}/{position}");
+        let l: FrameLayout = self.get_json(&g, "layout")?;
+        l.check()
+            .map_err(|m| self.err(&g, format!("attribute 'layout': {m}")))?;
+        Ok(l)
+    }
+
+    pub fn read_capture(&self, station: &str, position: &str) -> Result<Capture> {
+        let g = format!("captures/{station}/{position}");
+        if !self.exists(&g) {
+            return Err(Error::MissingInput {
+                file: self.path.clone(),
+                msg: format!("/{g}: no such capture (run `rangebody import captures` first)"),
+            });
+        }
+        let layout = self.read_layout(station, position)?;
+        let mut sy = BTreeMap::new();
+        let ds = self.checked(&g, "capture", "frames", &mut sy)?;
+        let path = format!("{g}/frames");
+        let frames = if dtype_name(&ds) == "uint8" {
+            Frames::U8(ds.read::<u8, ndarray::Ix3>().map_err(self.h5(&path))?)
+        } else {
+            Frames::U16(ds.read::<u16, ndarray::Ix3>().map_err(self.h5(&path))?)
+        };
+        let _t: Array2<i16> = self.read_checked(&g, "capture", "frame_table", &mut sy)?;
+        let cap = Capture { frames, layout };
+        cap.check().map_err(|m| self.err(&path, m))?;
+        Ok(cap)
+    }
+
+    // ---- decode ----
+
+    pub fn write_decoded(
+        &self,
+        station: &str,
+        position: &str,
+        d: &Decoded,
+        params: &DecodeParams,
+    ) -> Result<()> {
+        let g = format!("decode/{station}/{position}");
+        self.fresh_group(&g, "decode")?;
+        for a in &d.axes {
+            let n = a.axis.name();
+            self.write_array(&g, n, a.code.view(), "stripe", None)?;
+            self.write_array(&g, &format!("{n}_valid"), a.valid.view(), "1", None)?;
+        }
+        self.write_array(&g, "lit", d.lit.view(), "1", None)?;
+        self.write_array(&g, "contrast", d.contrast.view(), "DN", None)?;
+        self.write_array(&g, "valid", d.valid.view(), "1", None)?;
+        self.set_str(
+            &g,
+            "parameters",
+            &serde_json::to_string(params).expect("serialises"),
+        )?;
+        self.set_str(&g, "input", &format!("/captures/{station}/{position}"))
+    }
+
+    pub fn read_decoded(&self, station: &str, position: &str) -> Result<Decoded> {
+        let g = format!("decode/{station}/{position}");
+        if !self.exists(&g) {
+            return Err(Error::MissingInput {
+                file: self.path.clone(),
+                msg: format!("/{g}: not decoded yet (run `rangebody run decode` first)"),
+            });
+        }
+        let mut sy = BTreeMap::new();
+        let k = "decode";
+        let mut axes = Vec::new();
+        for axis in [Axis::Column, Axis::Row] {
+            let n = axis.name();
+            if self.exists(&format!("{g}/{n}")) {
+                axes.push(AxisCode {
+                    axis,
+                    code: self.read_checked(&g, k, n, &mut sy)?,
+                    valid: self.read_checked(&g, k, &format!("{n}_valid"), &mut sy)?,
+                });
+            }
+        }
+        Ok(Decoded {
+            axes,
+            lit: self.read_checked(&g, k, "lit", &mut sy)?,
+            contrast: self.read_checked(&g, k, "contrast", &mut sy)?,
+            valid: self.read_checked(&g, k, "valid", &mut sy)?,
+        })
+    }
+
+    // ---- range ----
+
+    pub fn write_range(
+        &self,
+        station: &str,
+        position: &str,
+        r: &RangeImage,
+        params: &TriangulateParams,
+    ) -> Result<()> {
+        let g = format!("range/{station}/{position}");
+        self.fresh_group(&g, "range_image")?;
+        self.write_array(&g, "points", r.points.view(), "mm", None)?;
+        self.write_array(&g, "valid", r.valid.view(), "1", None)?;
+        self.set_str(&g, "frame", "world")?;
+        let axes: Vec<&str> = r.axes_used.iter().map(|a| a.name()).collect();
+        self.set_str(&g, "axes_used", &axes.join("+"))?;
+        self.set_str(
+            &g,
+            "parameters",
+            &serde_json::to_string(params).expect("serialises"),
+        )?;
+        self.set_str(&g, "input", &format!("/decode/{station}/{position}"))
+    }
+
+    pub fn read_range(&self, station: &str, position: &str) -> Result<RangeImage> {
+        let g = format!("range/{station}/{position}");
+        if !self.exists(&g) {
+            return Err(Error::MissingInput {
+                file: self.path.clone(),
+                msg: format!("/{g}: not triangulated yet (run `rangebody run triangulate` first)"),
+            });
+        }
+        let mut sy = BTreeMap::new();
+        let points: Array3<f32> = self.read_checked(&g, "range_image", "points", &mut sy)?;
+        let valid: Array2<u8> = self.read_checked(&g, "range_image", "valid", &mut sy)?;
+        let axes_used = self
+            .get_str(&g, "axes_used")
+            .unwrap_or_default()
+            .split('+')
+            .filter_map(|s| match s {
+                "column" => Some(Axis::Column),
+                "row" => Some(Axis::Row),
+                _ => None,
+            })
+            .collect();
+        Ok(RangeImage {
+            points,
+            valid,
+            axes_used,
+        })
+    }
+
+    // ---- provenance ----
+
+    /// Records how `output_group` was made: parameters, and checksums of the input and
+    /// output datasets. Records of other outputs of the same stage are kept.
+    pub fn record_provenance(
+        &self,
+        stage: &str,
+        output_group: &str,
+        parameters: serde_json::Value,
+        inputs: &[String],
+    ) -> Result<()> {
+        let g = format!("provenance/{stage}");
+        self.ensure_group(&g)?;
+        let mut records: serde_json::Map<String, serde_json::Value> =
+            self.get_json(&g, "records").unwrap_or_default();
+        let sums = |paths: &[String]| -> Result<serde_json::Value> {
+            let mut m = serde_json::Map::new();
+            for p in paths {
+                m.insert(
+                    format!("/{}", p.trim_start_matches('/')),
+                    serde_json::Value::String(dataset_checksum(self, p)?),
+                );
+            }
+            Ok(serde_json::Value::Object(m))
+        };
+        let mut outputs = Vec::new();
+        for name in self.children(output_group) {
+            let p = join(output_group, &name);
+            if self.file.dataset(&p).is_ok() {
+                outputs.push(p);
+            }
+        }
+        let now = super::now_iso8601();
+        records.insert(
+            format!("/{}", output_group.trim_start_matches('/')),
+            serde_json::json!({
+                "parameters": parameters,
+                "inputs": sums(inputs)?,
+                "outputs": sums(&outputs)?,
+                "tool_version": env!("CARGO_PKG_VERSION"),
+                "time": now,
+            }),
+        );
+        self.set_str(&g, "kind", "provenance")?;
+        self.set_str(&g, "stage", stage)?;
+        self.set_str(&g, "tool_version", env!("CARGO_PKG_VERSION"))?;
+        self.set_str(&g, "time", &now)?;
+        self.set_str(
+            &g,
+            "records",
+            &serde_json::to_string(&records).expect("serialises"),
+        )
+    }
+
+    /// Datasets of a group (paths), for provenance inputs.
+    pub fn datasets_of(&self, group: &str) -> Vec<String> {
+        self.children(group)
+            .into_iter()
+            .map(|n| join(group, &n))
+            .filter(|p| self.file.dataset(p).is_ok())
+            .collect()
+    }
+
+    // ---- inspect ----
+
+    /// The whole tree as JSON: groups with attributes and children; datasets with
+    /// dtype, shape, chunks, filters, units and attributes.
+    pub fn tree(&self) -> Result<serde_json::Value> {
+        self.tree_of("/")
+    }
+
+    fn attrs_json(&self, loc: &hdf5::Location) -> serde_json::Value {
+        let mut m = serde_json::Map::new();
+        let mut names = loc.attr_names().unwrap_or_default();
+        names.sort();
+        for n in names {
+            if let Ok(a) = loc.attr(&n) {
+                let mut v = attr_json(&a);
+                // JSON-valued attributes are shown parsed
+                if let serde_json::Value::String(s) = &v {
+                    if s.starts_with('{') || s.starts_with('[') {
+                        if let Ok(p) = serde_json::from_str::<serde_json::Value>(s) {
+                            v = p;
+                        }
+                    }
+                }
+                m.insert(n, v);
+            }
+        }
+        serde_json::Value::Object(m)
+    }
+
+    fn tree_of(&self, path: &str) -> Result<serde_json::Value> {
+        let g = self.file.group(path).map_err(self.h5(path))?;
+        let mut children = serde_json::Map::new();
+        let mut names = g.member_names().map_err(self.h5(path))?;
+        names.sort();
+        for n in names {
+            let p = if path == "/" {
+                format!("/{n}")
+            } else {
+                format!("{path}/{n}")
+            };
+            if let Ok(ds) = self.file.dataset(&p) {
+                let filters: Vec<String> = ds.filters().iter().map(|f| format!("{f:?}")).collect();
+                children.insert(
+                    n,
+                    serde_json::json!({
+                        "type": "dataset",
+                        "dtype": dtype_name(&ds),
+                        "shape": ds.shape(),
+                        "chunks": ds.chunk(),
+                        "filters": filters,
+                        "storage_bytes": ds.storage_size(),
+                        "attributes": self.attrs_json(&ds),
+                    }),
+                );
+            } else {
+                children.insert(n, self.tree_of(&p)?);
+            }
+        }
+        Ok(serde_json::json!({
+            "type": "group",
+            "attributes": self.attrs_json(&g),
+            "children": children,
+        }))
+    }
+}
+
+fn list_or_none(v: &[String]) -> String {
+    if v.is_empty() {
+        "none".into()
+    } else {
+        v.join(", ")
+    }
+}
+
+/// `sha256:HEX` over the dataset's dtype name, shape and little-endian bytes.
+pub fn dataset_checksum(a: &Archive, path: &str) -> Result<String> {
+    let ds = a
+        .file
+        .dataset(path)
+        .map_err(|_| a.err(path, "missing dataset"))?;
+    let dt = dtype_name(&ds);
+    let mut h = Sha256::new();
+    h.update(format!("{dt};{:?};", ds.shape()).as_bytes());
+    macro_rules! feed {
+        ($t:ty) => {{
+            let v: Vec<$t> = ds.read_raw::<$t>().map_err(a.h5(path))?;
+            let mut buf = Vec::with_capacity(v.len() * std::mem::size_of::<$t>());
+            for x in v {
+                buf.extend_from_slice(&x.to_le_bytes());
+            }
+            h.update(&buf);
+        }};
+    }
+    match dt.as_str() {
+        "uint8" => feed!(u8),
+        "uint16" => feed!(u16),
+        "uint32" => feed!(u32),
+        "uint64" => feed!(u64),
+        "int8" => feed!(i8),
+        "int16" => feed!(i16),
+        "int32" => feed!(i32),
+        "int64" => feed!(i64),
+        "float32" => feed!(f32),
+        "float64" => feed!(f64),
+        other => return Err(a.err(path, format!("cannot checksum dtype {other}"))),
+    }
+    let d = h.finalize();
+    Ok(format!(
+        "sha256:{}",
+        d.iter().map(|b| format!("{b:02x}")).collect::<String>()
+    ))
+}

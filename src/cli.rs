@@ -1,0 +1,640 @@
+//! Command-line interface: argument definitions and the commands behind them.
+
+use crate::archive::{self, Archive};
+use crate::capture::FrameLayout;
+use crate::decode::{self, DecodeParams};
+use crate::error::{Error, Result};
+use crate::export::{self, ExportOptions};
+use crate::import::{self, CalibrationOptions};
+use crate::range::{self, TriangulateParams};
+use crate::rig::{CodedAxes, Pose};
+use crate::schema::Schema;
+use clap::{Args, Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "rangebody",
+    version,
+    about = "Structured-light range imaging of body parts into a movable model, kept in one HDF5 archive"
+)]
+pub struct Cli {
+    /// No progress bars and no summaries (errors are still printed).
+    #[arg(long, short, global = true)]
+    pub quiet: bool,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Create a new, empty archive.
+    New {
+        archive: PathBuf,
+        #[arg(long)]
+        subject: String,
+        /// Replace an existing file.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Bring data into an archive.
+    #[command(subcommand)]
+    Import(ImportCmd),
+    /// Run a stage.
+    #[command(subcommand)]
+    Run(RunCmd),
+    /// Write an artifact to a file; the format follows OUT's extension.
+    Export {
+        archive: PathBuf,
+        /// Archive group path, e.g. range/station0/pos0 or decode/station0/pos0[/column].
+        artifact: String,
+        out: PathBuf,
+        /// ASCII instead of binary (PLY).
+        #[arg(long)]
+        ascii: bool,
+    },
+    /// Show the archive's tree: groups, datasets, shapes, dtypes, attributes, provenance.
+    Inspect {
+        archive: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Check an archive against the schema; non-zero exit when anything is wrong.
+    Validate {
+        archive: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the archive schema (JSON) or the format document generated from it.
+    Schema {
+        #[arg(long)]
+        markdown: bool,
+    },
+    /// Run the whole pipeline on the shipped real data into demo/.
+    Demo {
+        /// Output folder.
+        #[arg(long, default_value = "demo")]
+        out: PathBuf,
+        /// Folder holding procam-chessboard/ (default: found as ../shared/data from here).
+        #[arg(long)]
+        data: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ImportCmd {
+    /// A folder of 8- or 16-bit PNG frames of one station and stage position.
+    Captures {
+        archive: PathBuf,
+        dir: PathBuf,
+        #[arg(long)]
+        station: String,
+        #[arg(long, default_value = "pos0")]
+        position: String,
+        /// A named layout (opencv-graycode[:WxH], gray-columns:W) or a JSON layout file.
+        /// Default: opencv-graycode at the station's projector resolution (1024x768 without one).
+        #[arg(long)]
+        layout: Option<String>,
+    },
+    /// An OpenCV FileStorage calibration (XML or YAML) as written by procam-calibration.
+    Calibration {
+        archive: PathBuf,
+        file: PathBuf,
+        #[arg(long)]
+        station: String,
+        /// Projector resolution, WIDTHxHEIGHT (the file does not record it).
+        #[arg(long, default_value = "1024x768")]
+        projector_size: String,
+        /// Axes the projector codes: column, row or column,row.
+        #[arg(long, default_value = "column,row")]
+        coded: String,
+        /// Station pose in the world: upright (camera looks along +y, z up) or identity.
+        #[arg(long, default_value = "upright")]
+        world: String,
+    },
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct StageArgs {
+    pub archive: PathBuf,
+    #[arg(long)]
+    pub station: Option<String>,
+    #[arg(long)]
+    pub position: Option<String>,
+    /// Stage parameter, KEY=VALUE (repeatable).
+    #[arg(long = "param", value_name = "KEY=VALUE")]
+    pub params: Vec<String>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum RunCmd {
+    /// Decode Gray codes of captures into space codes.
+    Decode(StageArgs),
+    /// Triangulate decoded captures into range images.
+    Triangulate(StageArgs),
+}
+
+fn say(quiet: bool, msg: impl AsRef<str>) {
+    if !quiet {
+        println!("{}", msg.as_ref());
+    }
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<ExitCode> {
+    let q = cli.quiet;
+    match cli.command {
+        Command::New {
+            archive,
+            subject,
+            force,
+        } => {
+            Archive::create(&archive, &subject, force)?;
+            say(
+                q,
+                format!("created {} (subject {subject})", archive.display()),
+            );
+        }
+        Command::Import(ImportCmd::Captures {
+            archive,
+            dir,
+            station,
+            position,
+            layout,
+        }) => {
+            import_captures(&archive, &dir, &station, &position, layout.as_deref(), q)?;
+        }
+        Command::Import(ImportCmd::Calibration {
+            archive,
+            file,
+            station,
+            projector_size,
+            coded,
+            world,
+        }) => {
+            import_calibration(
+                &archive,
+                &file,
+                &station,
+                &projector_size,
+                &coded,
+                &world,
+                q,
+            )?;
+        }
+        Command::Run(RunCmd::Decode(a)) => run_decode(&a, q)?,
+        Command::Run(RunCmd::Triangulate(a)) => run_triangulate(&a, q)?,
+        Command::Export {
+            archive,
+            artifact,
+            out,
+            ascii,
+        } => {
+            let a = Archive::open(&archive)?;
+            for f in export::export(&a, &artifact, &out, &ExportOptions { ascii })? {
+                say(q, format!("wrote {}", f.display()));
+            }
+        }
+        Command::Inspect { archive, json } => {
+            let a = Archive::open(&archive)?;
+            let t = a.tree()?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&t).expect("json"));
+            } else {
+                print!("{}", render_tree("/", &t, 0));
+            }
+        }
+        Command::Validate { archive, json } => {
+            let a = Archive::open(&archive)?;
+            let problems = archive::validate(&a);
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"file": archive, "valid": problems.is_empty(), "problems": problems})
+                );
+            } else if problems.is_empty() {
+                say(
+                    q,
+                    format!(
+                        "{}: valid ({} schema {})",
+                        archive.display(),
+                        Schema::get().name,
+                        Schema::get().version
+                    ),
+                );
+            } else {
+                for p in &problems {
+                    eprintln!("{}: {p}", archive.display());
+                }
+                eprintln!("{}: {} problem(s)", archive.display(), problems.len());
+            }
+            if !problems.is_empty() {
+                return Ok(ExitCode::from(2));
+            }
+        }
+        Command::Schema { markdown } => {
+            if markdown {
+                print!("{}", Schema::get().markdown());
+            } else {
+                print!("{}", crate::schema::SCHEMA_JSON);
+            }
+        }
+        Command::Demo { out, data } => demo(&out, data, q)?,
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32)> {
+    s.split_once('x')
+        .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+        .filter(|&(w, h)| w > 0 && h > 0)
+        .ok_or_else(|| Error::Param(format!("size '{s}': expected WIDTHxHEIGHT, e.g. 1024x768")))
+}
+
+pub fn import_captures(
+    archive: &Path,
+    dir: &Path,
+    station: &str,
+    position: &str,
+    layout: Option<&str>,
+    q: bool,
+) -> Result<()> {
+    let a = Archive::open(archive)?;
+    let layout = match layout {
+        Some(l) if l.ends_with(".json") || Path::new(l).is_file() => {
+            import::read_layout_file(Path::new(l))?
+        }
+        Some(l) => FrameLayout::from_name(l)?,
+        None => match a.read_station(station) {
+            Ok(s) => FrameLayout::opencv_graycode(s.projector.lens.width, s.projector.lens.height),
+            Err(_) => FrameLayout::opencv_graycode(1024, 768),
+        },
+    };
+    drop(a);
+    let pb = crate::progress::bar(1, "import", q);
+    let (cap, files) = import::read_capture_dir(dir, layout)?;
+    let [n, rows, cols] = cap.frames.shape();
+    Archive::modify(archive, |a| {
+        a.write_capture(station, position, &cap, &dir.display().to_string())?;
+        let g = format!("captures/{station}/{position}");
+        let names: Vec<String> = files
+            .iter()
+            .map(|f| {
+                f.file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned()
+            })
+            .collect();
+        a.record_provenance(
+            "import_captures",
+            &g,
+            serde_json::json!({"source": dir.display().to_string(), "layout": cap.layout.name, "files": names}),
+            &[],
+        )
+    })?;
+    pb.finish_and_clear();
+    say(
+        q,
+        format!(
+            "imported {n} frames of {cols}×{rows} ({}-bit) into /captures/{station}/{position}",
+            cap.frames.bit_depth()
+        ),
+    );
+    Ok(())
+}
+
+pub fn import_calibration(
+    archive: &Path,
+    file: &Path,
+    station: &str,
+    size: &str,
+    coded: &str,
+    world: &str,
+    q: bool,
+) -> Result<()> {
+    drop(Archive::open(archive)?);
+    let mut c = CodedAxes {
+        column: false,
+        row: false,
+    };
+    for part in coded.split(',') {
+        match part.trim() {
+            "column" => c.column = true,
+            "row" => c.row = true,
+            other => {
+                return Err(Error::Param(format!(
+                    "--coded: unknown axis '{other}' (column, row)"
+                )))
+            }
+        }
+    }
+    let pose = match world {
+        "upright" => Pose::upright_camera(),
+        "identity" => Pose::identity(),
+        other => {
+            return Err(Error::Param(format!(
+                "--world: '{other}' (upright or identity)"
+            )))
+        }
+    };
+    let opt = CalibrationOptions {
+        station: station.to_string(),
+        projector_size: parse_size(size)?,
+        coded: c,
+        station_to_world: pose,
+    };
+    let s = import::read_procam_calibration(file, &opt)?;
+    Archive::modify(archive, |a| {
+        a.write_station(&s, Some(&file.display().to_string()))?;
+        a.record_provenance(
+            "import_calibration",
+            &format!("rig/stations/{station}"),
+            serde_json::json!({"source": file.display().to_string(), "projector_size": size, "coded": coded, "world": world}),
+            &[],
+        )
+    })?;
+    say(
+        q,
+        format!(
+            "imported calibration {} as /rig/stations/{station}",
+            file.display()
+        ),
+    );
+    Ok(())
+}
+
+fn select(a: &Archive, top: &str, args: &StageArgs) -> Vec<(String, String)> {
+    a.pairs(top)
+        .into_iter()
+        .filter(|(s, p)| {
+            args.station.as_ref().is_none_or(|x| x == s)
+                && args.position.as_ref().is_none_or(|x| x == p)
+        })
+        .collect()
+}
+
+fn split_param(kv: &str) -> Result<(&str, &str)> {
+    kv.split_once('=')
+        .ok_or_else(|| Error::Param(format!("--param '{kv}': expected KEY=VALUE")))
+}
+
+pub fn run_decode(args: &StageArgs, q: bool) -> Result<()> {
+    let a0 = Archive::open(&args.archive)?;
+    let pairs = select(&a0, "captures", args);
+    if pairs.is_empty() {
+        return Err(Error::MissingInput {
+            file: args.archive.clone(),
+            msg: "no captures to decode under /captures (run `rangebody import captures` first)"
+                .into(),
+        });
+    }
+    drop(a0);
+    let pb = crate::progress::bar(pairs.len() as u64, "decode", q);
+    let summaries = Archive::modify(&args.archive, |a| {
+        let mut out = Vec::new();
+        for (s, p) in &pairs {
+            let cap = a.read_capture(s, p)?;
+            let mut params = DecodeParams::defaults_for(cap.frames.bit_depth());
+            for kv in &args.params {
+                let (k, v) = split_param(kv)?;
+                params.set(k, v)?;
+            }
+            let d = decode::decode(&cap, &params)
+                .map_err(|m| a.err(format!("/captures/{s}/{p}"), m))?;
+            a.write_decoded(s, p, &d, &params)?;
+            let g = format!("decode/{s}/{p}");
+            a.record_provenance(
+                "decode",
+                &g,
+                serde_json::to_value(params).expect("json"),
+                &a.datasets_of(&format!("captures/{s}/{p}")),
+            )?;
+            let n = d.valid.iter().filter(|&&v| v != 0).count();
+            out.push(format!(
+                "decoded /captures/{s}/{p}: {n} valid pixels ({:.1}%)",
+                100.0 * n as f64 / d.valid.len() as f64
+            ));
+            pb.inc(1);
+        }
+        Ok(out)
+    })?;
+    pb.finish_and_clear();
+    for m in summaries {
+        say(q, m);
+    }
+    Ok(())
+}
+
+pub fn run_triangulate(args: &StageArgs, q: bool) -> Result<()> {
+    let a0 = Archive::open(&args.archive)?;
+    let caps = select(&a0, "captures", args);
+    let pairs = select(&a0, "decode", args);
+    for (s, p) in &caps {
+        if !pairs.contains(&(s.clone(), p.clone())) {
+            return Err(Error::MissingInput {
+                file: args.archive.clone(),
+                msg: format!(
+                    "/decode/{s}/{p} does not exist: run `rangebody run decode` before triangulate"
+                ),
+            });
+        }
+    }
+    if pairs.is_empty() {
+        return Err(Error::MissingInput {
+            file: args.archive.clone(),
+            msg: "nothing decoded under /decode: run `rangebody run decode` before triangulate"
+                .into(),
+        });
+    }
+    drop(a0);
+    let mut params = TriangulateParams::default();
+    for kv in &args.params {
+        let (k, v) = split_param(kv)?;
+        params.set(k, v)?;
+    }
+    let pb = crate::progress::bar(pairs.len() as u64, "triangulate", q);
+    let summaries = Archive::modify(&args.archive, |a| {
+        let mut out = Vec::new();
+        for (s, p) in &pairs {
+            let station = a.read_station(s)?;
+            let layout = a.read_layout(s, p)?;
+            let d = a.read_decoded(s, p)?;
+            let r = range::triangulate(&station, &layout, &d, &params)
+                .map_err(|m| a.err(format!("/decode/{s}/{p}"), m))?;
+            a.write_range(s, p, &r, &params)?;
+            let mut inputs = a.datasets_of(&format!("decode/{s}/{p}"));
+            inputs.extend(a.datasets_of(&format!("rig/stations/{s}")));
+            a.record_provenance(
+                "triangulate",
+                &format!("range/{s}/{p}"),
+                serde_json::to_value(params).expect("json"),
+                &inputs,
+            )?;
+            out.push(format!(
+                "triangulated /decode/{s}/{p} ({}): {} points",
+                r.axes_used
+                    .iter()
+                    .map(|a| a.name())
+                    .collect::<Vec<_>>()
+                    .join("+"),
+                r.count_valid()
+            ));
+            pb.inc(1);
+        }
+        Ok(out)
+    })?;
+    pb.finish_and_clear();
+    for m in summaries {
+        say(q, m);
+    }
+    Ok(())
+}
+
+fn render_tree(name: &str, v: &serde_json::Value, depth: usize) -> String {
+    let pad = "  ".repeat(depth);
+    let mut s = String::new();
+    let attrs = v.get("attributes").and_then(|a| a.as_object());
+    if v.get("type").and_then(|t| t.as_str()) == Some("dataset") {
+        let units = attrs
+            .and_then(|a| a.get("units"))
+            .and_then(|u| u.as_str())
+            .unwrap_or("?");
+        s.push_str(&format!(
+            "{pad}{name}  {} {}  [{}]  chunks {}  {} bytes stored\n",
+            v["dtype"].as_str().unwrap_or(""),
+            v["shape"],
+            units,
+            v["chunks"],
+            v["storage_bytes"]
+        ));
+    } else {
+        s.push_str(&format!("{pad}{name}/\n"));
+    }
+    if let Some(a) = attrs {
+        for (k, val) in a {
+            if k == "units" {
+                continue;
+            }
+            let text = match val {
+                serde_json::Value::String(t) => t.clone(),
+                other => other.to_string(),
+            };
+            let text = if text.len() > 160 {
+                format!(
+                    "{}…",
+                    &text[..text
+                        .char_indices()
+                        .nth(160)
+                        .map(|c| c.0)
+                        .unwrap_or(text.len())]
+                )
+            } else {
+                text
+            };
+            s.push_str(&format!("{pad}  @{k} = {text}\n"));
+        }
+    }
+    if let Some(c) = v.get("children").and_then(|c| c.as_object()) {
+        for (k, child) in c {
+            s.push_str(&render_tree(k, child, depth + 1));
+        }
+    }
+    s
+}
+
+/// Finds `shared/data` beside an ancestor of the working folder or of the source tree.
+pub fn find_data_dir() -> Option<PathBuf> {
+    if let Some(d) = std::env::var_os("RANGEBODY_DATA") {
+        return Some(PathBuf::from(d));
+    }
+    let starts = [
+        std::env::current_dir().ok(),
+        Some(PathBuf::from(env!("CARGO_MANIFEST_DIR"))),
+    ];
+    for s in starts.into_iter().flatten() {
+        for anc in s.ancestors() {
+            let d = anc.join("shared/data");
+            if d.join("procam-chessboard").is_dir() {
+                return Some(d);
+            }
+        }
+    }
+    None
+}
+
+/// The demo: the real chessboard captures end to end.
+pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
+    let data = data.or_else(find_data_dir).ok_or_else(|| {
+        Error::Param("cannot find the shared data (../shared/data/procam-chessboard); pass --data DIR or set RANGEBODY_DATA".into())
+    })?;
+    let board = data.join("procam-chessboard");
+    std::fs::create_dir_all(out).map_err(Error::io(out))?;
+    let arch = out.join("chessboard.h5");
+    let t0 = std::time::Instant::now();
+    Archive::create(&arch, "procam-chessboard", true)?;
+    import_calibration(
+        &arch,
+        &board.join("calibration_result.xml"),
+        "station0",
+        "1024x768",
+        "column,row",
+        "upright",
+        q,
+    )?;
+    for k in 0..3 {
+        import_captures(
+            &arch,
+            &board.join(format!("capture_{k}")),
+            "station0",
+            &format!("pos{k}"),
+            None,
+            q,
+        )?;
+    }
+    let args = StageArgs {
+        archive: arch.clone(),
+        station: None,
+        position: None,
+        params: vec![],
+    };
+    run_decode(&args, q)?;
+    run_triangulate(&args, q)?;
+    let a = Archive::open(&arch)?;
+    let problems = archive::validate(&a);
+    if !problems.is_empty() {
+        return Err(Error::Archive {
+            file: arch.clone(),
+            object: problems[0].object.clone(),
+            msg: problems[0].msg.clone(),
+        });
+    }
+    for k in 0..3 {
+        for ext in ["ply", "vtp", "vtk", "vti", "vtkhdf"] {
+            let f = out.join(format!("range_pos{k}.{ext}"));
+            export::export(
+                &a,
+                &format!("range/station0/pos{k}"),
+                &f,
+                &ExportOptions::default(),
+            )?;
+        }
+        export::export(
+            &a,
+            &format!("decode/station0/pos{k}"),
+            &out.join(format!("decode_pos{k}.png")),
+            &ExportOptions::default(),
+        )?;
+    }
+    say(
+        q,
+        format!(
+            "demo: {} valid, exports in {} ({:.1} s)",
+            arch.display(),
+            out.display(),
+            t0.elapsed().as_secs_f64()
+        ),
+    );
+    Ok(())
+}

@@ -1,0 +1,220 @@
+//! Export: archive artifacts → interchange files, format from the output's extension.
+//!
+//! | artifact kind | formats |
+//! |---|---|
+//! | `range_image` | `.ply` (binary, or ASCII), `.vtp`, `.vtk`, `.vtu` (valid points as a point cloud); `.vti`, `.vtkhdf` (the full image grid) |
+//! | `decode` | `.png` previews of the code maps and masks |
+
+use crate::archive::Archive;
+use crate::decode::Decoded;
+use crate::error::{Error, Result};
+use crate::range::RangeImage;
+use converters::{Attribute, ImageGrid, PointCloud, PolyData, UnstructuredGrid, Values};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ExportOptions {
+    /// ASCII instead of binary where the format has both (PLY).
+    pub ascii: bool,
+}
+
+fn ext_of(out: &Path) -> String {
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
+    name.rsplit_once('.')
+        .map(|(_, e)| e.to_string())
+        .unwrap_or_default()
+}
+
+/// Splits `range/station0/pos0` into (top, station, position).
+fn split3(artifact: &str) -> Option<(&str, &str, &str)> {
+    let mut it = artifact.trim_matches('/').split('/');
+    let (a, b, c) = (it.next()?, it.next()?, it.next()?);
+    Some((a, b, c))
+}
+
+/// Exports one artifact; returns the files written.
+pub fn export(
+    a: &Archive,
+    artifact: &str,
+    out: &Path,
+    opt: &ExportOptions,
+) -> Result<Vec<PathBuf>> {
+    let art = artifact.trim_matches('/');
+    let ext = ext_of(out);
+    let (top, station, position) = split3(art)
+        .filter(|(t, _, _)| matches!(*t, "range" | "decode"))
+        .ok_or_else(|| {
+            Error::Param(format!(
+                "cannot export '{artifact}': expected range/STATION/POSITION or decode/STATION/POSITION[/DATASET]"
+            ))
+        })?;
+    match top {
+        "range" => {
+            let r = a.read_range(station, position)?;
+            export_range(&r, out, &ext, opt)?;
+            Ok(vec![out.to_path_buf()])
+        }
+        _ => {
+            if ext != "png" {
+                return Err(Error::Param(format!(
+                    "decode artifacts export to .png previews, not '.{ext}'"
+                )));
+            }
+            let d = a.read_decoded(station, position)?;
+            let only = art.split('/').nth(3);
+            export_decode_png(&d, out, only)
+        }
+    }
+}
+
+/// The valid points of a range image as a point cloud, with their pixel coordinates.
+pub fn range_cloud(r: &RangeImage) -> PointCloud {
+    let (pts, px) = r.valid_points();
+    PointCloud {
+        positions: pts,
+        normals: None,
+        colors: None,
+        scalars: vec![
+            Attribute::scalars(
+                "pixel_row",
+                Values::I32(px.iter().map(|p| p[0] as i32).collect()),
+            ),
+            Attribute::scalars(
+                "pixel_col",
+                Values::I32(px.iter().map(|p| p[1] as i32).collect()),
+            ),
+        ],
+    }
+}
+
+/// The range image as a grid of `cols × rows` points (x = column, y = row).
+pub fn range_grid(r: &RangeImage) -> ImageGrid {
+    let (rows, cols) = r.shape();
+    ImageGrid {
+        dims: [cols, rows, 1],
+        origin: [0.0; 3],
+        spacing: [1.0; 3],
+        point_data: vec![
+            Attribute {
+                name: "points".into(),
+                ncomp: 3,
+                values: Values::F32(r.points.iter().copied().collect()),
+            },
+            Attribute::scalars("valid", Values::U8(r.valid.iter().copied().collect())),
+        ],
+        cell_data: vec![],
+    }
+}
+
+fn export_range(r: &RangeImage, out: &Path, ext: &str, opt: &ExportOptions) -> Result<()> {
+    match ext {
+        "ply" => {
+            let enc = if opt.ascii {
+                converters::ply::PlyEncoding::Ascii
+            } else {
+                converters::ply::PlyEncoding::BinaryLittleEndian
+            };
+            converters::ply::write(
+                out,
+                &range_cloud(r),
+                &[],
+                enc,
+                &["rangebody range image, world mm".into()],
+            )?
+        }
+        "vtp" => converters::vtk_xml::write_vtp(out, &PolyData::from(&range_cloud(r)))?,
+        "vtk" => converters::vtk_legacy::write_polydata(out, &PolyData::from(&range_cloud(r)))?,
+        "vtu" => converters::vtk_xml::write_vtu(
+            out,
+            &UnstructuredGrid::from(&PolyData::from(&range_cloud(r))),
+        )?,
+        "vti" => converters::vtk_xml::write_vti(out, &range_grid(r))?,
+        "vtkhdf" | "hdf" => converters::vtkhdf::write_image(out, &range_grid(r))?,
+        _ => {
+            return Err(Error::Param(format!(
+                "{}: range images export to .ply, .vtp, .vtk, .vtu, .vti or .vtkhdf, not '.{ext}'",
+                out.display()
+            )))
+        }
+    }
+    Ok(())
+}
+
+/// Google's Turbo colour map (polynomial approximation), t in 0..1.
+fn turbo(t: f64) -> [u8; 3] {
+    let t = t.clamp(0.0, 1.0);
+    let r = 0.13572138
+        + t * (4.61539260
+            + t * (-42.66032258 + t * (132.13108234 + t * (-152.94239396 + t * 59.28637943))));
+    let g = 0.09140261
+        + t * (2.19418839
+            + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));
+    let b = 0.10667330
+        + t * (12.64194608
+            + t * (-60.58204836 + t * (110.36276771 + t * (-89.90310912 + t * 27.34824973))));
+    let c = |x: f64| (x.clamp(0.0, 1.0) * 255.0).round() as u8;
+    [c(r), c(g), c(b)]
+}
+
+fn save_png(path: &Path, w: usize, h: usize, rgb: Vec<u8>) -> Result<()> {
+    image::RgbImage::from_raw(w as u32, h as u32, rgb)
+        .expect("buffer size")
+        .save_with_format(path, image::ImageFormat::Png)
+        .map_err(|e| Error::bad_input(path, format!("cannot write PNG: {e}")))
+}
+
+/// Writes PNG previews: code maps in a colour map (black where not valid), masks in
+/// black and white, contrast in grey. With `only`, just that dataset to `out`;
+/// otherwise `STEM_<dataset>.png` beside `out` for each.
+pub fn export_decode_png(d: &Decoded, out: &Path, only: Option<&str>) -> Result<Vec<PathBuf>> {
+    let (h, w) = d.shape();
+    let mut images: Vec<(String, Vec<u8>)> = Vec::new();
+    for a in &d.axes {
+        let max = a.code.iter().copied().max().unwrap_or(1).max(1) as f64;
+        let mut rgb = Vec::with_capacity(w * h * 3);
+        for (c, v) in a.code.iter().zip(a.valid.iter()) {
+            rgb.extend_from_slice(&if *v != 0 {
+                turbo(*c as f64 / max)
+            } else {
+                [0, 0, 0]
+            });
+        }
+        images.push((a.axis.name().into(), rgb));
+        let mask: Vec<u8> = a.valid.iter().flat_map(|&v| [v * 255; 3]).collect();
+        images.push((format!("{}_valid", a.axis.name()), mask));
+    }
+    for (name, m) in [("valid", &d.valid), ("lit", &d.lit)] {
+        images.push((name.into(), m.iter().flat_map(|&v| [v * 255; 3]).collect()));
+    }
+    let cmax = d.contrast.iter().copied().fold(1.0f32, f32::max);
+    images.push((
+        "contrast".into(),
+        d.contrast
+            .iter()
+            .flat_map(|&c| [((c.max(0.0) / cmax) * 255.0) as u8; 3])
+            .collect(),
+    ));
+    let mut written = Vec::new();
+    if let Some(name) = only {
+        let (_, rgb) = images
+            .into_iter()
+            .find(|(n, _)| n == name)
+            .ok_or_else(|| Error::Param(format!("decode has no dataset '{name}' to preview")))?;
+        save_png(out, w, h, rgb)?;
+        written.push(out.to_path_buf());
+    } else {
+        let stem = out
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        for (name, rgb) in images {
+            let p = out.with_file_name(format!("{stem}_{name}.png"));
+            save_png(&p, w, h, rgb)?;
+            written.push(p);
+        }
+    }
+    Ok(written)
+}

@@ -1,0 +1,445 @@
+//! Edge readers: PNG folders (captures) and OpenCV FileStorage calibrations.
+//! These open files; the stages never do.
+
+use crate::capture::{Capture, FrameLayout, Frames};
+use crate::error::{Error, Result};
+use crate::rig::{Camera, CodedAxes, Distortion, Pose, Projector, Station};
+use nalgebra::{Matrix3, Vector3};
+use ndarray::Array3;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Natural sort key: runs of digits compare as numbers.
+fn natural_key(s: &str) -> Vec<(u8, u128, String)> {
+    let mut out = Vec::new();
+    let mut chars = s.chars().peekable();
+    while let Some(&c) = chars.peek() {
+        let mut run = String::new();
+        let digit = c.is_ascii_digit();
+        while let Some(&c) = chars.peek() {
+            if c.is_ascii_digit() != digit {
+                break;
+            }
+            run.push(c);
+            chars.next();
+        }
+        if digit {
+            out.push((0, run.parse().unwrap_or(u128::MAX), run));
+        } else {
+            out.push((1, 0, run));
+        }
+    }
+    out
+}
+
+/// The PNG files of a folder in natural order (`frame_2.png` before `frame_10.png`).
+pub fn list_pngs(dir: &Path) -> Result<Vec<PathBuf>> {
+    let md = std::fs::metadata(dir)
+        .map_err(|e| Error::bad_input(dir, format!("capture folder cannot be read: {e}")))?;
+    if !md.is_dir() {
+        return Err(Error::bad_input(
+            dir,
+            "not a folder (expected a folder of PNG frames)",
+        ));
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(Error::io(dir))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+        })
+        .collect();
+    files.sort_by_key(|p| natural_key(&p.file_name().unwrap_or_default().to_string_lossy()));
+    if files.is_empty() {
+        return Err(Error::bad_input(dir, "no PNG files in the folder"));
+    }
+    Ok(files)
+}
+
+enum Png {
+    L8(u32, u32, Vec<u8>),
+    L16(u32, u32, Vec<u16>),
+}
+
+fn read_png(path: &Path) -> Result<Png> {
+    let bytes = std::fs::read(path).map_err(Error::io(path))?;
+    let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
+        .map_err(|e| Error::bad_input(path, format!("cannot decode PNG: {e}")))?;
+    let (w, h) = (img.width(), img.height());
+    use image::DynamicImage as D;
+    Ok(match img {
+        D::ImageLuma8(b) => Png::L8(w, h, b.into_raw()),
+        D::ImageLuma16(b) => Png::L16(w, h, b.into_raw()),
+        D::ImageRgb16(_) | D::ImageRgba16(_) | D::ImageLumaA16(_) => {
+            Png::L16(w, h, img.to_luma16().into_raw())
+        }
+        other => Png::L8(w, h, other.to_luma8().into_raw()),
+    })
+}
+
+/// Reads a folder of 8- or 16-bit PNG frames (colour frames are converted to luma)
+/// into a capture with the given layout. Checks count, sizes and bit depths.
+pub fn read_capture_dir(dir: &Path, layout: FrameLayout) -> Result<(Capture, Vec<PathBuf>)> {
+    layout
+        .check()
+        .map_err(|m| Error::Param(format!("layout '{}': {m}", layout.name)))?;
+    let files = list_pngs(dir)?;
+    if files.len() != layout.frames {
+        return Err(Error::bad_input(
+            dir,
+            format!(
+                "{} PNG frames, the layout '{}' needs {}",
+                files.len(),
+                layout.name,
+                layout.frames
+            ),
+        ));
+    }
+    let pngs: Vec<Png> = files
+        .par_iter()
+        .map(|f| read_png(f))
+        .collect::<Result<_>>()?;
+    let dims = |p: &Png| match p {
+        Png::L8(w, h, _) => (*w, *h, 8),
+        Png::L16(w, h, _) => (*w, *h, 16),
+    };
+    let (w0, h0, b0) = dims(&pngs[0]);
+    for (p, f) in pngs.iter().zip(&files) {
+        let (w, h, b) = dims(p);
+        if (w, h) != (w0, h0) {
+            return Err(Error::bad_input(
+                f,
+                format!("frame is {w}×{h}, the first frame ({}) is {w0}×{h0}: all frames must have one size",
+                    files[0].file_name().unwrap_or_default().to_string_lossy()),
+            ));
+        }
+        if b != b0 {
+            return Err(Error::bad_input(
+                f,
+                format!("frame has {b} bits, the first frame has {b0}"),
+            ));
+        }
+    }
+    let (n, rows, cols) = (pngs.len(), h0 as usize, w0 as usize);
+    let frames = if b0 == 8 {
+        let mut v = Vec::with_capacity(n * rows * cols);
+        for p in pngs {
+            if let Png::L8(_, _, d) = p {
+                v.extend_from_slice(&d);
+            }
+        }
+        Frames::U8(Array3::from_shape_vec((n, rows, cols), v).expect("sizes checked"))
+    } else {
+        let mut v = Vec::with_capacity(n * rows * cols);
+        for p in pngs {
+            if let Png::L16(_, _, d) = p {
+                v.extend_from_slice(&d);
+            }
+        }
+        Frames::U16(Array3::from_shape_vec((n, rows, cols), v).expect("sizes checked"))
+    };
+    let cap = Capture { frames, layout };
+    cap.check().map_err(|m| Error::bad_input(dir, m))?;
+    Ok((cap, files))
+}
+
+/// Reads a layout described in a JSON file (the `FrameLayout` fields).
+pub fn read_layout_file(path: &Path) -> Result<FrameLayout> {
+    let s = std::fs::read_to_string(path).map_err(Error::io(path))?;
+    let l: FrameLayout = serde_json::from_str(&s)
+        .map_err(|e| Error::bad_input(path, format!("not a frame layout: {e}")))?;
+    l.check().map_err(|m| Error::bad_input(path, m))?;
+    Ok(l)
+}
+
+/// A value of an OpenCV FileStorage file.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CvValue {
+    Matrix {
+        rows: usize,
+        cols: usize,
+        data: Vec<f64>,
+    },
+    Number(f64),
+    Text(String),
+}
+
+fn parse_numbers(path: &Path, key: &str, s: &str) -> Result<Vec<f64>> {
+    s.split(|c: char| c.is_whitespace() || c == ',' || c == '[' || c == ']')
+        .filter(|t| !t.is_empty())
+        .map(|t| {
+            let t = t.trim_end_matches('.');
+            let t = if t.is_empty() || t == "-" { "0" } else { t };
+            match t.to_ascii_lowercase().as_str() {
+                ".nan" | "nan" => Ok(f64::NAN),
+                ".inf" | "inf" => Ok(f64::INFINITY),
+                "-.inf" | "-inf" => Ok(f64::NEG_INFINITY),
+                _ => t
+                    .parse::<f64>()
+                    .map_err(|_| Error::bad_input(path, format!("{key}: '{t}' is not a number"))),
+            }
+        })
+        .collect()
+}
+
+fn matrix(path: &Path, key: &str, fields: &BTreeMap<String, String>) -> Result<CvValue> {
+    let get = |f: &str| {
+        fields
+            .get(f)
+            .ok_or_else(|| Error::bad_input(path, format!("{key}: matrix without '{f}'")))
+    };
+    let rows: usize = get("rows")?
+        .trim()
+        .parse()
+        .map_err(|_| Error::bad_input(path, format!("{key}: bad rows")))?;
+    let cols: usize = get("cols")?
+        .trim()
+        .parse()
+        .map_err(|_| Error::bad_input(path, format!("{key}: bad cols")))?;
+    let data = parse_numbers(path, key, get("data")?)?;
+    if data.len() != rows * cols {
+        return Err(Error::bad_input(
+            path,
+            format!("{key}: {rows}×{cols} matrix with {} values", data.len()),
+        ));
+    }
+    Ok(CvValue::Matrix { rows, cols, data })
+}
+
+/// Parses an OpenCV FileStorage file (XML or YAML, top-level entries only).
+pub fn read_opencv_storage(path: &Path) -> Result<BTreeMap<String, CvValue>> {
+    let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+    let t = text.trim_start();
+    if t.starts_with("<?xml") || t.starts_with("<opencv_storage") {
+        parse_cv_xml(path, &text)
+    } else if t.starts_with("%YAML") || t.contains(": ") {
+        parse_cv_yaml(path, &text)
+    } else {
+        Err(Error::bad_input(
+            path,
+            "not an OpenCV FileStorage file (XML or YAML)",
+        ))
+    }
+}
+
+fn parse_cv_xml(path: &Path, text: &str) -> Result<BTreeMap<String, CvValue>> {
+    use quick_xml::events::Event;
+    let mut r = quick_xml::Reader::from_str(text);
+    let mut out = BTreeMap::new();
+    let mut stack: Vec<String> = Vec::new();
+    let mut is_matrix = false;
+    let mut fields: BTreeMap<String, String> = BTreeMap::new();
+    let mut text_buf = String::new();
+    let bad = |e: String| Error::bad_input(path, format!("malformed XML: {e}"));
+    loop {
+        match r.read_event().map_err(|e| bad(e.to_string()))? {
+            Event::Start(e) => {
+                let name = String::from_utf8_lossy(e.name().as_ref()).into_owned();
+                if stack.len() == 1 {
+                    is_matrix = e
+                        .try_get_attribute("type_id")
+                        .ok()
+                        .flatten()
+                        .is_some_and(|a| a.value.as_ref() == b"opencv-matrix");
+                    fields.clear();
+                }
+                stack.push(name);
+                text_buf.clear();
+            }
+            Event::Text(t) => text_buf.push_str(&t.decode().map_err(|e| bad(e.to_string()))?),
+            Event::End(_) => {
+                let name = stack.pop().unwrap_or_default();
+                match stack.len() {
+                    2 => {
+                        fields.insert(name, std::mem::take(&mut text_buf));
+                    }
+                    1 => {
+                        let v = if is_matrix {
+                            matrix(path, &name, &fields)?
+                        } else {
+                            let s = text_buf.trim().to_string();
+                            match s.parse::<f64>() {
+                                Ok(x) => CvValue::Number(x),
+                                Err(_) => CvValue::Text(s),
+                            }
+                        };
+                        out.insert(name, v);
+                        text_buf.clear();
+                    }
+                    _ => {}
+                }
+            }
+            Event::Eof => break,
+            _ => {}
+        }
+    }
+    if !stack.is_empty() {
+        return Err(bad(format!("unclosed element <{}>", stack.last().unwrap())));
+    }
+    Ok(out)
+}
+
+fn parse_cv_yaml(path: &Path, text: &str) -> Result<BTreeMap<String, CvValue>> {
+    let mut out = BTreeMap::new();
+    let mut lines = text.lines().peekable();
+    while let Some(line) = lines.next() {
+        if line.starts_with('%')
+            || line.starts_with("---")
+            || line.trim().is_empty()
+            || line.starts_with('#')
+        {
+            continue;
+        }
+        if line.starts_with(' ') {
+            continue;
+        }
+        let Some((key, rest)) = line.split_once(':') else {
+            return Err(Error::bad_input(
+                path,
+                format!("malformed YAML line '{line}'"),
+            ));
+        };
+        let key = key.trim().to_string();
+        let rest = rest.trim();
+        if rest.starts_with("!!opencv-matrix") || rest.is_empty() {
+            let mut fields = BTreeMap::new();
+            while let Some(l) = lines.peek() {
+                if !l.starts_with(' ') || l.trim().is_empty() {
+                    break;
+                }
+                let l = lines.next().unwrap();
+                if let Some((k, v)) = l.split_once(':') {
+                    let mut v = v.trim().to_string();
+                    if k.trim() == "data" {
+                        while !v.contains(']') {
+                            match lines.next() {
+                                Some(more) => {
+                                    v.push(' ');
+                                    v.push_str(more.trim());
+                                }
+                                None => {
+                                    return Err(Error::bad_input(
+                                        path,
+                                        format!("{key}: data without ']'"),
+                                    ))
+                                }
+                            }
+                        }
+                    }
+                    fields.insert(k.trim().to_string(), v);
+                }
+            }
+            out.insert(key.clone(), matrix(path, &key, &fields)?);
+        } else {
+            let s = rest.trim_matches('"').to_string();
+            out.insert(
+                key,
+                match s.parse::<f64>() {
+                    Ok(x) => CvValue::Number(x),
+                    Err(_) => CvValue::Text(s),
+                },
+            );
+        }
+    }
+    Ok(out)
+}
+
+/// Options for reading a procam-calibration style file.
+#[derive(Debug, Clone)]
+pub struct CalibrationOptions {
+    pub station: String,
+    /// Projector resolution (not recorded in the file).
+    pub projector_size: (u32, u32),
+    pub coded: CodedAxes,
+    pub station_to_world: Pose,
+}
+
+/// Reads a procam-calibration result (cam_int, cam_dist, proj_int, proj_dist, R under
+/// `roration` (sic) or `rotation`, T under `translation`, img_shape) into a station.
+pub fn read_procam_calibration(path: &Path, opt: &CalibrationOptions) -> Result<Station> {
+    let m = read_opencv_storage(path)?;
+    let get = |keys: &[&str], rows: usize, cols: usize| -> Result<Vec<f64>> {
+        for k in keys {
+            if let Some(v) = m.get(*k) {
+                return match v {
+                    CvValue::Matrix {
+                        rows: r,
+                        cols: c,
+                        data,
+                    } if r * c == rows * cols => Ok(data.clone()),
+                    CvValue::Matrix {
+                        rows: r, cols: c, ..
+                    } => Err(Error::bad_input(
+                        path,
+                        format!("'{k}' is {r}×{c}, expected {rows}×{cols}"),
+                    )),
+                    _ => Err(Error::bad_input(path, format!("'{k}' is not a matrix"))),
+                };
+            }
+        }
+        Err(Error::bad_input(
+            path,
+            format!("no '{}' entry (expected a {rows}×{cols} matrix)", keys[0]),
+        ))
+    };
+    let k3 = |v: Vec<f64>| Matrix3::from_row_slice(&v);
+    let dist = |v: Vec<f64>| -> Result<Distortion> {
+        let mut d = [0.0; 5];
+        for (i, x) in v.iter().take(5).enumerate() {
+            d[i] = *x;
+        }
+        Ok(Distortion(d))
+    };
+    let dist_of = |key: &str| -> Result<Vec<f64>> {
+        match m.get(key) {
+            Some(CvValue::Matrix { data, .. }) if (4..=5).contains(&data.len()) => Ok(data.clone()),
+            Some(CvValue::Matrix { data, .. }) => Err(Error::bad_input(
+                path,
+                format!(
+                    "'{key}' has {} coefficients, expected 4 or 5 (k1 k2 p1 p2 [k3])",
+                    data.len()
+                ),
+            )),
+            _ => Err(Error::bad_input(
+                path,
+                format!("no '{key}' entry (distortion k1 k2 p1 p2 k3)"),
+            )),
+        }
+    };
+    let shape = get(&["img_shape"], 2, 1)?;
+    let (h, w) = (shape[0], shape[1]);
+    if !(h.is_finite() && w.is_finite() && h >= 1.0 && w >= 1.0) {
+        return Err(Error::bad_input(
+            path,
+            format!("img_shape {h} {w} is not an image size"),
+        ));
+    }
+    let station = Station {
+        name: opt.station.clone(),
+        camera: Camera {
+            k: k3(get(&["cam_int"], 3, 3)?),
+            distortion: dist(dist_of("cam_dist")?)?,
+            width: w as u32,
+            height: h as u32,
+        },
+        projector: Projector {
+            lens: Camera {
+                k: k3(get(&["proj_int"], 3, 3)?),
+                distortion: dist(dist_of("proj_dist")?)?,
+                width: opt.projector_size.0,
+                height: opt.projector_size.1,
+            },
+            coded: opt.coded,
+        },
+        cam_to_proj: Pose {
+            r: k3(get(&["roration", "rotation", "R"], 3, 3)?),
+            t: Vector3::from_column_slice(&get(&["translation", "T"], 3, 1)?),
+        },
+        station_to_world: opt.station_to_world,
+    };
+    station.checked(path)
+}

@@ -1,0 +1,21 @@
+//! rangebody: structured-light measurements of a human body part → a movable model,
+//! every stage kept in one typed HDF5 archive.
+//!
+//! Stages are plain functions from typed inputs and parameters to typed outputs
+//! ([`decode::decode`], [`range::triangulate`]); they never open files. The
+//! [`archive`] module is the only code that touches HDF5; [`import`] and [`export`] sit
+//! at the edge with the neutral formats of the `converters` crate.
+
+pub mod archive;
+pub mod capture;
+pub mod cli;
+pub mod decode;
+pub mod error;
+pub mod export;
+pub mod import;
+pub mod progress;
+pub mod range;
+pub mod rig;
+pub mod schema;
+
+pub use error::{Error, Result};
