@@ -396,10 +396,19 @@ pub fn run_decode(args: &StageArgs, q: bool) -> Result<()> {
         let mut out = Vec::new();
         for (s, p) in &pairs {
             let cap = a.read_capture(s, p)?;
-            let mut params = DecodeParams::defaults_for(cap.frames.bit_depth());
+            let depth = cap.frames.bit_depth();
+            let mut params = DecodeParams::defaults_for(depth);
             for kv in &args.params {
-                let (k, v) = split_param(kv)?;
-                params.set(k, v)?;
+                match split_param(kv)? {
+                    ("preset", "opencv") => params = DecodeParams::opencv_for(depth),
+                    ("preset", "default") => params = DecodeParams::defaults_for(depth),
+                    ("preset", other) => {
+                        return Err(Error::Param(format!(
+                            "preset={other}: expected opencv or default"
+                        )))
+                    }
+                    (k, v) => params.set(k, v)?,
+                }
             }
             let d = decode::decode(&cap, &params)
                 .map_err(|m| a.err(format!("/captures/{s}/{p}"), m))?;

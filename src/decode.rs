@@ -11,7 +11,7 @@
 //! over the band in straight loops the compiler vectorises, bands in parallel (rayon).
 //! The result does not depend on the thread count.
 
-use crate::capture::{Axis, Capture, CodeKind, FrameLayout, Frames};
+use crate::capture::{Axis, AxisLayout, Capture, CodeKind, FrameLayout, Frames};
 use crate::error::{Error, Result};
 use ndarray::Array2;
 use rayon::prelude::*;
@@ -24,31 +24,107 @@ pub struct DecodeParams {
     pub shadow_threshold: f64,
     /// A bit is reliable when |pattern − inverse| > this.
     pub contrast_threshold: f64,
+    /// Spike filter: a code that differs from the median of the valid codes in its 3×3
+    /// neighbourhood by more than this many stripes is rejected (decoding errors in
+    /// high bits show as isolated spikes). Negative: off.
+    #[serde(default = "default_jump")]
+    pub max_code_jump: f64,
+    /// The spike filter needs at least this many valid neighbours (of 8) to keep a pixel.
+    #[serde(default = "default_support")]
+    pub min_support: u32,
+    /// Code smoothing: each valid code is replaced by the mean of the valid codes within
+    /// this many pixels that lie on the same surface (within 2 stripes of it), giving a
+    /// fractional code below the stripe quantisation. 0: off.
+    #[serde(default)]
+    pub smooth_radius: u32,
+    /// Along-stripe averaging: each bit's pattern − inverse difference is averaged over
+    /// 2·L+1 pixels along the stripes (direction found per axis from a first decode;
+    /// off where stripes run diagonally), and the contrast threshold is scaled by
+    /// 1/√(samples). Raises the signal-to-noise ratio of the finest bits on dark
+    /// surfaces without blurring across stripes. 0: off.
+    #[serde(default)]
+    pub stripe_smooth: u32,
+}
+
+fn default_jump() -> f64 {
+    -1.0
+}
+fn default_support() -> u32 {
+    0
 }
 
 impl DecodeParams {
-    /// OpenCV's defaults scaled to the bit depth (40 and 5 grey levels at 8 bits).
+    /// The defaults, scaled to the bit depth (grey levels given for 8 bits). Chosen by
+    /// measurement on the real procam-chessboard captures, whose black squares return
+    /// only ~8 grey levels between white and black: OpenCV's thresholds (40, 5) reject
+    /// every black square, these keep them with along-stripe averaging and reject
+    /// decoding spikes instead (see docs/pipeline.md).
     pub fn defaults_for(bit_depth: u32) -> Self {
+        let s = if bit_depth > 8 { 257.0 } else { 1.0 };
+        DecodeParams {
+            shadow_threshold: 4.0 * s,
+            contrast_threshold: 1.0 * s,
+            max_code_jump: 1.0,
+            min_support: 3,
+            smooth_radius: 1,
+            stripe_smooth: 3,
+        }
+    }
+
+    /// OpenCV `GrayCodePattern`'s decoding: white − black > 40, every bit
+    /// |pattern − inverse| > 5 (grey levels at 8 bits), no filtering or smoothing.
+    pub fn opencv_for(bit_depth: u32) -> Self {
         let s = if bit_depth > 8 { 257.0 } else { 1.0 };
         DecodeParams {
             shadow_threshold: 40.0 * s,
             contrast_threshold: 5.0 * s,
+            max_code_jump: -1.0,
+            min_support: 0,
+            smooth_radius: 0,
+            stripe_smooth: 0,
         }
     }
-    pub const KEYS: [&'static str; 2] = ["shadow_threshold", "contrast_threshold"];
+
+    pub const KEYS: [&'static str; 6] = [
+        "stripe_smooth",
+        "shadow_threshold",
+        "contrast_threshold",
+        "max_code_jump",
+        "min_support",
+        "smooth_radius",
+    ];
 
     /// Applies `KEY=VALUE` settings.
     pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
         let v: f64 = value
             .parse()
             .ok()
-            .filter(|v: &f64| v.is_finite() && *v >= 0.0)
+            .filter(|v: &f64| v.is_finite() && (*v >= 0.0 || key == "max_code_jump"))
             .ok_or_else(|| {
                 Error::Param(format!(
                     "decode parameter {key}={value}: expected a number ≥ 0"
                 ))
             })?;
         match key {
+            "max_code_jump" => self.max_code_jump = v,
+            "stripe_smooth" if v <= 16.0 && v.fract() == 0.0 => self.stripe_smooth = v as u32,
+            "stripe_smooth" => {
+                return Err(Error::Param(format!(
+                    "stripe_smooth={value}: expected a whole number 0 to 16"
+                )))
+            }
+            "smooth_radius" if v <= 8.0 && v.fract() == 0.0 => self.smooth_radius = v as u32,
+            "smooth_radius" => {
+                return Err(Error::Param(format!(
+                    "smooth_radius={value}: expected a whole number 0 to 8"
+                )))
+            }
+            "min_support" if v <= 8.0 && v.fract() == 0.0 => self.min_support = v as u32,
+            "min_support" => {
+                return Err(Error::Param(format!(
+                    "min_support={value}: expected a whole number 0 to 8"
+                )))
+            }
             "shadow_threshold" => self.shadow_threshold = v,
             "contrast_threshold" => self.contrast_threshold = v,
             _ => {
@@ -70,6 +146,9 @@ pub struct AxisCode {
     pub code: Array2<u16>,
     /// 1 where every bit of this axis is reliable and the pixel is lit.
     pub valid: Array2<u8>,
+    /// Smoothed, fractional code (stripes) where valid, NaN elsewhere; present when
+    /// `smooth_radius` > 0. Triangulation prefers it to the integer code.
+    pub fine: Option<Array2<f32>>,
 }
 
 /// Decode output for one capture.
@@ -101,12 +180,112 @@ struct Band {
     valids: Vec<Vec<u8>>,
     lit: Vec<u8>,
     contrast: Vec<f32>,
-    valid: Vec<u8>,
 }
 
 trait Px: Copy + Send + Sync + Into<i32> {}
 impl Px for u8 {}
 impl Px for u16 {}
+
+/// Direction along which an axis's stripes run in the image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Along {
+    None,
+    X,
+    Y,
+}
+
+/// `2·pattern − reference` of bit `k` of axis `a` along image row `row`, into `out`.
+#[allow(clippy::too_many_arguments)]
+fn raw_diff<T: Px>(
+    data: &[T],
+    frame_len: usize,
+    cols: usize,
+    layout: &FrameLayout,
+    a: &AxisLayout,
+    k: usize,
+    row: usize,
+    out: &mut [i32],
+) {
+    let fr = |i: usize| &data[i * frame_len + row * cols..i * frame_len + (row + 1) * cols];
+    let pat = fr(a.pattern[k]);
+    match &a.inverse {
+        Some(inv) => {
+            let q = fr(inv[k]);
+            for i in 0..cols {
+                let (pv, qv): (i32, i32) = (pat[i].into(), q[i].into());
+                out[i] = 2 * (pv - qv);
+            }
+        }
+        None => {
+            let (w, b) = (
+                fr(layout.white.expect("checked")),
+                fr(layout.black.expect("checked")),
+            );
+            for i in 0..cols {
+                let (pv, wv, bv): (i32, i32, i32) = (pat[i].into(), w[i].into(), b[i].into());
+                out[i] = 2 * pv - wv - bv;
+            }
+        }
+    }
+}
+
+/// Decodes one axis over a band with along-stripe averaging of the differences.
+#[allow(clippy::too_many_arguments)]
+fn decode_axis_smoothed<T: Px>(
+    data: &[T],
+    frame_len: usize,
+    rows: usize,
+    cols: usize,
+    r0: usize,
+    r1: usize,
+    layout: &FrameLayout,
+    a: &AxisLayout,
+    along: Along,
+    half: usize,
+    t: f64,
+    g: &mut [u16],
+    ok: &mut [u8],
+) {
+    let mut row = vec![0i32; cols];
+    let mut acc = vec![0i32; cols];
+    let mut cnt = vec![0i32; cols];
+    let mut pre = vec![0i64; cols + 1];
+    for k in 0..a.bits as usize {
+        for r in r0..r1 {
+            let base = (r - r0) * cols;
+            match along {
+                Along::X => {
+                    raw_diff(data, frame_len, cols, layout, a, k, r, &mut row);
+                    for i in 0..cols {
+                        pre[i + 1] = pre[i] + row[i] as i64;
+                    }
+                    for i in 0..cols {
+                        let (lo, hi) = (i.saturating_sub(half), (i + half + 1).min(cols));
+                        acc[i] = (pre[hi] - pre[lo]) as i32;
+                        cnt[i] = (hi - lo) as i32;
+                    }
+                }
+                _ => {
+                    acc.iter_mut().for_each(|v| *v = 0);
+                    let (lo, hi) = (r.saturating_sub(half), (r + half + 1).min(rows));
+                    for rr in lo..hi {
+                        raw_diff(data, frame_len, cols, layout, a, k, rr, &mut row);
+                        for i in 0..cols {
+                            acc[i] += row[i];
+                        }
+                    }
+                    cnt.iter_mut().for_each(|v| *v = (hi - lo) as i32);
+                }
+            }
+            for i in 0..cols {
+                let d = acc[i];
+                let thr = 2.0 * t * (cnt[i] as f64).sqrt();
+                g[base + i] = (g[base + i] << 1) | (d > 0) as u16;
+                ok[base + i] &= ((d.abs() as f64) > thr) as u8;
+            }
+        }
+    }
+}
 
 fn decode_band<T: Px>(
     data: &[T],
@@ -115,6 +294,8 @@ fn decode_band<T: Px>(
     n: usize,
     layout: &FrameLayout,
     p: &DecodeParams,
+    dirs: &[Along],
+    geom: (usize, usize, usize, usize),
 ) -> Band {
     let frame = |i: usize| &data[i * frame_len + start..i * frame_len + start + n];
     // white + black, and lit
@@ -138,11 +319,31 @@ fn decode_band<T: Px>(
     let mut codes = Vec::new();
     let mut valids = Vec::new();
     let mut margin_sum = vec![0i32; if wb_sum.is_none() { n } else { 0 }];
-    let mut valid = lit.clone();
-    for a in &layout.axes {
+    for (ai, a) in layout.axes.iter().enumerate() {
         let mut g = vec![0u16; n];
         let mut ok = lit.clone();
+        if dirs[ai] != Along::None {
+            let (rows, cols, r0, r1) = geom;
+            decode_axis_smoothed(
+                data,
+                frame_len,
+                rows,
+                cols,
+                r0,
+                r1,
+                layout,
+                a,
+                dirs[ai],
+                p.stripe_smooth as usize,
+                p.contrast_threshold,
+                &mut g,
+                &mut ok,
+            );
+        }
         for k in 0..a.bits as usize {
+            if dirs[ai] != Along::None {
+                break;
+            }
             let pat = frame(a.pattern[k]);
             match &a.inverse {
                 Some(inv) => {
@@ -185,7 +386,6 @@ fn decode_band<T: Px>(
         }
         for i in 0..n {
             g[i] *= ok[i] as u16;
-            valid[i] &= ok[i];
         }
         codes.push(g);
         valids.push(ok);
@@ -201,8 +401,36 @@ fn decode_band<T: Px>(
         valids,
         lit,
         contrast,
-        valid,
     }
+}
+
+/// Along which image axis each coded axis's stripes run, from a plain decode: the
+/// direction in which the code changes least, if it changes at least 3× less.
+fn stripe_directions(d: &Decoded) -> Vec<Along> {
+    d.axes
+        .iter()
+        .map(|a| {
+            let (rows, cols) = a.code.dim();
+            let (mut gx, mut gy) = (0u64, 0u64);
+            for r in 0..rows.saturating_sub(1) {
+                for c in 0..cols.saturating_sub(1) {
+                    if a.valid[(r, c)] != 0 && a.valid[(r, c + 1)] != 0 && a.valid[(r + 1, c)] != 0
+                    {
+                        let v = a.code[(r, c)] as i64;
+                        gx += (a.code[(r, c + 1)] as i64 - v).unsigned_abs().min(4);
+                        gy += (a.code[(r + 1, c)] as i64 - v).unsigned_abs().min(4);
+                    }
+                }
+            }
+            if gx * 3 < gy {
+                Along::X
+            } else if gy * 3 < gx {
+                Along::Y
+            } else {
+                Along::None
+            }
+        })
+        .collect()
 }
 
 fn decode_typed<T: Px>(
@@ -212,13 +440,50 @@ fn decode_typed<T: Px>(
     layout: &FrameLayout,
     p: &DecodeParams,
 ) -> Decoded {
+    let plain = vec![Along::None; layout.axes.len()];
+    if p.stripe_smooth == 0 {
+        return decode_pass(data, rows, cols, layout, p, &plain);
+    }
+    let first = decode_pass(
+        data,
+        rows,
+        cols,
+        layout,
+        &DecodeParams {
+            stripe_smooth: 0,
+            smooth_radius: 0,
+            ..*p
+        },
+        &plain,
+    );
+    let dirs = stripe_directions(&first);
+    decode_pass(data, rows, cols, layout, p, &dirs)
+}
+
+fn decode_pass<T: Px>(
+    data: &[T],
+    rows: usize,
+    cols: usize,
+    layout: &FrameLayout,
+    p: &DecodeParams,
+    dirs: &[Along],
+) -> Decoded {
     let frame_len = rows * cols;
     let bands: Vec<Band> = (0..rows.div_ceil(BAND_ROWS))
         .into_par_iter()
         .map(|b| {
             let r0 = b * BAND_ROWS;
             let r1 = (r0 + BAND_ROWS).min(rows);
-            decode_band(data, frame_len, r0 * cols, (r1 - r0) * cols, layout, p)
+            decode_band(
+                data,
+                frame_len,
+                r0 * cols,
+                (r1 - r0) * cols,
+                layout,
+                p,
+                dirs,
+                (rows, cols, r0, r1),
+            )
         })
         .collect();
     let cat_u8 = |f: &dyn Fn(&Band) -> &Vec<u8>| -> Array2<u8> {
@@ -238,17 +503,91 @@ fn decode_typed<T: Px>(
             axis: a.axis,
             code: Array2::from_shape_vec((rows, cols), code).expect("band sizes add up"),
             valid: cat_u8(&|b| &b.valids[j]),
+            fine: None,
         });
     }
     let mut contrast = Vec::with_capacity(frame_len);
     for b in &bands {
         contrast.extend_from_slice(&b.contrast);
     }
+    let lit = cat_u8(&|b| &b.lit);
+    if p.max_code_jump >= 0.0 || p.min_support > 0 {
+        for a in axes.iter_mut() {
+            spike_filter(a, p);
+        }
+    }
+    if p.smooth_radius > 0 {
+        for a in axes.iter_mut() {
+            a.fine = Some(smooth_codes(a, p.smooth_radius as usize));
+        }
+    }
+    let mut valid = lit.clone();
+    for a in &axes {
+        valid.zip_mut_with(&a.valid, |v, &o| *v &= o);
+    }
     Decoded {
         axes,
-        lit: cat_u8(&|b| &b.lit),
+        lit,
         contrast: Array2::from_shape_vec((rows, cols), contrast).expect("band sizes add up"),
-        valid: cat_u8(&|b| &b.valid),
+        valid,
+    }
+}
+
+/// Rejects codes that disagree with the median of their valid 3×3 neighbours, and
+/// codes with too few valid neighbours. Reads the unfiltered codes only, so the result
+/// does not depend on the order of work.
+fn spike_filter(a: &mut AxisCode, p: &DecodeParams) {
+    let (rows, cols) = a.code.dim();
+    let code = a.code.as_slice().expect("standard layout");
+    let valid = a.valid.as_slice().expect("standard layout");
+    let jump = if p.max_code_jump >= 0.0 {
+        p.max_code_jump
+    } else {
+        f64::INFINITY
+    };
+    let mut keep = vec![0u8; rows * cols];
+    keep.par_chunks_mut(cols).enumerate().for_each(|(r, out)| {
+        let mut nb = [0u16; 9];
+        for c in 0..cols {
+            let i = r * cols + c;
+            if valid[i] == 0 {
+                continue;
+            }
+            let mut n = 0;
+            for dr in -1i64..=1 {
+                for dc in -1i64..=1 {
+                    let (rr, cc) = (r as i64 + dr, c as i64 + dc);
+                    if rr < 0 || cc < 0 || rr >= rows as i64 || cc >= cols as i64 {
+                        continue;
+                    }
+                    let j = rr as usize * cols + cc as usize;
+                    if valid[j] != 0 {
+                        nb[n] = code[j];
+                        n += 1;
+                    }
+                }
+            }
+            // n includes the pixel itself
+            if (n as u32) < p.min_support + 1 {
+                continue;
+            }
+            let s = &mut nb[..n];
+            s.sort_unstable();
+            let med = if n % 2 == 1 {
+                s[n / 2] as f64
+            } else {
+                (s[n / 2 - 1] as f64 + s[n / 2] as f64) / 2.0
+            };
+            if (code[i] as f64 - med).abs() <= jump {
+                out[c] = 1;
+            }
+        }
+    });
+    for (i, k) in keep.into_iter().enumerate() {
+        if k == 0 {
+            a.code.as_slice_mut().expect("standard layout")[i] = 0;
+        }
+        a.valid.as_slice_mut().expect("standard layout")[i] = k;
     }
 }
 
@@ -280,4 +619,37 @@ pub fn decode(capture: &Capture, params: &DecodeParams) -> std::result::Result<D
             decode_typed(s, rows, cols, &capture.layout, params)
         }
     })
+}
+
+/// Mean of the valid codes within `r` pixels and 2 stripes of each valid code.
+fn smooth_codes(a: &AxisCode, r: usize) -> Array2<f32> {
+    let (rows, cols) = a.code.dim();
+    let code = a.code.as_slice().expect("standard layout");
+    let valid = a.valid.as_slice().expect("standard layout");
+    let mut out = vec![f32::NAN; rows * cols];
+    out.par_chunks_mut(cols).enumerate().for_each(|(y, orow)| {
+        let (y0, y1) = (y.saturating_sub(r), (y + r).min(rows - 1));
+        for x in 0..cols {
+            let i = y * cols + x;
+            if valid[i] == 0 {
+                continue;
+            }
+            let c0 = code[i] as i32;
+            let (x0, x1) = (x.saturating_sub(r), (x + r).min(cols - 1));
+            let (mut sum, mut n) = (0i64, 0i64);
+            for yy in y0..=y1 {
+                let row = &code[yy * cols..(yy + 1) * cols];
+                let vrow = &valid[yy * cols..(yy + 1) * cols];
+                for xx in x0..=x1 {
+                    let c = row[xx] as i32;
+                    if vrow[xx] != 0 && (c - c0).abs() <= 2 {
+                        sum += c as i64;
+                        n += 1;
+                    }
+                }
+            }
+            orow[x] = (sum as f64 / n as f64) as f32;
+        }
+    });
+    Array2::from_shape_vec((rows, cols), out).expect("sizes")
 }

@@ -296,7 +296,11 @@ pub fn triangulate(
                 }
                 targets.clear();
                 for (a, l, ac) in &codes {
-                    targets.push((*a, l.projector_coordinate(ac.code[(r, c)] as f64)));
+                    let code = match &ac.fine {
+                        Some(f) => f[(r, c)] as f64,
+                        None => ac.code[(r, c)] as f64,
+                    };
+                    targets.push((*a, l.projector_coordinate(code)));
                 }
                 let n = station.camera.normalize(c as f64, r as f64);
                 let d = Vector3::new(n.x, n.y, 1.0);

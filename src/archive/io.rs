@@ -488,6 +488,9 @@ impl Archive {
             let n = a.axis.name();
             self.write_array(&g, n, a.code.view(), "stripe", None)?;
             self.write_array(&g, &format!("{n}_valid"), a.valid.view(), "1", None)?;
+            if let Some(f) = &a.fine {
+                self.write_array(&g, &format!("{n}_fine"), f.view(), "stripe", None)?;
+            }
         }
         self.write_array(&g, "lit", d.lit.view(), "1", None)?;
         self.write_array(&g, "contrast", d.contrast.view(), "DN", None)?;
@@ -518,6 +521,11 @@ impl Archive {
                     axis,
                     code: self.read_checked(&g, k, n, &mut sy)?,
                     valid: self.read_checked(&g, k, &format!("{n}_valid"), &mut sy)?,
+                    fine: if self.exists(&format!("{g}/{n}_fine")) {
+                        Some(self.read_checked(&g, k, &format!("{n}_fine"), &mut sy)?)
+                    } else {
+                        None
+                    },
                 });
             }
         }
