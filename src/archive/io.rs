@@ -229,9 +229,10 @@ impl Archive {
         let b = g.new_dataset_builder();
         let ds = if n >= 4096 && !shape.is_empty() {
             let chunk = chunk.unwrap_or_else(|| {
-                let rest: usize = shape[1..].iter().product::<usize>().max(1);
+                // about 1 Mi elements a chunk, split evenly along the first axis
+                let parts = n.div_ceil(1 << 20).min(shape[0]).max(1);
                 let mut c = shape.clone();
-                c[0] = ((1usize << 20) / rest).clamp(1, shape[0]);
+                c[0] = shape[0].div_ceil(parts);
                 c
             });
             b.with_data(&arr)

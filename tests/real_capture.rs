@@ -1,0 +1,200 @@
+//! The real structured-light captures of ../shared/data/procam-chessboard, end to end
+//! through the CLI, checked against the physical truth that the board is a plane.
+
+mod common;
+use common::*;
+use nalgebra::{Matrix3, Vector3};
+use rangebody::archive::Archive;
+use std::path::PathBuf;
+use std::sync::OnceLock;
+
+/// The outline of the printed checker pattern (the outer corners of its border squares)
+/// in each capture's image, in pixels: found once with OpenCV's findChessboardCorners +
+/// cornerSubPix on the white frame (9 × 7 inner corners), extrapolated one square out.
+const BOARD: [[[f64; 2]; 4]; 3] = [
+    [[254.5, 201.7], [955.1, 201.9], [955.5, 767.0], [240.4, 760.6]],
+    [[837.7, 811.2], [377.8, 774.9], [442.7, 190.4], [901.1, 108.0]],
+    [[72.0, 104.0], [760.9, 168.9], [789.3, 776.4], [94.0, 790.2]],
+];
+
+/// One archive with all three captures decoded and triangulated by the CLI.
+fn archive() -> &'static PathBuf {
+    static A: OnceLock<PathBuf> = OnceLock::new();
+    A.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap().keep();
+        let a = archive_with_calibration(&dir);
+        for k in 0..3 {
+            ok(&[&"import", &"captures", &a, &board().join(format!("capture_{k}")), &"--station", &"station0", &"--position", &format!("pos{k}")]);
+        }
+        ok(&[&"run", &"decode", &a]);
+        ok(&[&"run", &"triangulate", &a]);
+        a
+    })
+}
+
+fn inside(q: &[[f64; 2]; 4], x: f64, y: f64) -> bool {
+    let mut sign = 0.0;
+    for i in 0..4 {
+        let (a, b) = (q[i], q[(i + 1) % 4]);
+        let c = (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0]);
+        if sign == 0.0 {
+            sign = c.signum();
+        } else if c.signum() != sign && c != 0.0 {
+            return false;
+        }
+    }
+    true
+}
+
+/// (fraction of board pixels with a point, plane RMS in mm) for capture k.
+fn board_plane(k: usize) -> (f64, f64, usize) {
+    let a = Archive::open(archive()).unwrap();
+    let r = a.read_range("station0", &format!("pos{k}")).unwrap();
+    let (rows, cols) = r.shape();
+    let (mut n_board, mut pts) = (0usize, Vec::new());
+    for y in 0..rows {
+        for x in 0..cols {
+            if inside(&BOARD[k], x as f64, y as f64) {
+                n_board += 1;
+                if r.valid[(y, x)] != 0 {
+                    let p = Vector3::new(r.points[(y, x, 0)] as f64, r.points[(y, x, 1)] as f64, r.points[(y, x, 2)] as f64);
+                    assert!(p.iter().all(|v| v.is_finite()), "valid point must be finite");
+                    pts.push(p);
+                }
+            }
+        }
+    }
+    let n = pts.len() as f64;
+    let mean = pts.iter().sum::<Vector3<f64>>() / n;
+    let mut cov = Matrix3::zeros();
+    for p in &pts {
+        let d = p - mean;
+        cov += d * d.transpose();
+    }
+    let eig = cov.symmetric_eigen();
+    let i = eig.eigenvalues.imin();
+    let normal = eig.eigenvectors.column(i).into_owned();
+    let ss: f64 = pts.iter().map(|p| (p - mean).dot(&normal).powi(2)).sum();
+    (pts.len() as f64 / n_board as f64, (ss / n).sqrt(), pts.len())
+}
+
+#[test]
+fn capture_0_board_is_a_plane() {
+    let (frac, rms, n) = board_plane(0);
+    eprintln!("capture_0: {:.1}% of board pixels valid ({n}), plane rms {rms:.3} mm", 100.0 * frac);
+    assert!(frac >= 0.60, "valid fraction {frac}");
+    assert!(rms <= 0.7, "plane rms {rms} mm");
+}
+
+#[test]
+fn capture_1_board_is_a_plane() {
+    let (frac, rms, n) = board_plane(1);
+    eprintln!("capture_1: {:.1}% of board pixels valid ({n}), plane rms {rms:.3} mm", 100.0 * frac);
+    assert!(frac >= 0.60, "valid fraction {frac}");
+    assert!(rms <= 0.7, "plane rms {rms} mm");
+}
+
+#[test]
+fn capture_2_board_is_a_plane() {
+    let (frac, rms, n) = board_plane(2);
+    eprintln!("capture_2: {:.1}% of board pixels valid ({n}), plane rms {rms:.3} mm", 100.0 * frac);
+    assert!(frac >= 0.60, "valid fraction {frac}");
+    assert!(rms <= 0.7, "plane rms {rms} mm");
+}
+
+/// A plain per-pixel decoder, written here independently of the library: OpenCV's rule.
+fn reference_decode(dir: &std::path::Path) -> (Vec<u16>, Vec<bool>, usize, usize) {
+    let frames: Vec<image::GrayImage> = (0..42)
+        .map(|i| image::open(dir.join(format!("graycode_{i:02}.png"))).unwrap().to_luma8())
+        .collect();
+    let (w, h) = frames[0].dimensions();
+    let mut code = vec![0u16; (w * h) as usize];
+    let mut valid = vec![false; (w * h) as usize];
+    for y in 0..h {
+        for x in 0..w {
+            let px = |f: usize| frames[f].get_pixel(x, y)[0] as i32;
+            let i = (y * w + x) as usize;
+            if px(40) - px(41) <= 40 {
+                continue;
+            }
+            let mut gray = 0u32;
+            let mut ok = true;
+            for bit in 0..10 {
+                let (p, q) = (px(20 + 2 * bit), px(21 + 2 * bit));
+                ok &= (p - q).abs() > 5;
+                gray = (gray << 1) | (p > q) as u32;
+            }
+            // Gray → binary, one bit at a time
+            let mut bin = 0u32;
+            let mut prev = 0u32;
+            for bit in (0..10).rev() {
+                prev ^= (gray >> bit) & 1;
+                bin |= prev << bit;
+            }
+            if ok {
+                code[i] = bin as u16;
+                valid[i] = true;
+            }
+        }
+    }
+    (code, valid, w as usize, h as usize)
+}
+
+#[test]
+fn decode_agrees_with_reference_decoder() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = archive_with_calibration(dir.path());
+    ok(&[&"import", &"captures", &a, &board().join("capture_0"), &"--station", &"station0"]);
+    ok(&[&"run", &"decode", &a, &"--param", &"preset=opencv"]);
+    let (rc, rv, w, h) = reference_decode(&board().join("capture_0"));
+    let ar = Archive::open(&a).unwrap();
+    let d = ar.read_decoded("station0", "pos0").unwrap();
+    let row = d.axis(rangebody::capture::Axis::Row).unwrap();
+    assert_eq!(row.code.dim(), (h, w));
+    let (mut both, mut agree, mut either) = (0usize, 0usize, 0usize);
+    for (i, (&c, &v)) in row.code.iter().zip(row.valid.iter()).enumerate() {
+        let ours = v != 0;
+        if ours || rv[i] {
+            either += 1;
+        }
+        if ours && rv[i] {
+            both += 1;
+            if c == rc[i] {
+                agree += 1;
+            }
+        }
+    }
+    let frac = agree as f64 / either as f64;
+    eprintln!("reference agreement: {agree} of {either} valid pixels ({both} valid in both)");
+    assert!(either > 500_000, "reference decoder found too few valid pixels: {either}");
+    assert!(frac >= 0.999, "agreement {frac}");
+
+    // the default (along-stripe averaged) decode keeps the reference's codes where both are valid
+    ok(&[&"run", &"decode", &a]);
+    let d = Archive::open(&a).unwrap().read_decoded("station0", "pos0").unwrap();
+    let row = d.axis(rangebody::capture::Axis::Row).unwrap();
+    let (mut n, mut same) = (0usize, 0usize);
+    for (i, (&c, &v)) in row.code.iter().zip(row.valid.iter()).enumerate() {
+        if v != 0 && rv[i] {
+            n += 1;
+            same += (c == rc[i]) as usize;
+        }
+    }
+    eprintln!("default decode vs reference: {same} of {n} agree");
+    assert!(same as f64 / n as f64 >= 0.99, "default decode disagrees with the reference: {same}/{n}");
+}
+
+#[test]
+fn archive_validates_and_records_provenance() {
+    let o = ok(&[&"validate", archive()]);
+    let _ = o;
+    let a = Archive::open(archive()).unwrap();
+    let t = a.tree().unwrap();
+    let rec = &t["children"]["provenance"]["children"]["triangulate"]["attributes"]["records"];
+    let r = &rec["/range/station0/pos1"];
+    assert!(r["inputs"]["/decode/station0/pos1/row"].as_str().unwrap().starts_with("sha256:"));
+    assert!(r["outputs"]["/range/station0/pos1/points"].as_str().unwrap().starts_with("sha256:"));
+    // provenance checksums match the data
+    let now = rangebody::archive::dataset_checksum(&a, "range/station0/pos1/points").unwrap();
+    assert_eq!(r["outputs"]["/range/station0/pos1/points"].as_str().unwrap(), now);
+}
