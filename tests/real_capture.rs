@@ -12,8 +12,18 @@ use std::sync::OnceLock;
 /// in each capture's image, in pixels: found once with OpenCV's findChessboardCorners +
 /// cornerSubPix on the white frame (9 × 7 inner corners), extrapolated one square out.
 const BOARD: [[[f64; 2]; 4]; 3] = [
-    [[254.5, 201.7], [955.1, 201.9], [955.5, 767.0], [240.4, 760.6]],
-    [[837.7, 811.2], [377.8, 774.9], [442.7, 190.4], [901.1, 108.0]],
+    [
+        [254.5, 201.7],
+        [955.1, 201.9],
+        [955.5, 767.0],
+        [240.4, 760.6],
+    ],
+    [
+        [837.7, 811.2],
+        [377.8, 774.9],
+        [442.7, 190.4],
+        [901.1, 108.0],
+    ],
     [[72.0, 104.0], [760.9, 168.9], [789.3, 776.4], [94.0, 790.2]],
 ];
 
@@ -24,7 +34,16 @@ fn archive() -> &'static PathBuf {
         let dir = tempfile::tempdir().unwrap().keep();
         let a = archive_with_calibration(&dir);
         for k in 0..3 {
-            ok(&[&"import", &"captures", &a, &board().join(format!("capture_{k}")), &"--station", &"station0", &"--position", &format!("pos{k}")]);
+            ok(&[
+                &"import",
+                &"captures",
+                &a,
+                &board().join(format!("capture_{k}")),
+                &"--station",
+                &"station0",
+                &"--position",
+                &format!("pos{k}"),
+            ]);
         }
         ok(&[&"run", &"decode", &a]);
         ok(&[&"run", &"triangulate", &a]);
@@ -57,8 +76,15 @@ fn board_plane(k: usize) -> (f64, f64, usize) {
             if inside(&BOARD[k], x as f64, y as f64) {
                 n_board += 1;
                 if r.valid[(y, x)] != 0 {
-                    let p = Vector3::new(r.points[(y, x, 0)] as f64, r.points[(y, x, 1)] as f64, r.points[(y, x, 2)] as f64);
-                    assert!(p.iter().all(|v| v.is_finite()), "valid point must be finite");
+                    let p = Vector3::new(
+                        r.points[(y, x, 0)] as f64,
+                        r.points[(y, x, 1)] as f64,
+                        r.points[(y, x, 2)] as f64,
+                    );
+                    assert!(
+                        p.iter().all(|v| v.is_finite()),
+                        "valid point must be finite"
+                    );
                     pts.push(p);
                 }
             }
@@ -75,13 +101,20 @@ fn board_plane(k: usize) -> (f64, f64, usize) {
     let i = eig.eigenvalues.imin();
     let normal = eig.eigenvectors.column(i).into_owned();
     let ss: f64 = pts.iter().map(|p| (p - mean).dot(&normal).powi(2)).sum();
-    (pts.len() as f64 / n_board as f64, (ss / n).sqrt(), pts.len())
+    (
+        pts.len() as f64 / n_board as f64,
+        (ss / n).sqrt(),
+        pts.len(),
+    )
 }
 
 #[test]
 fn capture_0_board_is_a_plane() {
     let (frac, rms, n) = board_plane(0);
-    eprintln!("capture_0: {:.1}% of board pixels valid ({n}), plane rms {rms:.3} mm", 100.0 * frac);
+    eprintln!(
+        "capture_0: {:.1}% of board pixels valid ({n}), plane rms {rms:.3} mm",
+        100.0 * frac
+    );
     assert!(frac >= 0.60, "valid fraction {frac}");
     assert!(rms <= 0.7, "plane rms {rms} mm");
 }
@@ -89,7 +122,10 @@ fn capture_0_board_is_a_plane() {
 #[test]
 fn capture_1_board_is_a_plane() {
     let (frac, rms, n) = board_plane(1);
-    eprintln!("capture_1: {:.1}% of board pixels valid ({n}), plane rms {rms:.3} mm", 100.0 * frac);
+    eprintln!(
+        "capture_1: {:.1}% of board pixels valid ({n}), plane rms {rms:.3} mm",
+        100.0 * frac
+    );
     assert!(frac >= 0.60, "valid fraction {frac}");
     assert!(rms <= 0.7, "plane rms {rms} mm");
 }
@@ -97,7 +133,10 @@ fn capture_1_board_is_a_plane() {
 #[test]
 fn capture_2_board_is_a_plane() {
     let (frac, rms, n) = board_plane(2);
-    eprintln!("capture_2: {:.1}% of board pixels valid ({n}), plane rms {rms:.3} mm", 100.0 * frac);
+    eprintln!(
+        "capture_2: {:.1}% of board pixels valid ({n}), plane rms {rms:.3} mm",
+        100.0 * frac
+    );
     assert!(frac >= 0.60, "valid fraction {frac}");
     assert!(rms <= 0.7, "plane rms {rms} mm");
 }
@@ -105,7 +144,11 @@ fn capture_2_board_is_a_plane() {
 /// A plain per-pixel decoder, written here independently of the library: OpenCV's rule.
 fn reference_decode(dir: &std::path::Path) -> (Vec<u16>, Vec<bool>, usize, usize) {
     let frames: Vec<image::GrayImage> = (0..42)
-        .map(|i| image::open(dir.join(format!("graycode_{i:02}.png"))).unwrap().to_luma8())
+        .map(|i| {
+            image::open(dir.join(format!("graycode_{i:02}.png")))
+                .unwrap()
+                .to_luma8()
+        })
         .collect();
     let (w, h) = frames[0].dimensions();
     let mut code = vec![0u16; (w * h) as usize];
@@ -144,7 +187,14 @@ fn reference_decode(dir: &std::path::Path) -> (Vec<u16>, Vec<bool>, usize, usize
 fn decode_agrees_with_reference_decoder() {
     let dir = tempfile::tempdir().unwrap();
     let a = archive_with_calibration(dir.path());
-    ok(&[&"import", &"captures", &a, &board().join("capture_0"), &"--station", &"station0"]);
+    ok(&[
+        &"import",
+        &"captures",
+        &a,
+        &board().join("capture_0"),
+        &"--station",
+        &"station0",
+    ]);
     ok(&[&"run", &"decode", &a, &"--param", &"preset=opencv"]);
     let (rc, rv, w, h) = reference_decode(&board().join("capture_0"));
     let ar = Archive::open(&a).unwrap();
@@ -166,12 +216,18 @@ fn decode_agrees_with_reference_decoder() {
     }
     let frac = agree as f64 / either as f64;
     eprintln!("reference agreement: {agree} of {either} valid pixels ({both} valid in both)");
-    assert!(either > 500_000, "reference decoder found too few valid pixels: {either}");
+    assert!(
+        either > 500_000,
+        "reference decoder found too few valid pixels: {either}"
+    );
     assert!(frac >= 0.999, "agreement {frac}");
 
     // the default (along-stripe averaged) decode keeps the reference's codes where both are valid
     ok(&[&"run", &"decode", &a]);
-    let d = Archive::open(&a).unwrap().read_decoded("station0", "pos0").unwrap();
+    let d = Archive::open(&a)
+        .unwrap()
+        .read_decoded("station0", "pos0")
+        .unwrap();
     let row = d.axis(rangebody::capture::Axis::Row).unwrap();
     let (mut n, mut same) = (0usize, 0usize);
     for (i, (&c, &v)) in row.code.iter().zip(row.valid.iter()).enumerate() {
@@ -181,7 +237,10 @@ fn decode_agrees_with_reference_decoder() {
         }
     }
     eprintln!("default decode vs reference: {same} of {n} agree");
-    assert!(same as f64 / n as f64 >= 0.99, "default decode disagrees with the reference: {same}/{n}");
+    assert!(
+        same as f64 / n as f64 >= 0.99,
+        "default decode disagrees with the reference: {same}/{n}"
+    );
 }
 
 #[test]
@@ -192,9 +251,20 @@ fn archive_validates_and_records_provenance() {
     let t = a.tree().unwrap();
     let rec = &t["children"]["provenance"]["children"]["triangulate"]["attributes"]["records"];
     let r = &rec["/range/station0/pos1"];
-    assert!(r["inputs"]["/decode/station0/pos1/row"].as_str().unwrap().starts_with("sha256:"));
-    assert!(r["outputs"]["/range/station0/pos1/points"].as_str().unwrap().starts_with("sha256:"));
+    assert!(r["inputs"]["/decode/station0/pos1/row"]
+        .as_str()
+        .unwrap()
+        .starts_with("sha256:"));
+    assert!(r["outputs"]["/range/station0/pos1/points"]
+        .as_str()
+        .unwrap()
+        .starts_with("sha256:"));
     // provenance checksums match the data
     let now = rangebody::archive::dataset_checksum(&a, "range/station0/pos1/points").unwrap();
-    assert_eq!(r["outputs"]["/range/station0/pos1/points"].as_str().unwrap(), now);
+    assert_eq!(
+        r["outputs"]["/range/station0/pos1/points"]
+            .as_str()
+            .unwrap(),
+        now
+    );
 }

@@ -11,7 +11,11 @@ pub fn bin() -> &'static str {
 /// ../shared/data from the project root.
 pub fn data() -> PathBuf {
     let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
-    assert!(d.join("procam-chessboard").is_dir(), "shared data not found at {}", d.display());
+    assert!(
+        d.join("procam-chessboard").is_dir(),
+        "shared data not found at {}",
+        d.display()
+    );
     d
 }
 
@@ -45,8 +49,16 @@ pub fn fails(args: &[&dyn AsRef<std::ffi::OsStr>], needles: &[&str]) -> String {
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(!o.status.success(), "expected failure, got success: {err}");
     assert!(!err.contains("panicked"), "panic: {err}");
-    assert_eq!(o.status.code(), Some(1), "exit code for a clean error is 1: {err}");
-    assert_eq!(err.trim_end().lines().count(), 1, "one-line error expected, got: {err}");
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "exit code for a clean error is 1: {err}"
+    );
+    assert_eq!(
+        err.trim_end().lines().count(),
+        1,
+        "one-line error expected, got: {err}"
+    );
     for n in needles {
         assert!(err.contains(n), "error should mention '{n}': {err}");
     }
@@ -62,7 +74,14 @@ pub fn sha(path: &Path) -> Vec<u8> {
 pub fn archive_with_calibration(dir: &Path) -> PathBuf {
     let a = dir.join("a.h5");
     ok(&[&"new", &a, &"--subject", &"test"]);
-    ok(&[&"import", &"calibration", &a, &board().join("calibration_result.xml"), &"--station", &"station0"]);
+    ok(&[
+        &"import",
+        &"calibration",
+        &a,
+        &board().join("calibration_result.xml"),
+        &"--station",
+        &"station0",
+    ]);
     a
 }
 
@@ -81,7 +100,8 @@ pub fn synthetic_capture(dir: &Path, w: u32, h: u32) -> usize {
                 let g = v ^ (v >> 1);
                 image::Luma([if (g >> shift) & 1 == 1 { 200 } else { 20 }])
             });
-            let inv = image::GrayImage::from_fn(w, h, |x, y| image::Luma([220 - img.get_pixel(x, y)[0]]));
+            let inv =
+                image::GrayImage::from_fn(w, h, |x, y| image::Luma([220 - img.get_pixel(x, y)[0]]));
             frames.push(img);
             frames.push(inv);
         }

@@ -1,0 +1,309 @@
+//! Bad input: each case gets a clear one-line error, exit code 1, no panic, and the
+//! archive stays byte-for-byte unchanged.
+
+mod common;
+use common::*;
+use hdf5_metno as hdf5;
+use std::path::Path;
+
+fn setup() -> (tempfile::TempDir, std::path::PathBuf) {
+    let d = tempfile::tempdir().unwrap();
+    let a = archive_with_calibration(d.path());
+    (d, a)
+}
+
+fn unchanged(a: &Path, f: impl FnOnce()) {
+    let before = sha(a);
+    f();
+    assert_eq!(before, sha(a), "archive changed");
+    ok(&[&"validate", &a]);
+}
+
+#[test]
+fn missing_folder() {
+    let (d, a) = setup();
+    let missing = d.path().join("nope");
+    unchanged(&a, || {
+        fails(
+            &[
+                &"import",
+                &"captures",
+                &a,
+                &missing,
+                &"--station",
+                &"station0",
+            ],
+            &["nope", "cannot be read"],
+        );
+    });
+}
+
+#[test]
+fn wrong_frame_count() {
+    let (d, a) = setup();
+    let cap = d.path().join("cap");
+    let n = synthetic_capture(&cap, 64, 48);
+    std::fs::remove_file(cap.join(format!("frame_{:02}.png", n - 1))).unwrap();
+    unchanged(&a, || {
+        fails(
+            &[
+                &"import",
+                &"captures",
+                &a,
+                &cap,
+                &"--station",
+                &"station0",
+                &"--layout",
+                &"opencv-graycode:64x48",
+            ],
+            &[
+                "cap",
+                &format!("{} PNG frames", n - 1),
+                &format!("needs {n}"),
+            ],
+        );
+    });
+}
+
+#[test]
+fn mixed_sizes() {
+    let (d, a) = setup();
+    let cap = d.path().join("cap");
+    synthetic_capture(&cap, 64, 48);
+    image::GrayImage::new(32, 48)
+        .save(cap.join("frame_05.png"))
+        .unwrap();
+    unchanged(&a, || {
+        fails(
+            &[
+                &"import",
+                &"captures",
+                &a,
+                &cap,
+                &"--station",
+                &"station0",
+                &"--layout",
+                &"opencv-graycode:64x48",
+            ],
+            &["frame_05.png", "32×48", "64×48"],
+        );
+    });
+}
+
+#[test]
+fn truncated_png() {
+    let (d, a) = setup();
+    let cap = d.path().join("cap");
+    synthetic_capture(&cap, 64, 48);
+    let f = cap.join("frame_07.png");
+    let bytes = std::fs::read(&f).unwrap();
+    std::fs::write(&f, &bytes[..bytes.len() / 2]).unwrap();
+    unchanged(&a, || {
+        fails(
+            &[
+                &"import",
+                &"captures",
+                &a,
+                &cap,
+                &"--station",
+                &"station0",
+                &"--layout",
+                &"opencv-graycode:64x48",
+            ],
+            &["frame_07.png", "cannot decode PNG"],
+        );
+    });
+}
+
+fn patched_calibration(d: &Path, from: &str, to: &str) -> std::path::PathBuf {
+    let xml = std::fs::read_to_string(board().join("calibration_result.xml")).unwrap();
+    assert!(xml.contains(from));
+    let p = d.join("calib.xml");
+    std::fs::write(&p, xml.replacen(from, to, 1)).unwrap();
+    p
+}
+
+#[test]
+fn calibration_with_nan() {
+    let (d, a) = setup();
+    let c = patched_calibration(d.path(), "3.4523929068729908e+03", "nan");
+    unchanged(&a, || {
+        fails(
+            &[&"import", &"calibration", &a, &c, &"--station", &"station1"],
+            &["calib.xml", "NaN"],
+        );
+    });
+}
+
+#[test]
+fn calibration_with_singular_k() {
+    let (d, a) = setup();
+    // fx = 0 makes K singular
+    let c = patched_calibration(d.path(), "3.9536715586677710e+03", "0.");
+    unchanged(&a, || {
+        fails(
+            &[&"import", &"calibration", &a, &c, &"--station", &"station1"],
+            &["calib.xml", "projector", "singular"],
+        );
+    });
+}
+
+#[test]
+fn calibration_missing_key() {
+    let (d, a) = setup();
+    let c = patched_calibration(d.path(), "<roration", "<rotashun");
+    let c2 = d.path().join("c2.xml");
+    std::fs::write(
+        &c2,
+        std::fs::read_to_string(&c)
+            .unwrap()
+            .replace("</roration>", "</rotashun>"),
+    )
+    .unwrap();
+    unchanged(&a, || {
+        fails(
+            &[
+                &"import",
+                &"calibration",
+                &a,
+                &c2,
+                &"--station",
+                &"station1",
+            ],
+            &["c2.xml", "roration"],
+        );
+    });
+}
+
+#[test]
+fn archive_not_hdf5() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("fake.h5");
+    std::fs::write(&p, b"this is not an archive at all, just text").unwrap();
+    let before = sha(&p);
+    fails(&[&"inspect", &p], &["fake.h5", "not an HDF5 file"]);
+    fails(&[&"run", &"decode", &p], &["fake.h5", "not an HDF5 file"]);
+    assert_eq!(before, sha(&p));
+    // a truncated HDF5 file
+    let (_d2, a) = setup();
+    let bytes = std::fs::read(&a).unwrap();
+    let t = d.path().join("trunc.h5");
+    std::fs::write(&t, &bytes[..bytes.len() / 3]).unwrap();
+    fails(&[&"validate", &t], &["trunc.h5"]);
+}
+
+#[test]
+fn wrong_dtype_and_shape_named_by_validate() {
+    let (d, a) = setup();
+    let cap = d.path().join("cap");
+    synthetic_capture(&cap, 64, 48);
+    ok(&[
+        &"import",
+        &"captures",
+        &a,
+        &cap,
+        &"--station",
+        &"station0",
+        &"--layout",
+        &"opencv-graycode:64x48",
+    ]);
+    ok(&[&"run", &"decode", &a]);
+    // replace a dataset by one of the wrong dtype
+    {
+        let f = hdf5::File::open_rw(&a).unwrap();
+        f.unlink("decode/station0/pos0/valid").unwrap();
+        let arr = ndarray::Array2::<f64>::zeros((48, 64));
+        let ds = f
+            .new_dataset_builder()
+            .with_data(&arr)
+            .create("decode/station0/pos0/valid")
+            .unwrap();
+        ds.new_attr::<hdf5::types::VarLenUnicode>()
+            .create("units")
+            .unwrap()
+            .write_scalar(&"1".parse::<hdf5::types::VarLenUnicode>().unwrap())
+            .unwrap();
+        // and a camera matrix of the wrong shape
+        f.unlink("rig/stations/station0/camera_matrix").unwrap();
+        let k = ndarray::Array2::<f64>::eye(2);
+        f.new_dataset_builder()
+            .with_data(&k)
+            .create("rig/stations/station0/camera_matrix")
+            .unwrap();
+    }
+    let o = run(&[&"validate", &a]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("/decode/station0/pos0/valid: dtype is float64, expected uint8"),
+        "{err}"
+    );
+    assert!(
+        err.contains("/rig/stations/station0/camera_matrix: shape is [2, 2]"),
+        "{err}"
+    );
+    assert!(err.contains("camera_matrix@units"), "{err}");
+    // and a stage refuses the bad input with a clear error
+    unchanged_after_failure(
+        &a,
+        &[&"run", &"triangulate", &a],
+        &["camera_matrix", "shape"],
+    );
+}
+
+fn unchanged_after_failure(a: &Path, args: &[&dyn AsRef<std::ffi::OsStr>], needles: &[&str]) {
+    let before = sha(a);
+    fails(args, needles);
+    assert_eq!(before, sha(a));
+}
+
+#[test]
+fn triangulate_before_decode() {
+    let (d, a) = setup();
+    let cap = d.path().join("cap");
+    synthetic_capture(&cap, 64, 48);
+    ok(&[
+        &"import",
+        &"captures",
+        &a,
+        &cap,
+        &"--station",
+        &"station0",
+        &"--layout",
+        &"opencv-graycode:64x48",
+    ]);
+    unchanged(&a, || {
+        fails(
+            &[&"run", &"triangulate", &a],
+            &["/decode/station0/pos0", "run decode"],
+        );
+    });
+    // and decode before any capture
+    let (_d2, b) = setup();
+    unchanged(&b, || {
+        fails(&[&"run", &"decode", &b], &["no captures"]);
+    });
+}
+
+#[test]
+fn unknown_parameter() {
+    let (d, a) = setup();
+    let cap = d.path().join("cap");
+    synthetic_capture(&cap, 64, 48);
+    ok(&[
+        &"import",
+        &"captures",
+        &a,
+        &cap,
+        &"--station",
+        &"station0",
+        &"--layout",
+        &"opencv-graycode:64x48",
+    ]);
+    unchanged(&a, || {
+        fails(
+            &[&"run", &"decode", &a, &"--param", &"shadow=3"],
+            &["unknown decode parameter 'shadow'", "shadow_threshold"],
+        );
+    });
+}

@@ -1,0 +1,42 @@
+//! Same inputs and parameters give identical outputs whatever the thread count.
+
+mod common;
+use common::*;
+use rangebody::archive::{dataset_checksum, Archive};
+use std::process::Command;
+
+#[test]
+fn one_and_two_threads_give_identical_outputs() {
+    let d = tempfile::tempdir().unwrap();
+    let a = archive_with_calibration(d.path());
+    ok(&[
+        &"import",
+        &"captures",
+        &a,
+        &board().join("capture_2"),
+        &"--station",
+        &"station0",
+    ]);
+    let mut sums = Vec::new();
+    for threads in ["1", "2"] {
+        for stage in ["decode", "triangulate"] {
+            let o = Command::new(bin())
+                .args(["--quiet", "run", stage])
+                .arg(&a)
+                .env("RAYON_NUM_THREADS", threads)
+                .output()
+                .unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        }
+        let ar = Archive::open(&a).unwrap();
+        let mut s = Vec::new();
+        for g in ["decode/station0/pos0", "range/station0/pos0"] {
+            for ds in ar.datasets_of(g) {
+                s.push((ds.clone(), dataset_checksum(&ar, &ds).unwrap()));
+            }
+        }
+        sums.push(s);
+    }
+    assert!(sums[0].len() >= 9);
+    assert_eq!(sums[0], sums[1]);
+}
