@@ -196,6 +196,7 @@ enum Along {
 
 /// `2·pattern − reference` of bit `k` of axis `a` along image row `row`, into `out`.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn raw_diff<T: Px>(
     data: &[T],
     frame_len: usize,
@@ -231,6 +232,7 @@ fn raw_diff<T: Px>(
 
 /// Decodes one axis over a band with along-stripe averaging of the differences.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn decode_axis_smoothed<T: Px>(
     data: &[T],
     frame_len: usize,
@@ -246,47 +248,126 @@ fn decode_axis_smoothed<T: Px>(
     g: &mut [u16],
     ok: &mut [u8],
 ) {
-    let mut row = vec![0i32; cols];
+    // rows of differences needed: the band, plus `half` above and below when averaging along y
+    let (lo, hi) = match along {
+        Along::Y => (r0.saturating_sub(half), (r1 + half).min(rows)),
+        _ => (r0, r1),
+    };
+    let mut diff = vec![0i32; (hi - lo) * cols];
     let mut acc = vec![0i32; cols];
-    let mut cnt = vec![0i32; cols];
-    let mut pre = vec![0i64; cols + 1];
+    // the threshold on a sum of m samples is 2·t·√m (t per sample; d is 2·(p − q))
+    let thr: Vec<i64> = (0..=2 * half + 1)
+        .map(|m| (2.0 * t * (m as f64).sqrt()).floor() as i64)
+        .collect();
+    // along x, the ends of a row average fewer samples
+    let thx: Vec<i32> = (0..cols)
+        .map(|i| thr[(i.min(half) + (cols - 1 - i).min(half) + 1).min(2 * half + 1)] as i32)
+        .collect();
     for k in 0..a.bits as usize {
+        for r in lo..hi {
+            raw_diff(
+                data,
+                frame_len,
+                cols,
+                layout,
+                a,
+                k,
+                r,
+                &mut diff[(r - lo) * cols..(r - lo + 1) * cols],
+            );
+        }
         for r in r0..r1 {
             let base = (r - r0) * cols;
+            let full;
             match along {
                 Along::X => {
-                    raw_diff(data, frame_len, cols, layout, a, k, r, &mut row);
-                    for i in 0..cols {
-                        pre[i + 1] = pre[i] + row[i] as i64;
+                    let row = &diff[(r - lo) * cols..(r - lo + 1) * cols];
+                    acc.copy_from_slice(row);
+                    for s in 1..=half.min(cols - 1) {
+                        for i in 0..cols - s {
+                            acc[i] += row[i + s];
+                        }
+                        for i in s..cols {
+                            acc[i] += row[i - s];
+                        }
                     }
-                    for i in 0..cols {
-                        let (lo, hi) = (i.saturating_sub(half), (i + half + 1).min(cols));
-                        acc[i] = (pre[hi] - pre[lo]) as i32;
-                        cnt[i] = (hi - lo) as i32;
-                    }
+                    full = None;
                 }
                 _ => {
-                    acc.iter_mut().for_each(|v| *v = 0);
-                    let (lo, hi) = (r.saturating_sub(half), (r + half + 1).min(rows));
-                    for rr in lo..hi {
-                        raw_diff(data, frame_len, cols, layout, a, k, rr, &mut row);
+                    let (a0, a1) = (r.saturating_sub(half), (r + half + 1).min(rows));
+                    acc.copy_from_slice(&diff[(a0 - lo) * cols..(a0 - lo + 1) * cols]);
+                    for rr in a0 + 1..a1 {
+                        let row = &diff[(rr - lo) * cols..(rr - lo + 1) * cols];
                         for i in 0..cols {
                             acc[i] += row[i];
                         }
                     }
-                    cnt.iter_mut().for_each(|v| *v = (hi - lo) as i32);
+                    full = Some(thr[a1 - a0]);
                 }
             }
-            for i in 0..cols {
-                let d = acc[i];
-                let thr = 2.0 * t * (cnt[i] as f64).sqrt();
-                g[base + i] = (g[base + i] << 1) | (d > 0) as u16;
-                ok[base + i] &= ((d.abs() as f64) > thr) as u8;
+            let gb = &mut g[base..base + cols];
+            let ob = &mut ok[base..base + cols];
+            match full {
+                Some(th) => {
+                    let th = th as i32;
+                    for i in 0..cols {
+                        let d = acc[i];
+                        gb[i] = (gb[i] << 1) | (d > 0) as u16;
+                        ob[i] &= (d.abs() > th) as u8;
+                    }
+                }
+                None => {
+                    for i in 0..cols {
+                        let d = acc[i];
+                        gb[i] = (gb[i] << 1) | (d > 0) as u16;
+                        ob[i] &= (d.abs() > thx[i]) as u8;
+                    }
+                }
             }
         }
     }
 }
 
+/// `decode_band` compiled for AVX2, chosen at run time where the processor has it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn decode_band_avx2<T: Px>(
+    data: &[T],
+    frame_len: usize,
+    start: usize,
+    n: usize,
+    layout: &FrameLayout,
+    p: &DecodeParams,
+    dirs: &[Along],
+    geom: (usize, usize, usize, usize),
+) -> Band {
+    decode_band(data, frame_len, start, n, layout, p, dirs, geom)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn decode_band_best<T: Px>(
+    data: &[T],
+    frame_len: usize,
+    start: usize,
+    n: usize,
+    layout: &FrameLayout,
+    p: &DecodeParams,
+    dirs: &[Along],
+    geom: (usize, usize, usize, usize),
+) -> Band {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor supports AVX2 (checked just above).
+            return unsafe { decode_band_avx2(data, frame_len, start, n, layout, p, dirs, geom) };
+        }
+    }
+    decode_band(data, frame_len, start, n, layout, p, dirs, geom)
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn decode_band<T: Px>(
     data: &[T],
     frame_len: usize,
@@ -474,7 +555,7 @@ fn decode_pass<T: Px>(
         .map(|b| {
             let r0 = b * BAND_ROWS;
             let r1 = (r0 + BAND_ROWS).min(rows);
-            decode_band(
+            decode_band_best(
                 data,
                 frame_len,
                 r0 * cols,
@@ -533,61 +614,50 @@ fn decode_pass<T: Px>(
     }
 }
 
-/// Rejects codes that disagree with the median of their valid 3×3 neighbours, and
-/// codes with too few valid neighbours. Reads the unfiltered codes only, so the result
-/// does not depend on the order of work.
+/// Rejects codes that disagree with their valid 3×3 neighbourhood: a code is kept when
+/// at least half of the valid codes around it (itself included) lie within
+/// `max_code_jump` stripes of it, and it has at least `min_support` valid neighbours.
+/// Reads the unfiltered codes only, so the result does not depend on the order of work.
 fn spike_filter(a: &mut AxisCode, p: &DecodeParams) {
     let (rows, cols) = a.code.dim();
     let code = a.code.as_slice().expect("standard layout");
     let valid = a.valid.as_slice().expect("standard layout");
     let jump = if p.max_code_jump >= 0.0 {
-        p.max_code_jump
+        p.max_code_jump.floor().min(65535.0) as i32
     } else {
-        f64::INFINITY
+        i32::MAX
     };
     let mut keep = vec![0u8; rows * cols];
     keep.par_chunks_mut(cols).enumerate().for_each(|(r, out)| {
-        let mut nb = [0u16; 9];
+        let (r0, r1) = (r.saturating_sub(1), (r + 1).min(rows - 1));
         for c in 0..cols {
             let i = r * cols + c;
             if valid[i] == 0 {
                 continue;
             }
-            let mut n = 0;
-            for dr in -1i64..=1 {
-                for dc in -1i64..=1 {
-                    let (rr, cc) = (r as i64 + dr, c as i64 + dc);
-                    if rr < 0 || cc < 0 || rr >= rows as i64 || cc >= cols as i64 {
-                        continue;
-                    }
-                    let j = rr as usize * cols + cc as usize;
+            let c0 = code[i] as i32;
+            let (x0, x1) = (c.saturating_sub(1), (c + 1).min(cols - 1));
+            let (mut n, mut near) = (0u32, 0u32);
+            for rr in r0..=r1 {
+                for cc in x0..=x1 {
+                    let j = rr * cols + cc;
                     if valid[j] != 0 {
-                        nb[n] = code[j];
                         n += 1;
+                        near += ((code[j] as i32 - c0).abs() <= jump) as u32;
                     }
                 }
             }
-            // n includes the pixel itself
-            if (n as u32) < p.min_support + 1 {
-                continue;
-            }
-            let s = &mut nb[..n];
-            s.sort_unstable();
-            let med = if n % 2 == 1 {
-                s[n / 2] as f64
-            } else {
-                (s[n / 2 - 1] as f64 + s[n / 2] as f64) / 2.0
-            };
-            if (code[i] as f64 - med).abs() <= jump {
-                out[c] = 1;
-            }
+            // n and near include the pixel itself
+            out[c] = (n > p.min_support && 2 * near >= n) as u8;
         }
     });
+    let (cs, vs) = (
+        a.code.as_slice_mut().expect("standard layout"),
+        a.valid.as_slice_mut().expect("standard layout"),
+    );
     for (i, k) in keep.into_iter().enumerate() {
-        if k == 0 {
-            a.code.as_slice_mut().expect("standard layout")[i] = 0;
-        }
-        a.valid.as_slice_mut().expect("standard layout")[i] = k;
+        cs[i] *= k as u16;
+        vs[i] = k;
     }
 }
 
