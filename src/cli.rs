@@ -620,7 +620,7 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         });
     }
     for k in 0..3 {
-        for ext in ["ply", "vtp", "vtk", "vti", "vtkhdf"] {
+        for ext in ["ply", "vtp", "vtk", "vtu", "vti", "vtkhdf"] {
             let f = out.join(format!("range_pos{k}.{ext}"));
             export::export(
                 &a,

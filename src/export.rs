@@ -126,7 +126,11 @@ fn export_range(r: &RangeImage, out: &Path, ext: &str, opt: &ExportOptions) -> R
             )?
         }
         "vtp" => converters::vtk_xml::write_vtp(out, &PolyData::from(&range_cloud(r)))?,
-        "vtk" => converters::vtk_legacy::write_polydata(out, &PolyData::from(&range_cloud(r)))?,
+        // legacy VTK as an unstructured grid of vertices: meshio reads no legacy POLYDATA
+        "vtk" => converters::vtk_legacy::write_unstructured(
+            out,
+            &UnstructuredGrid::from(&PolyData::from(&range_cloud(r))),
+        )?,
         "vtu" => converters::vtk_xml::write_vtu(
             out,
             &UnstructuredGrid::from(&PolyData::from(&range_cloud(r))),

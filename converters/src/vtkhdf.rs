@@ -140,8 +140,28 @@ pub fn write_image(path: &Path, img: &ImageGrid) -> Result<()> {
         g.new_attr_builder()
             .with_data(&ndarray::arr1(&dir))
             .create("Direction")?;
-        put_arrays(&g, "PointData", &img.point_data, &[nz, ny, nx])?;
-        put_arrays(&g, "CellData", &img.cell_data, &cells)?;
+        // VTK's reader wants as many array dimensions as the image has (z, y, x with
+        // size-1 axes left out), plus one for components
+        let squeeze = |d: &[usize]| -> Vec<usize> {
+            let v: Vec<usize> = d.iter().copied().filter(|&n| n > 1).collect();
+            if v.is_empty() {
+                vec![1]
+            } else {
+                v
+            }
+        };
+        let pshape = if nz == 1 {
+            squeeze(&[nz, ny, nx])
+        } else {
+            vec![nz, ny, nx]
+        };
+        let cshape = if nz == 1 {
+            squeeze(&cells)
+        } else {
+            cells.to_vec()
+        };
+        put_arrays(&g, "PointData", &img.point_data, &pshape)?;
+        put_arrays(&g, "CellData", &img.cell_data, &cshape)?;
         Ok(())
     })()
     .map_err(h5err(path))?;

@@ -1,0 +1,148 @@
+"""Real clients open rangebody's files: h5py reads the archive and finds what the schema
+documents; pyvista (VTK) reads every export; meshio reads .ply, .vtk and .vtu.
+
+Usage: python tests/python/check_clients.py DEMO_DIR   (after `cargo run --release -- demo`)
+Prints one line per check and a closing 'N passed, N failed'.
+"""
+import json
+import re
+import sys
+import traceback
+from pathlib import Path
+
+import h5py
+import meshio
+import numpy as np
+import pyvista as pv
+
+ROOT = Path(__file__).resolve().parents[2]
+demo = Path(sys.argv[1] if len(sys.argv) > 1 else ROOT / "demo")
+archive = demo / "chessboard.h5"
+schema = json.loads((ROOT / "schema" / "rangebody.schema.json").read_text())
+
+passed, failed = 0, 0
+
+
+def check(name, fn):
+    global passed, failed
+    try:
+        fn()
+        print(f"ok   {name}")
+        passed += 1
+    except Exception:
+        print(f"FAIL {name}")
+        traceback.print_exc()
+        failed += 1
+
+
+def as_str(v):
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def dtype_name(dt):
+    return {"u1": "uint8", "u2": "uint16", "u4": "uint32", "u8": "uint64", "i1": "int8", "i2": "int16",
+            "i4": "int32", "i8": "int64", "f4": "float32", "f8": "float64"}[dt.str[1:]]
+
+
+def groups_matching(f, pattern):
+    parts = pattern.split("/")
+    found = [("", {})]
+    for p in parts:
+        nxt = []
+        for path, b in found:
+            g = f[path] if path else f
+            if p.startswith("{"):
+                for k in g.keys():
+                    if isinstance(g[k], h5py.Group):
+                        nxt.append((f"{path}/{k}".strip("/"), {**b, p[1:-1]: k}))
+            elif p in g:
+                nxt.append((f"{path}/{p}".strip("/"), b))
+        found = nxt
+    return found
+
+
+def h5py_archive():
+    with h5py.File(archive, "r") as f:
+        for a in schema["root"]["attributes"]:
+            assert a["name"] in f.attrs, a["name"]
+            if "value" in a:
+                assert as_str(f.attrs[a["name"]]) == a["value"]
+        assert re.match(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d(Z|[+-]\d\d:\d\d)$", as_str(f.attrs["created"]))
+        seen = 0
+        for g in schema["groups"]:
+            for path, _ in groups_matching(f, g["path"]):
+                seen += 1
+                grp = f[path]
+                assert as_str(grp.attrs["kind"]) == g["kind"], path
+                for a in g["attributes"]:
+                    if a.get("required", True):
+                        assert a["name"] in grp.attrs, f"{path}@{a['name']}"
+                    if a["type"] == "json" and a["name"] in grp.attrs:
+                        json.loads(as_str(grp.attrs[a["name"]]))
+                sym = {}
+                for d in g["datasets"]:
+                    if d["name"] not in grp:
+                        assert not d.get("required", True), f"{path}/{d['name']} missing"
+                        continue
+                    ds = grp[d["name"]]
+                    allowed = d["dtype"] if isinstance(d["dtype"], list) else [d["dtype"]]
+                    assert dtype_name(ds.dtype) in allowed, (path, d["name"], ds.dtype)
+                    assert len(ds.shape) == len(d["shape"]), (path, d["name"])
+                    for want, have in zip(d["shape"], ds.shape):
+                        if isinstance(want, int):
+                            assert want == have, (path, d["name"], ds.shape)
+                        else:
+                            assert sym.setdefault(want, have) == have, (path, d["name"], want)
+                    assert as_str(ds.attrs["units"]) == d["units"], (path, d["name"])
+        assert seen >= 1 + 3 + 3 + 3 + 4, seen
+        fr = f["captures/station0/pos0/frames"]
+        assert fr.chunks == (1, 1024, 1280), fr.chunks
+        assert fr.compression == "gzip" and fr.shuffle
+        assert fr[5].shape == (1024, 1280) and fr.dtype == np.uint8
+        rec = json.loads(as_str(f["provenance/decode"].attrs["records"]))
+        assert rec["/decode/station0/pos0"]["inputs"]["/captures/station0/pos0/frames"].startswith("sha256:")
+
+
+def valid_count(k):
+    with h5py.File(archive, "r") as f:
+        return int(f[f"range/station0/pos{k}/valid"][()].astype(bool).sum())
+
+
+def pyvista_reads(k, ext):
+    def run():
+        n = valid_count(k)
+        m = pv.read(demo / f"range_pos{k}.{ext}")
+        if ext in ("vti", "vtkhdf"):
+            assert m.n_points == 1280 * 1024, m.n_points
+            assert tuple(m.dimensions) == (1280, 1024, 1), m.dimensions
+            assert int(np.asarray(m.point_data["valid"]).sum()) == n
+            pts = np.asarray(m.point_data["points"]).reshape(1024, 1280, 3)
+            with h5py.File(archive, "r") as f:
+                ref = f[f"range/station0/pos{k}/points"][()]
+            assert np.array_equal(np.isnan(pts), np.isnan(ref))
+            assert np.array_equal(np.nan_to_num(pts), np.nan_to_num(ref))
+        else:
+            assert m.n_points == n, (m.n_points, n)
+            with h5py.File(archive, "r") as f:
+                ref = f[f"range/station0/pos{k}/points"][()]
+                v = f[f"range/station0/pos{k}/valid"][()].astype(bool)
+            assert np.array_equal(np.asarray(m.points, dtype=np.float32), ref[v])
+    return run
+
+
+def meshio_reads(k, ext):
+    def run():
+        m = meshio.read(demo / f"range_pos{k}.{ext}")
+        assert len(m.points) == valid_count(k), (len(m.points), valid_count(k))
+    return run
+
+
+check("h5py opens the archive and finds every documented dataset and attribute", h5py_archive)
+for k in range(3):
+    for ext in ("ply", "vtp", "vtk", "vtu", "vti", "vtkhdf"):
+        check(f"pyvista reads range_pos{k}.{ext}", pyvista_reads(k, ext))
+    for ext in ("ply", "vtk", "vtu"):
+        check(f"meshio reads range_pos{k}.{ext}", meshio_reads(k, ext))
+
+print(f"{passed} passed, {failed} failed")
+sys.exit(1 if failed else 0)
