@@ -175,16 +175,44 @@ impl Decoded {
 /// Rows per band: all frames of a band stay in L2.
 const BAND_ROWS: usize = 8;
 
-struct Band {
-    codes: Vec<Vec<u16>>,
-    valids: Vec<Vec<u8>>,
-    lit: Vec<u8>,
-    contrast: Vec<f32>,
+/// One band's share of the outputs.
+struct BandOut<'a> {
+    codes: Vec<&'a mut [u16]>,
+    valids: Vec<&'a mut [u8]>,
+    lit: &'a mut [u8],
+    contrast: &'a mut [f32],
 }
 
-trait Px: Copy + Send + Sync + Into<i32> {}
-impl Px for u8 {}
-impl Px for u16 {}
+trait Px: Copy + Send + Sync + Into<i32> {
+    /// One bit from pattern vs inverse: shifts it into `g`, clears `ok` where
+    /// |pattern − inverse| ≤ t. Straight loops in the narrowest integer type.
+    fn bit_step(pat: &[Self], inv: &[Self], t: i32, g: &mut [u16], ok: &mut [u16]);
+}
+impl Px for u8 {
+    #[inline(always)]
+    fn bit_step(pat: &[u8], inv: &[u8], t: i32, g: &mut [u16], ok: &mut [u16]) {
+        let t = t.clamp(-1, 255) as i16;
+        let n = g.len().min(ok.len()).min(pat.len()).min(inv.len());
+        let (pat, inv, g, ok) = (&pat[..n], &inv[..n], &mut g[..n], &mut ok[..n]);
+        for i in 0..n {
+            let d = pat[i] as i16 - inv[i] as i16;
+            g[i] = (g[i] << 1) | (d > 0) as u16;
+            ok[i] &= (d.abs() > t) as u16;
+        }
+    }
+}
+impl Px for u16 {
+    #[inline(always)]
+    fn bit_step(pat: &[u16], inv: &[u16], t: i32, g: &mut [u16], ok: &mut [u16]) {
+        let n = g.len().min(ok.len()).min(pat.len()).min(inv.len());
+        let (pat, inv, g, ok) = (&pat[..n], &inv[..n], &mut g[..n], &mut ok[..n]);
+        for i in 0..n {
+            let d = pat[i] as i32 - inv[i] as i32;
+            g[i] = (g[i] << 1) | (d > 0) as u16;
+            ok[i] &= (d.abs() > t) as u16;
+        }
+    }
+}
 
 /// Direction along which an axis's stripes run in the image.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -341,8 +369,9 @@ unsafe fn decode_band_avx2<T: Px>(
     p: &DecodeParams,
     dirs: &[Along],
     geom: (usize, usize, usize, usize),
-) -> Band {
-    decode_band(data, frame_len, start, n, layout, p, dirs, geom)
+    out: BandOut<'_>,
+) {
+    decode_band(data, frame_len, start, n, layout, p, dirs, geom, out)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -355,15 +384,18 @@ fn decode_band_best<T: Px>(
     p: &DecodeParams,
     dirs: &[Along],
     geom: (usize, usize, usize, usize),
-) -> Band {
+    out: BandOut<'_>,
+) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the processor supports AVX2 (checked just above).
-            return unsafe { decode_band_avx2(data, frame_len, start, n, layout, p, dirs, geom) };
+            return unsafe {
+                decode_band_avx2(data, frame_len, start, n, layout, p, dirs, geom, out)
+            };
         }
     }
-    decode_band(data, frame_len, start, n, layout, p, dirs, geom)
+    decode_band(data, frame_len, start, n, layout, p, dirs, geom, out)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -377,33 +409,54 @@ fn decode_band<T: Px>(
     p: &DecodeParams,
     dirs: &[Along],
     geom: (usize, usize, usize, usize),
-) -> Band {
+    out: BandOut<'_>,
+) {
     let frame = |i: usize| &data[i * frame_len + start..i * frame_len + start + n];
-    // white + black, and lit
-    let mut lit = vec![1u8; n];
-    let mut contrast = vec![0f32; n];
+    let BandOut {
+        mut codes,
+        mut valids,
+        lit,
+        contrast,
+    } = out;
+    // white − black: lit mask and contrast; white + black: the reference without inverses
     let mut wb_sum: Option<Vec<i32>> = None;
     if let (Some(w), Some(b)) = (layout.white, layout.black) {
         let (w, b) = (frame(w), frame(b));
         let t = p.shadow_threshold.floor() as i32;
-        let mut sum = vec![0i32; n];
+        let need_sum = layout.axes.iter().any(|a| a.inverse.is_none());
+        let mut sum = vec![0i32; if need_sum { n } else { 0 }];
         for i in 0..n {
             let (wi, bi): (i32, i32) = (w[i].into(), b[i].into());
             let d = wi - bi;
             lit[i] = (d > t) as u8;
             contrast[i] = d as f32;
-            sum[i] = wi + bi;
         }
-        wb_sum = Some(sum);
+        if need_sum {
+            for i in 0..n {
+                let (wi, bi): (i32, i32) = (w[i].into(), b[i].into());
+                sum[i] = wi + bi;
+            }
+            wb_sum = Some(sum);
+        }
+    } else {
+        lit.iter_mut().for_each(|v| *v = 1);
+        contrast.iter_mut().for_each(|v| *v = 0.0);
     }
-    let t2 = (2.0 * p.contrast_threshold).floor() as i32;
-    let mut codes = Vec::new();
-    let mut valids = Vec::new();
-    let mut margin_sum = vec![0i32; if wb_sum.is_none() { n } else { 0 }];
+    let mut margin_sum = vec![
+        0i32;
+        if layout.white.is_none() || layout.black.is_none() {
+            n
+        } else {
+            0
+        }
+    ];
+    let mut okw = vec![0u16; n];
     for (ai, a) in layout.axes.iter().enumerate() {
-        let mut g = vec![0u16; n];
-        let mut ok = lit.clone();
+        let g = &mut *codes[ai];
+        let valid = &mut *valids[ai];
+        g.iter_mut().for_each(|v| *v = 0);
         if dirs[ai] != Along::None {
+            valid.copy_from_slice(lit);
             let (rows, cols, r0, r1) = geom;
             decode_axis_smoothed(
                 data,
@@ -417,40 +470,41 @@ fn decode_band<T: Px>(
                 dirs[ai],
                 p.stripe_smooth as usize,
                 p.contrast_threshold,
-                &mut g,
-                &mut ok,
+                g,
+                valid,
             );
-        }
-        for k in 0..a.bits as usize {
-            if dirs[ai] != Along::None {
-                break;
+            for (v, &o) in okw.iter_mut().zip(valid.iter()) {
+                *v = o as u16;
             }
-            let pat = frame(a.pattern[k]);
-            match &a.inverse {
-                Some(inv) => {
-                    let inv = frame(inv[k]);
-                    for i in 0..n {
-                        let (pv, qv): (i32, i32) = (pat[i].into(), inv[i].into());
-                        let d = 2 * (pv - qv);
-                        g[i] = (g[i] << 1) | (d > 0) as u16;
-                        ok[i] &= (d.abs() > t2) as u8;
-                    }
-                    if !margin_sum.is_empty() {
-                        for i in 0..n {
-                            let (pv, qv): (i32, i32) = (pat[i].into(), inv[i].into());
-                            margin_sum[i] += (pv - qv).abs();
+        } else {
+            for (v, &l) in okw.iter_mut().zip(lit.iter()) {
+                *v = l as u16;
+            }
+            let t = p.contrast_threshold.floor() as i32;
+            let t2 = (2.0 * p.contrast_threshold).floor() as i32;
+            for k in 0..a.bits as usize {
+                let pat = frame(a.pattern[k]);
+                match &a.inverse {
+                    Some(inv) => {
+                        let inv = frame(inv[k]);
+                        T::bit_step(pat, inv, t, g, &mut okw);
+                        if !margin_sum.is_empty() {
+                            for i in 0..n {
+                                let (pv, qv): (i32, i32) = (pat[i].into(), inv[i].into());
+                                margin_sum[i] += (pv - qv).abs();
+                            }
                         }
                     }
-                }
-                None => {
-                    let r = wb_sum
-                        .as_ref()
-                        .expect("checked: no inverse needs white+black");
-                    for i in 0..n {
-                        let pv: i32 = pat[i].into();
-                        let d = 2 * pv - r[i];
-                        g[i] = (g[i] << 1) | (d > 0) as u16;
-                        ok[i] &= (d.abs() > t2) as u8;
+                    None => {
+                        let r = wb_sum
+                            .as_ref()
+                            .expect("checked: no inverse needs white+black");
+                        for i in 0..n {
+                            let pv: i32 = pat[i].into();
+                            let d = 2 * pv - r[i];
+                            g[i] = (g[i] << 1) | (d > 0) as u16;
+                            okw[i] &= (d.abs() > t2) as u16;
+                        }
                     }
                 }
             }
@@ -466,22 +520,15 @@ fn decode_band<T: Px>(
             }
         }
         for i in 0..n {
-            g[i] *= ok[i] as u16;
+            g[i] *= okw[i];
+            valid[i] = okw[i] as u8;
         }
-        codes.push(g);
-        valids.push(ok);
     }
     if !margin_sum.is_empty() {
         let bits: u32 = layout.axes.iter().map(|a| a.bits).sum();
         for i in 0..n {
             contrast[i] = margin_sum[i] as f32 / bits.max(1) as f32;
         }
-    }
-    Band {
-        codes,
-        valids,
-        lit,
-        contrast,
     }
 }
 
@@ -550,9 +597,32 @@ fn decode_pass<T: Px>(
     dirs: &[Along],
 ) -> Decoded {
     let frame_len = rows * cols;
-    let bands: Vec<Band> = (0..rows.div_ceil(BAND_ROWS))
-        .into_par_iter()
-        .map(|b| {
+    let na = layout.axes.len();
+    let mut codes: Vec<Vec<u16>> = (0..na).map(|_| vec![0u16; frame_len]).collect();
+    let mut valids: Vec<Vec<u8>> = (0..na).map(|_| vec![0u8; frame_len]).collect();
+    let mut lit = vec![0u8; frame_len];
+    let mut contrast = vec![0f32; frame_len];
+    {
+        let band_len = BAND_ROWS * cols;
+        let mut code_chunks: Vec<_> = codes.iter_mut().map(|c| c.chunks_mut(band_len)).collect();
+        let mut valid_chunks: Vec<_> = valids.iter_mut().map(|c| c.chunks_mut(band_len)).collect();
+        let outs: Vec<BandOut> = lit
+            .chunks_mut(band_len)
+            .zip(contrast.chunks_mut(band_len))
+            .map(|(l, c)| BandOut {
+                codes: code_chunks
+                    .iter_mut()
+                    .map(|it| it.next().expect("same length"))
+                    .collect(),
+                valids: valid_chunks
+                    .iter_mut()
+                    .map(|it| it.next().expect("same length"))
+                    .collect(),
+                lit: l,
+                contrast: c,
+            })
+            .collect();
+        outs.into_par_iter().enumerate().for_each(|(b, out)| {
             let r0 = b * BAND_ROWS;
             let r1 = (r0 + BAND_ROWS).min(rows);
             decode_band_best(
@@ -564,34 +634,22 @@ fn decode_pass<T: Px>(
                 p,
                 dirs,
                 (rows, cols, r0, r1),
-            )
-        })
-        .collect();
-    let cat_u8 = |f: &dyn Fn(&Band) -> &Vec<u8>| -> Array2<u8> {
-        let mut v = Vec::with_capacity(frame_len);
-        for b in &bands {
-            v.extend_from_slice(f(b));
-        }
-        Array2::from_shape_vec((rows, cols), v).expect("band sizes add up")
-    };
-    let mut axes = Vec::new();
-    for (j, a) in layout.axes.iter().enumerate() {
-        let mut code = Vec::with_capacity(frame_len);
-        for b in &bands {
-            code.extend_from_slice(&b.codes[j]);
-        }
-        axes.push(AxisCode {
-            axis: a.axis,
-            code: Array2::from_shape_vec((rows, cols), code).expect("band sizes add up"),
-            valid: cat_u8(&|b| &b.valids[j]),
-            fine: None,
+                out,
+            );
         });
     }
-    let mut contrast = Vec::with_capacity(frame_len);
-    for b in &bands {
-        contrast.extend_from_slice(&b.contrast);
-    }
-    let lit = cat_u8(&|b| &b.lit);
+    let mut axes: Vec<AxisCode> = layout
+        .axes
+        .iter()
+        .zip(codes.into_iter().zip(valids))
+        .map(|(a, (c, v))| AxisCode {
+            axis: a.axis,
+            code: Array2::from_shape_vec((rows, cols), c).expect("sizes"),
+            valid: Array2::from_shape_vec((rows, cols), v).expect("sizes"),
+            fine: None,
+        })
+        .collect();
+    let lit = Array2::from_shape_vec((rows, cols), lit).expect("sizes");
     if p.max_code_jump >= 0.0 || p.min_support > 0 {
         for a in axes.iter_mut() {
             spike_filter(a, p);
@@ -609,7 +667,7 @@ fn decode_pass<T: Px>(
     Decoded {
         axes,
         lit,
-        contrast: Array2::from_shape_vec((rows, cols), contrast).expect("band sizes add up"),
+        contrast: Array2::from_shape_vec((rows, cols), contrast).expect("sizes"),
         valid,
     }
 }
