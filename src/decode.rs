@@ -312,22 +312,46 @@ fn decode_axis_smoothed<T: Px>(
                     let row = &diff[(r - lo) * cols..(r - lo + 1) * cols];
                     acc.copy_from_slice(row);
                     for s in 1..=half.min(cols - 1) {
-                        for i in 0..cols - s {
-                            acc[i] += row[i + s];
+                        for (x, &y) in acc[..cols - s].iter_mut().zip(&row[s..]) {
+                            *x += y;
                         }
-                        for i in s..cols {
-                            acc[i] += row[i - s];
+                        for (x, &y) in acc[s..].iter_mut().zip(&row[..cols - s]) {
+                            *x += y;
                         }
                     }
                     full = None;
                 }
                 _ => {
+                    // sliding window over rows a0..a1
                     let (a0, a1) = (r.saturating_sub(half), (r + half + 1).min(rows));
-                    acc.copy_from_slice(&diff[(a0 - lo) * cols..(a0 - lo + 1) * cols]);
-                    for rr in a0 + 1..a1 {
-                        let row = &diff[(rr - lo) * cols..(rr - lo + 1) * cols];
-                        for i in 0..cols {
-                            acc[i] += row[i];
+                    if r == r0 {
+                        acc.copy_from_slice(&diff[(a0 - lo) * cols..(a0 - lo + 1) * cols]);
+                        for rr in a0 + 1..a1 {
+                            for (x, &y) in acc
+                                .iter_mut()
+                                .zip(&diff[(rr - lo) * cols..(rr - lo + 1) * cols])
+                            {
+                                *x += y;
+                            }
+                        }
+                    } else {
+                        if r + half < rows {
+                            let add = r + half;
+                            for (x, &y) in acc
+                                .iter_mut()
+                                .zip(&diff[(add - lo) * cols..(add - lo + 1) * cols])
+                            {
+                                *x += y;
+                            }
+                        }
+                        if r > half {
+                            let sub = r - half - 1;
+                            for (x, &y) in acc
+                                .iter_mut()
+                                .zip(&diff[(sub - lo) * cols..(sub - lo + 1) * cols])
+                            {
+                                *x -= y;
+                            }
                         }
                     }
                     full = Some(thr[a1 - a0]);
@@ -686,27 +710,31 @@ fn spike_filter(a: &mut AxisCode, p: &DecodeParams) {
         i32::MAX
     };
     let mut keep = vec![0u8; rows * cols];
+    let jump = jump.min(65535);
     keep.par_chunks_mut(cols).enumerate().for_each(|(r, out)| {
-        let (r0, r1) = (r.saturating_sub(1), (r + 1).min(rows - 1));
+        let crow = &code[r * cols..(r + 1) * cols];
+        let vrow = &valid[r * cols..(r + 1) * cols];
+        let mut n = vec![0u8; cols];
+        let mut near = vec![0u8; cols];
+        for_each_neighbour(rows, cols, r, 1, |rr, c0, c1, dc| {
+            let nc = &code[rr * cols..(rr + 1) * cols];
+            let nv = &valid[rr * cols..(rr + 1) * cols];
+            let sh = |x: usize| (x as isize + dc) as usize;
+            for ((((nn, ne), &cc), &v), &q) in n[c0..c1]
+                .iter_mut()
+                .zip(near[c0..c1].iter_mut())
+                .zip(&crow[c0..c1])
+                .zip(&nv[sh(c0)..sh(c1)])
+                .zip(&nc[sh(c0)..sh(c1)])
+            {
+                let d = (q as i32 - cc as i32).abs();
+                *nn += v;
+                *ne += v & (d <= jump) as u8;
+            }
+        });
+        // n and near include the pixel itself
         for c in 0..cols {
-            let i = r * cols + c;
-            if valid[i] == 0 {
-                continue;
-            }
-            let c0 = code[i] as i32;
-            let (x0, x1) = (c.saturating_sub(1), (c + 1).min(cols - 1));
-            let (mut n, mut near) = (0u32, 0u32);
-            for rr in r0..=r1 {
-                for cc in x0..=x1 {
-                    let j = rr * cols + cc;
-                    if valid[j] != 0 {
-                        n += 1;
-                        near += ((code[j] as i32 - c0).abs() <= jump) as u32;
-                    }
-                }
-            }
-            // n and near include the pixel itself
-            out[c] = (n > p.min_support && 2 * near >= n) as u8;
+            out[c] = (vrow[c] != 0 && n[c] as u32 > p.min_support && 2 * near[c] >= n[c]) as u8;
         }
     });
     let (cs, vs) = (
@@ -716,6 +744,28 @@ fn spike_filter(a: &mut AxisCode, p: &DecodeParams) {
     for (i, k) in keep.into_iter().enumerate() {
         cs[i] *= k as u16;
         vs[i] = k;
+    }
+}
+
+/// Calls `f(neighbour_row, c0, c1, dc)` for every offset of the (2·rad+1)² window around
+/// the pixels of row `r`: pixel `c` in `c0..c1` has its neighbour at column `c + dc` of
+/// `neighbour_row` (windows clipped at the image borders).
+fn for_each_neighbour(
+    rows: usize,
+    cols: usize,
+    r: usize,
+    rad: usize,
+    mut f: impl FnMut(usize, usize, usize, isize),
+) {
+    let (r0, r1) = (r.saturating_sub(rad), (r + rad).min(rows - 1));
+    for rr in r0..=r1 {
+        for dc in -(rad as isize)..=(rad as isize) {
+            let c0 = (-dc).max(0) as usize;
+            let c1 = (cols as isize - dc.max(0)).max(c0 as isize) as usize;
+            if c0 < c1 {
+                f(rr, c0, c1, dc);
+            }
+        }
     }
 }
 
@@ -756,27 +806,30 @@ fn smooth_codes(a: &AxisCode, r: usize) -> Array2<f32> {
     let valid = a.valid.as_slice().expect("standard layout");
     let mut out = vec![f32::NAN; rows * cols];
     out.par_chunks_mut(cols).enumerate().for_each(|(y, orow)| {
-        let (y0, y1) = (y.saturating_sub(r), (y + r).min(rows - 1));
+        let crow = &code[y * cols..(y + 1) * cols];
+        let vrow = &valid[y * cols..(y + 1) * cols];
+        let mut sum = vec![0i32; cols];
+        let mut n = vec![0i32; cols];
+        for_each_neighbour(rows, cols, y, r, |rr, c0, c1, dc| {
+            let nc = &code[rr * cols..(rr + 1) * cols];
+            let nv = &valid[rr * cols..(rr + 1) * cols];
+            let sh = |x: usize| (x as isize + dc) as usize;
+            for ((((s, nn), &cc), &v), &q) in sum[c0..c1]
+                .iter_mut()
+                .zip(n[c0..c1].iter_mut())
+                .zip(&crow[c0..c1])
+                .zip(&nv[sh(c0)..sh(c1)])
+                .zip(&nc[sh(c0)..sh(c1)])
+            {
+                let take = ((v != 0) & ((q as i32 - cc as i32).abs() <= 2)) as i32;
+                *s += take * q as i32;
+                *nn += take;
+            }
+        });
         for x in 0..cols {
-            let i = y * cols + x;
-            if valid[i] == 0 {
-                continue;
+            if vrow[x] != 0 {
+                orow[x] = (sum[x] as f64 / n[x] as f64) as f32;
             }
-            let c0 = code[i] as i32;
-            let (x0, x1) = (x.saturating_sub(r), (x + r).min(cols - 1));
-            let (mut sum, mut n) = (0i64, 0i64);
-            for yy in y0..=y1 {
-                let row = &code[yy * cols..(yy + 1) * cols];
-                let vrow = &valid[yy * cols..(yy + 1) * cols];
-                for xx in x0..=x1 {
-                    let c = row[xx] as i32;
-                    if vrow[xx] != 0 && (c - c0).abs() <= 2 {
-                        sum += c as i64;
-                        n += 1;
-                    }
-                }
-            }
-            orow[x] = (sum as f64 / n as f64) as f32;
         }
     });
     Array2::from_shape_vec((rows, cols), out).expect("sizes")
