@@ -5,6 +5,9 @@
 //! repeated runs, in Mpixel/s (output pixels per second).
 //! import: PNG decode + gzip/shuffle compress + HDF5 write per frame.
 
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use rangebody::archive::Archive;
 use rangebody::capture::FrameLayout;
 use rangebody::decode::{decode, DecodeParams};

@@ -684,10 +684,20 @@ fn decode_pass<T: Px>(
             a.fine = Some(smooth_codes(a, p.smooth_radius as usize));
         }
     }
-    let mut valid = lit.clone();
-    for a in &axes {
-        valid.zip_mut_with(&a.valid, |v, &o| *v &= o);
-    }
+    // every axis's mask already includes `lit`
+    let mut valid = vec![0u8; rows * cols];
+    valid.par_chunks_mut(cols).enumerate().for_each(|(r, out)| {
+        out.copy_from_slice(&lit.as_slice().expect("standard")[r * cols..(r + 1) * cols]);
+        for a in &axes {
+            for (v, &o) in out
+                .iter_mut()
+                .zip(&a.valid.as_slice().expect("standard")[r * cols..(r + 1) * cols])
+            {
+                *v &= o;
+            }
+        }
+    });
+    let valid = Array2::from_shape_vec((rows, cols), valid).expect("sizes");
     Decoded {
         axes,
         lit,

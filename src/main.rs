@@ -2,6 +2,12 @@
 
 use clap::Parser;
 
+/// mimalloc keeps freed pages for reuse: with the system allocator every large buffer
+/// (a decode writes ~14 MB of outputs) goes back to the OS and is page-faulted in again
+/// on the next use, which halved decode throughput in bench/decode.rs.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> std::process::ExitCode {
     let cli = rangebody::cli::Cli::parse();
     match rangebody::cli::run(cli) {

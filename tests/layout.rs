@@ -71,3 +71,177 @@ fn docs_layout_example_decodes_exactly() {
     }
     ok(&[&"validate", &a]);
 }
+
+#[test]
+fn sixteen_bit_frames_decode_like_eight_bit() {
+    let d = tempfile::tempdir().unwrap();
+    let cap8 = d.path().join("cap8");
+    let n = synthetic_capture(&cap8, 64, 48);
+    let cap16 = d.path().join("cap16");
+    std::fs::create_dir_all(&cap16).unwrap();
+    for i in 0..n {
+        let img = image::open(cap8.join(format!("frame_{i:02}.png")))
+            .unwrap()
+            .to_luma8();
+        let wide = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(64, 48, |x, y| {
+            image::Luma([img.get_pixel(x, y)[0] as u16 * 257])
+        });
+        wide.save(cap16.join(format!("frame_{i:02}.png"))).unwrap();
+    }
+    let a = d.path().join("a.h5");
+    ok(&[&"new", &a, &"--subject", &"s"]);
+    for (cap, pos) in [(&cap8, "p8"), (&cap16, "p16")] {
+        ok(&[
+            &"import",
+            &"captures",
+            &a,
+            cap,
+            &"--station",
+            &"s0",
+            &"--position",
+            &pos,
+            &"--layout",
+            &"opencv-graycode:64x48",
+        ]);
+    }
+    ok(&[&"run", &"decode", &a]);
+    let ar = Archive::open(&a).unwrap();
+    assert!(matches!(
+        ar.read_capture("s0", "p16").unwrap().frames,
+        rangebody::capture::Frames::U16(_)
+    ));
+    let (d8, d16) = (
+        ar.read_decoded("s0", "p8").unwrap(),
+        ar.read_decoded("s0", "p16").unwrap(),
+    );
+    for axis in [Axis::Column, Axis::Row] {
+        let (a8, a16) = (d8.axis(axis).unwrap(), d16.axis(axis).unwrap());
+        assert_eq!(a8.code, a16.code);
+        assert_eq!(a8.valid, a16.valid);
+        assert!(a8.valid.iter().all(|&v| v == 1));
+        for ((r, c), &v) in a8.code.indexed_iter() {
+            assert_eq!(v as usize, if axis == Axis::Column { c } else { r });
+        }
+    }
+    ok(&[&"validate", &a]);
+}
+
+#[test]
+fn yaml_calibration_equals_xml() {
+    // the same calibration written as OpenCV FileStorage YAML
+    let xml = std::fs::read_to_string(board().join("calibration_result.xml")).unwrap();
+    let mut yaml = String::from("%YAML:1.0\n---\n");
+    let mut rest = xml.as_str();
+    while let Some(i) = rest.find("type_id=\"opencv-matrix\">") {
+        let name_start = rest[..i].rfind('<').unwrap() + 1;
+        let name = rest[name_start..i].trim();
+        let body = &rest[i..];
+        let get = |t: &str| {
+            let s = body.find(&format!("<{t}>")).unwrap() + t.len() + 2;
+            let e = body.find(&format!("</{t}>")).unwrap();
+            body[s..e].trim().to_string()
+        };
+        let data: Vec<String> = get("data")
+            .split_whitespace()
+            .map(|s| s.to_string())
+            .collect();
+        yaml.push_str(&format!(
+            "{name}: !!opencv-matrix\n   rows: {}\n   cols: {}\n   dt: d\n   data: [ {},\n       {} ]\n",
+            get("rows"),
+            get("cols"),
+            data[..data.len() / 2].join(", "),
+            data[data.len() / 2..].join(", ")
+        ));
+        rest = &body[body.find("</data>").unwrap()..];
+    }
+    yaml.push_str("rms: 8.5657309970713724e-01\n");
+    let d = tempfile::tempdir().unwrap();
+    let y = d.path().join("calib.yml");
+    std::fs::write(&y, &yaml).unwrap();
+    let a = d.path().join("a.h5");
+    ok(&[&"new", &a, &"--subject", &"s"]);
+    ok(&[
+        &"import",
+        &"calibration",
+        &a,
+        &board().join("calibration_result.xml"),
+        &"--station",
+        &"x",
+    ]);
+    ok(&[&"import", &"calibration", &a, &y, &"--station", &"y"]);
+    let ar = Archive::open(&a).unwrap();
+    let (sx, mut sy) = (ar.read_station("x").unwrap(), ar.read_station("y").unwrap());
+    sy.name = "x".into();
+    assert_eq!(sx, sy);
+    assert_eq!(sx.cam_to_proj.t.y, -6.3045718819563251e+02);
+}
+
+#[test]
+fn stored_frames_equal_the_pngs() {
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("a.h5");
+    ok(&[&"new", &a, &"--subject", &"s"]);
+    ok(&[
+        &"import",
+        &"captures",
+        &a,
+        &board().join("capture_1"),
+        &"--station",
+        &"s0",
+    ]);
+    // 16-bit with values using both bytes
+    let cap16 = d.path().join("cap16");
+    let n = synthetic_capture(&cap16, 64, 48);
+    for i in 0..n {
+        let p = cap16.join(format!("frame_{i:02}.png"));
+        let img = image::open(&p).unwrap().to_luma8();
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(64, 48, |x, y| {
+            image::Luma([img.get_pixel(x, y)[0] as u16 * 251 + x as u16])
+        })
+        .save(&p)
+        .unwrap();
+    }
+    ok(&[
+        &"import",
+        &"captures",
+        &a,
+        &cap16,
+        &"--station",
+        &"s1",
+        &"--layout",
+        &"opencv-graycode:64x48",
+    ]);
+    let ar = Archive::open(&a).unwrap();
+    let rangebody::capture::Frames::U8(f8) = ar.read_capture("s0", "pos0").unwrap().frames else {
+        panic!("8-bit")
+    };
+    for i in [0usize, 17, 41] {
+        let png = image::open(board().join(format!("capture_1/graycode_{i:02}.png")))
+            .unwrap()
+            .to_luma8();
+        assert_eq!(
+            f8.index_axis(ndarray::Axis(0), i)
+                .iter()
+                .copied()
+                .collect::<Vec<u8>>(),
+            png.into_raw(),
+            "frame {i}"
+        );
+    }
+    let rangebody::capture::Frames::U16(f16) = ar.read_capture("s1", "pos0").unwrap().frames else {
+        panic!("16-bit")
+    };
+    for i in 0..n {
+        let png = image::open(cap16.join(format!("frame_{i:02}.png")))
+            .unwrap()
+            .to_luma16();
+        assert_eq!(
+            f16.index_axis(ndarray::Axis(0), i)
+                .iter()
+                .copied()
+                .collect::<Vec<u16>>(),
+            png.into_raw(),
+            "frame {i}"
+        );
+    }
+}

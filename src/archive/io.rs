@@ -16,6 +16,32 @@ use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::str::FromStr;
 
+/// gzip level of capture frames.
+const FRAME_GZIP_LEVEL: u8 = 4;
+
+/// Frame elements as HDF5's shuffle filter lays them out: byte 0 of every element, then
+/// byte 1, ... (little-endian elements).
+pub(crate) trait FrameBytes: Copy + Send + Sync {
+    fn shuffled_bytes(v: &[Self]) -> Vec<u8>;
+}
+impl FrameBytes for u8 {
+    fn shuffled_bytes(v: &[u8]) -> Vec<u8> {
+        v.to_vec()
+    }
+}
+impl FrameBytes for u16 {
+    fn shuffled_bytes(v: &[u16]) -> Vec<u8> {
+        let mut out = vec![0u8; v.len() * 2];
+        let (lo, hi) = out.split_at_mut(v.len());
+        for ((l, h), x) in lo.iter_mut().zip(hi.iter_mut()).zip(v) {
+            let b = x.to_le_bytes();
+            *l = b[0];
+            *h = b[1];
+        }
+        out
+    }
+}
+
 /// The schema's dtype name of a dataset.
 pub(crate) fn dtype_name(ds: &hdf5::Dataset) -> String {
     match ds.dtype().and_then(|t| t.to_descriptor()) {
@@ -428,11 +454,9 @@ impl Archive {
     ) -> Result<()> {
         let g = format!("captures/{station}/{position}");
         self.fresh_group(&g, "capture")?;
-        let [_, rows, cols] = cap.frames.shape();
-        let chunk = Some(vec![1, rows, cols]);
         match &cap.frames {
-            Frames::U8(a) => self.write_array(&g, "frames", a.view(), "DN", chunk)?,
-            Frames::U16(a) => self.write_array(&g, "frames", a.view(), "DN", chunk)?,
+            Frames::U8(a) => self.write_frames(&g, a)?,
+            Frames::U16(a) => self.write_frames(&g, a)?,
         }
         let table = cap.layout.frame_table();
         let t = Array2::from_shape_fn((table.len(), 3), |(i, j)| table[i][j]);
@@ -441,6 +465,61 @@ impl Archive {
         self.set_str(&g, "layout", &layout)?;
         self.set_str(&g, "layout_name", &cap.layout.name)?;
         self.set_str(&g, "source", source)
+    }
+
+    /// Writes an image stack one frame per chunk, gzip + shuffle, compressing the chunks in
+    /// parallel and handing them to HDF5 pre-filtered (H5Dwrite_chunk): HDF5 itself runs
+    /// its filters on one thread. The file is the same as HDF5's own filter pipeline writes.
+    fn write_frames<T: H5Type + FrameBytes>(&self, group: &str, frames: &Array3<T>) -> Result<()> {
+        use rayon::prelude::*;
+        let path = join(group, "frames");
+        let g = self.ensure_group(group)?;
+        let (nf, rows, cols) = frames.dim();
+        let ds = g
+            .new_dataset::<T>()
+            .shape([nf, rows, cols])
+            .chunk([1, rows, cols])
+            .shuffle()
+            .deflate(FRAME_GZIP_LEVEL)
+            .create("frames")
+            .map_err(self.h5(&path))?;
+        let frames = frames.as_standard_layout();
+        let flat = frames.as_slice().expect("standard layout");
+        let per = rows * cols;
+        // batches bound the memory held by compressed chunks
+        for batch in (0..nf).collect::<Vec<_>>().chunks(8) {
+            let packed: Vec<Vec<u8>> = batch
+                .par_iter()
+                .map(|&i| {
+                    let raw = T::shuffled_bytes(&flat[i * per..(i + 1) * per]);
+                    let mut z = flate2::write::ZlibEncoder::new(
+                        Vec::with_capacity(raw.len() / 2),
+                        flate2::Compression::new(FRAME_GZIP_LEVEL as u32),
+                    );
+                    std::io::Write::write_all(&mut z, &raw).expect("in-memory write");
+                    z.finish().expect("in-memory write")
+                })
+                .collect();
+            for (&i, c) in batch.iter().zip(&packed) {
+                let offset: [hdf5_metno_sys::h5::hsize_t; 3] = [i as u64, 0, 0];
+                let rc = hdf5::sync::sync(|| unsafe {
+                    // SAFETY: ds is an open dataset of this file; `c` outlives the call.
+                    hdf5_metno_sys::h5d::H5Dwrite_chunk(
+                        ds.id(),
+                        hdf5_metno_sys::h5p::H5P_DEFAULT,
+                        0,
+                        offset.as_ptr(),
+                        c.len(),
+                        c.as_ptr().cast(),
+                    )
+                });
+                if rc < 0 {
+                    return Err(self.err(&path, format!("writing chunk of frame {i} failed")));
+                }
+            }
+        }
+        drop(ds);
+        self.set_str(&path, "units", "DN")
     }
 
     pub fn read_layout(&self, station: &str, position: &str) -> Result<FrameLayout> {

@@ -99,6 +99,10 @@ def h5py_archive():
         assert fr.chunks == (1, 1024, 1280), fr.chunks
         assert fr.compression == "gzip" and fr.shuffle
         assert fr[5].shape == (1024, 1280) and fr.dtype == np.uint8
+        from PIL import Image
+        src = Path(as_str(f["captures/station0/pos0"].attrs["source"]))
+        for i in (0, 5, 41):
+            assert np.array_equal(fr[i], np.asarray(Image.open(src / f"graycode_{i:02d}.png"))), i
         rec = json.loads(as_str(f["provenance/decode"].attrs["records"]))
         assert rec["/decode/station0/pos0"]["inputs"]["/captures/station0/pos0/frames"].startswith("sha256:")
 
