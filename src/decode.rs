@@ -783,29 +783,19 @@ fn for_each_neighbour(
 pub fn decode(capture: &Capture, params: &DecodeParams) -> std::result::Result<Decoded, String> {
     capture.check()?;
     let [_, rows, cols] = capture.frames.shape();
+    fn run<T: Px>(
+        a: &ndarray::Array3<T>,
+        rows: usize,
+        cols: usize,
+        l: &FrameLayout,
+        p: &DecodeParams,
+    ) -> Decoded {
+        let a = a.as_standard_layout();
+        decode_typed(a.as_slice().expect("standard layout"), rows, cols, l, p)
+    }
     Ok(match &capture.frames {
-        Frames::U8(a) => {
-            let owned;
-            let s = match a.as_slice() {
-                Some(s) => s,
-                None => {
-                    owned = a.as_standard_layout().to_owned();
-                    owned.as_slice().expect("standard layout")
-                }
-            };
-            decode_typed(s, rows, cols, &capture.layout, params)
-        }
-        Frames::U16(a) => {
-            let owned;
-            let s = match a.as_slice() {
-                Some(s) => s,
-                None => {
-                    owned = a.as_standard_layout().to_owned();
-                    owned.as_slice().expect("standard layout")
-                }
-            };
-            decode_typed(s, rows, cols, &capture.layout, params)
-        }
+        Frames::U8(a) => run(a, rows, cols, &capture.layout, params),
+        Frames::U16(a) => run(a, rows, cols, &capture.layout, params),
     })
 }
 

@@ -195,18 +195,7 @@ fn archive_not_hdf5() {
 #[test]
 fn wrong_dtype_and_shape_named_by_validate() {
     let (d, a) = setup();
-    let cap = d.path().join("cap");
-    synthetic_capture(&cap, 64, 48);
-    ok(&[
-        &"import",
-        &"captures",
-        &a,
-        &cap,
-        &"--station",
-        &"station0",
-        &"--layout",
-        &"opencv-graycode:64x48",
-    ]);
+    import_synthetic(d.path(), &a);
     ok(&[&"run", &"decode", &a]);
     // replace a dataset by one of the wrong dtype
     {
@@ -260,18 +249,7 @@ fn unchanged_after_failure(a: &Path, args: &[&dyn AsRef<std::ffi::OsStr>], needl
 #[test]
 fn triangulate_before_decode() {
     let (d, a) = setup();
-    let cap = d.path().join("cap");
-    synthetic_capture(&cap, 64, 48);
-    ok(&[
-        &"import",
-        &"captures",
-        &a,
-        &cap,
-        &"--station",
-        &"station0",
-        &"--layout",
-        &"opencv-graycode:64x48",
-    ]);
+    import_synthetic(d.path(), &a);
     unchanged(&a, || {
         fails(
             &[&"run", &"triangulate", &a],
@@ -288,18 +266,7 @@ fn triangulate_before_decode() {
 #[test]
 fn unknown_parameter() {
     let (d, a) = setup();
-    let cap = d.path().join("cap");
-    synthetic_capture(&cap, 64, 48);
-    ok(&[
-        &"import",
-        &"captures",
-        &a,
-        &cap,
-        &"--station",
-        &"station0",
-        &"--layout",
-        &"opencv-graycode:64x48",
-    ]);
+    import_synthetic(d.path(), &a);
     unchanged(&a, || {
         fails(
             &[&"run", &"decode", &a, &"--param", &"shadow=3"],

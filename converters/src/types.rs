@@ -51,38 +51,33 @@ impl Values {
     }
     /// Little-endian bytes of the values.
     pub fn to_le_bytes(&self) -> Vec<u8> {
-        fn conv<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
-            let mut out = Vec::with_capacity(v.len() * N);
-            for &x in v {
-                out.extend_from_slice(&f(x));
-            }
-            out
-        }
-        match self {
-            Values::F32(v) => conv(v, f32::to_le_bytes),
-            Values::F64(v) => conv(v, f64::to_le_bytes),
-            Values::U8(v) => v.clone(),
-            Values::U16(v) => conv(v, u16::to_le_bytes),
-            Values::I32(v) => conv(v, i32::to_le_bytes),
-            Values::U32(v) => conv(v, u32::to_le_bytes),
-        }
+        self.bytes(false)
     }
     /// Big-endian bytes of the values (legacy VTK binary).
     pub fn to_be_bytes(&self) -> Vec<u8> {
-        fn conv<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
-            let mut out = Vec::with_capacity(v.len() * N);
-            for &x in v {
-                out.extend_from_slice(&f(x));
-            }
-            out
+        self.bytes(true)
+    }
+    fn bytes(&self, big: bool) -> Vec<u8> {
+        macro_rules! conv {
+            ($v:expr) => {{
+                let mut out = Vec::with_capacity(std::mem::size_of_val(&$v[..]));
+                for &x in $v.iter() {
+                    out.extend_from_slice(&if big {
+                        x.to_be_bytes()
+                    } else {
+                        x.to_le_bytes()
+                    });
+                }
+                out
+            }};
         }
         match self {
-            Values::F32(v) => conv(v, f32::to_be_bytes),
-            Values::F64(v) => conv(v, f64::to_be_bytes),
+            Values::F32(v) => conv!(v),
+            Values::F64(v) => conv!(v),
             Values::U8(v) => v.clone(),
-            Values::U16(v) => conv(v, u16::to_be_bytes),
-            Values::I32(v) => conv(v, i32::to_be_bytes),
-            Values::U32(v) => conv(v, u32::to_be_bytes),
+            Values::U16(v) => conv!(v),
+            Values::I32(v) => conv!(v),
+            Values::U32(v) => conv!(v),
         }
     }
 }

@@ -113,3 +113,19 @@ pub fn synthetic_capture(dir: &Path, w: u32, h: u32) -> usize {
     }
     frames.len()
 }
+
+/// A synthetic 64×48 capture in `dir/cap`, imported as station0/pos0 of `archive`.
+pub fn import_synthetic(dir: &Path, archive: &Path) {
+    let cap = dir.join("cap");
+    synthetic_capture(&cap, 64, 48);
+    ok(&[
+        &"import",
+        &"captures",
+        &archive,
+        &cap,
+        &"--station",
+        &"station0",
+        &"--layout",
+        &"opencv-graycode:64x48",
+    ]);
+}
