@@ -203,6 +203,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&t).expect("json"));
             } else {
                 print!("{}", render_tree("/", &t, 0));
+                print!("{}", render_provenance(&t));
             }
         }
         Command::Validate { archive, json } => {
@@ -245,6 +246,15 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn file_sha256(path: &Path) -> Result<String> {
+    use sha2::Digest;
+    let bytes = std::fs::read(path).map_err(Error::io(path))?;
+    Ok(sha2::Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
+}
+
 fn parse_size(s: &str) -> Result<(u32, u32)> {
     s.split_once('x')
         .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
@@ -278,15 +288,17 @@ pub fn import_captures(
     Archive::modify(archive, |a| {
         a.write_capture(station, position, &cap, &dir.display().to_string())?;
         let g = format!("captures/{station}/{position}");
-        let names: Vec<String> = files
+        let names: Vec<serde_json::Value> = files
             .iter()
             .map(|f| {
-                f.file_name()
+                let name = f
+                    .file_name()
                     .unwrap_or_default()
                     .to_string_lossy()
-                    .into_owned()
+                    .into_owned();
+                Ok(serde_json::json!({"name": name, "sha256": file_sha256(f)?}))
             })
-            .collect();
+            .collect::<Result<_>>()?;
         a.record_provenance(
             "import_captures",
             &g,
@@ -351,7 +363,7 @@ pub fn import_calibration(
         a.record_provenance(
             "import_calibration",
             &format!("rig/stations/{station}"),
-            serde_json::json!({"source": file.display().to_string(), "projector_size": size, "coded": coded, "world": world}),
+            serde_json::json!({"source": file.display().to_string(), "sha256": file_sha256(file)?, "projector_size": size, "coded": coded, "world": world}),
             &[],
         )
     })?;
@@ -499,6 +511,31 @@ pub fn run_triangulate(args: &StageArgs, q: bool) -> Result<()> {
         say(q, m);
     }
     Ok(())
+}
+
+/// A readable summary of `/provenance`: per output, the stage, its parameters and inputs.
+fn render_provenance(t: &serde_json::Value) -> String {
+    let mut s = String::new();
+    let Some(stages) = t["children"]["provenance"]["children"].as_object() else {
+        return s;
+    };
+    s.push_str("\nprovenance:\n");
+    for (stage, g) in stages {
+        let Some(records) = g["attributes"]["records"].as_object() else {
+            continue;
+        };
+        for (output, r) in records {
+            let inputs = r["inputs"].as_object().map(|m| m.len()).unwrap_or(0);
+            let outputs = r["outputs"].as_object().map(|m| m.len()).unwrap_or(0);
+            s.push_str(&format!(
+                "  {output}  ← {stage} (rangebody {}, {})  parameters {}  {inputs} input / {outputs} output datasets checksummed\n",
+                r["tool_version"].as_str().unwrap_or("?"),
+                r["time"].as_str().unwrap_or("?"),
+                r["parameters"]
+            ));
+        }
+    }
+    s
 }
 
 fn render_tree(name: &str, v: &serde_json::Value, depth: usize) -> String {
