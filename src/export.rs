@@ -73,9 +73,23 @@ pub fn export(
 /// The valid points of a range image as a point cloud, with their pixel coordinates.
 pub fn range_cloud(r: &RangeImage) -> PointCloud {
     let (pts, px) = r.valid_points();
+    // normals where every valid point has one; otherwise (holes) NaN-free zero vectors
+    let normals = r.normals.as_ref().map(|n| {
+        px.iter()
+            .map(|p| {
+                let (y, x) = (p[0] as usize, p[1] as usize);
+                let v = [n[(y, x, 0)], n[(y, x, 1)], n[(y, x, 2)]];
+                if v.iter().all(|c| c.is_finite()) {
+                    v
+                } else {
+                    [0.0; 3]
+                }
+            })
+            .collect()
+    });
     PointCloud {
         positions: pts,
-        normals: None,
+        normals,
         colors: None,
         scalars: vec![
             Attribute::scalars(
@@ -104,7 +118,14 @@ pub fn range_grid(r: &RangeImage) -> ImageGrid {
                 values: Values::F32(r.points.iter().copied().collect()),
             },
             Attribute::scalars("valid", Values::U8(r.valid.iter().copied().collect())),
-        ],
+        ]
+        .into_iter()
+        .chain(r.normals.as_ref().map(|n| Attribute {
+            name: "normals".into(),
+            ncomp: 3,
+            values: Values::F32(n.iter().copied().collect()),
+        }))
+        .collect(),
         cell_data: vec![],
     }
 }

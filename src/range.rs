@@ -37,6 +37,19 @@ pub struct TriangulateParams {
     pub min_depth: f64,
     /// Points farther than this (mm) are rejected.
     pub max_depth: f64,
+    /// Normals from differences this many pixels apart; 0: no normals.
+    #[serde(default = "default_normal_step")]
+    pub normal_step: u32,
+    /// Depth jumps: a difference longer than this (mm per pixel of step) gives no normal.
+    #[serde(default = "default_normal_max_edge")]
+    pub normal_max_edge: f64,
+}
+
+fn default_normal_step() -> u32 {
+    2
+}
+fn default_normal_max_edge() -> f64 {
+    5.0
 }
 
 impl Default for TriangulateParams {
@@ -45,12 +58,20 @@ impl Default for TriangulateParams {
             axis: AxisChoice::Auto,
             min_depth: 1.0,
             max_depth: 1.0e5,
+            normal_step: default_normal_step(),
+            normal_max_edge: default_normal_max_edge(),
         }
     }
 }
 
 impl TriangulateParams {
-    pub const KEYS: [&'static str; 3] = ["axis", "min_depth", "max_depth"];
+    pub const KEYS: [&'static str; 5] = [
+        "axis",
+        "min_depth",
+        "max_depth",
+        "normal_step",
+        "normal_max_edge",
+    ];
     pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
         let num = || -> Result<f64> {
             value
@@ -78,6 +99,16 @@ impl TriangulateParams {
                 }
             }
             "min_depth" => self.min_depth = num()?,
+            "normal_max_edge" => self.normal_max_edge = num()?,
+            "normal_step" => {
+                let v = num()?;
+                if v.fract() != 0.0 || v > 64.0 {
+                    return Err(Error::Param(format!(
+                        "normal_step={value}: expected a whole number 0 to 64"
+                    )));
+                }
+                self.normal_step = v as u32
+            }
             "max_depth" => self.max_depth = num()?,
             _ => {
                 return Err(Error::Param(format!(
@@ -97,6 +128,8 @@ pub struct RangeImage {
     pub points: Array3<f32>,
     /// `[rows, cols]`, 1 where a point was measured.
     pub valid: Array2<u8>,
+    /// `[rows, cols, 3]`, unit normals facing the camera, NaN where not computable.
+    pub normals: Option<Array3<f32>>,
     /// The axes used, for the record.
     pub axes_used: Vec<Axis>,
 }
@@ -315,9 +348,86 @@ pub fn triangulate(
                 }
             }
         });
-    Ok(RangeImage {
+    let mut r = RangeImage {
         points: Array3::from_shape_vec((rows, cols, 3), pts).expect("sizes"),
         valid: Array2::from_shape_vec((rows, cols), valid).expect("sizes"),
+        normals: None,
         axes_used: axes,
-    })
+    };
+    if params.normal_step > 0 {
+        let eye = world.t;
+        r.normals = Some(normals(
+            &r,
+            params.normal_step as usize,
+            params.normal_max_edge,
+            [eye.x, eye.y, eye.z],
+        ));
+    }
+    Ok(r)
+}
+
+/// Normals from the range image grid: the cross product of the central differences
+/// `step` pixels apart along the columns and the rows (one-sided at holes and borders),
+/// rejected across depth jumps (a difference longer than `max_edge` mm per pixel of step),
+/// oriented towards `eye` (the camera centre).
+pub fn normals(r: &RangeImage, step: usize, max_edge: f64, eye: [f64; 3]) -> Array3<f32> {
+    let (rows, cols) = r.shape();
+    let pts = r.points.as_slice().expect("standard layout");
+    let valid = r.valid.as_slice().expect("standard layout");
+    let at = |y: usize, x: usize| -> Option<Vector3<f64>> {
+        let i = y * cols + x;
+        (valid[i] != 0).then(|| {
+            Vector3::new(
+                pts[3 * i] as f64,
+                pts[3 * i + 1] as f64,
+                pts[3 * i + 2] as f64,
+            )
+        })
+    };
+    let mut out = vec![f32::NAN; rows * cols * 3];
+    out.par_chunks_mut(cols * 3)
+        .enumerate()
+        .for_each(|(y, orow)| {
+            for x in 0..cols {
+                let Some(p) = at(y, x) else { continue };
+                // difference along one axis: both sides if possible, else one side
+                let diff = |a: Option<Vector3<f64>>,
+                            b: Option<Vector3<f64>>,
+                            span: f64|
+                 -> Option<Vector3<f64>> {
+                    let d = match (a, b) {
+                        (Some(a), Some(b)) => (a - b, 2.0 * span),
+                        (Some(a), None) => (a - p, span),
+                        (None, Some(b)) => (p - b, span),
+                        _ => return None,
+                    };
+                    (d.0.norm() <= max_edge * d.1).then_some(d.0)
+                };
+                let s = step as f64;
+                let u = diff(
+                    (x + step < cols).then(|| at(y, x + step)).flatten(),
+                    (x >= step).then(|| at(y, x - step)).flatten(),
+                    s,
+                );
+                let v = diff(
+                    (y + step < rows).then(|| at(y + step, x)).flatten(),
+                    (y >= step).then(|| at(y - step, x)).flatten(),
+                    s,
+                );
+                let (Some(u), Some(v)) = (u, v) else { continue };
+                let mut n = u.cross(&v);
+                let len = n.norm();
+                if len < 1e-12 {
+                    continue;
+                }
+                n /= len;
+                if n.dot(&(Vector3::new(eye[0], eye[1], eye[2]) - p)) < 0.0 {
+                    n = -n;
+                }
+                orow[3 * x] = n.x as f32;
+                orow[3 * x + 1] = n.y as f32;
+                orow[3 * x + 2] = n.z as f32;
+            }
+        });
+    Array3::from_shape_vec((rows, cols, 3), out).expect("sizes")
 }

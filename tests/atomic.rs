@@ -23,6 +23,24 @@ fn abort_before_commit_leaves_archive_unchanged() {
     assert_eq!(before, sha(&a), "archive changed by an aborted write");
     ok(&[&"validate", &a]);
     ok(&[&"inspect", &a]);
+    // the dead writer's copy is removed by the next writer
+    let temps = || {
+        std::fs::read_dir(d.path())
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().contains(".tmp-"))
+            .count()
+    };
+    assert_eq!(temps(), 1, "the aborted writer leaves its copy");
+    ok(&[
+        &"import",
+        &"captures",
+        &a,
+        &board().join("capture_0"),
+        &"--station",
+        &"station0",
+    ]);
+    assert_eq!(temps(), 0, "stale copy not removed");
 }
 
 #[test]

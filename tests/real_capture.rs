@@ -268,3 +268,58 @@ fn archive_validates_and_records_provenance() {
         now
     );
 }
+
+#[test]
+fn normals_are_the_board_normal_and_face_the_camera() {
+    let a = Archive::open(archive()).unwrap();
+    for k in 0..3 {
+        let r = a.read_range("station0", &format!("pos{k}")).unwrap();
+        let n = r.normals.as_ref().expect("triangulate writes normals");
+        let (rows, cols) = r.shape();
+        let (mut pts, mut nrm) = (Vec::new(), Vec::new());
+        for y in 0..rows {
+            for x in 0..cols {
+                if inside(&BOARD[k], x as f64, y as f64) && r.valid[(y, x)] != 0 {
+                    pts.push(Vector3::new(
+                        r.points[(y, x, 0)] as f64,
+                        r.points[(y, x, 1)] as f64,
+                        r.points[(y, x, 2)] as f64,
+                    ));
+                    nrm.push(Vector3::new(
+                        n[(y, x, 0)] as f64,
+                        n[(y, x, 1)] as f64,
+                        n[(y, x, 2)] as f64,
+                    ));
+                }
+            }
+        }
+        let mean = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        let mut cov = Matrix3::zeros();
+        for p in &pts {
+            cov += (p - mean) * (p - mean).transpose();
+        }
+        let e = cov.symmetric_eigen();
+        let mut plane = e.eigenvectors.column(e.eigenvalues.imin()).into_owned();
+        // the camera is at the world origin (upright pose): the board normal faces it
+        if plane.dot(&(-mean)) < 0.0 {
+            plane = -plane;
+        }
+        let have: Vec<&Vector3<f64>> = nrm.iter().filter(|v| v.x.is_finite()).collect();
+        let mut ang: Vec<f64> = have
+            .iter()
+            .map(|v| v.dot(&plane).clamp(-1.0, 1.0).acos().to_degrees())
+            .collect();
+        ang.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let present = have.len() as f64 / nrm.len() as f64;
+        let median = ang[ang.len() / 2];
+        let facing = ang.iter().filter(|&&a| a < 90.0).count() as f64 / ang.len() as f64;
+        eprintln!("capture_{k}: normals on {:.1}% of board points, median {median:.2}° from the plane normal", 100.0 * present);
+        assert!(
+            present >= 0.9 && median < 6.0 && facing > 0.999,
+            "capture {k}: {present} {median} {facing}"
+        );
+        for v in have {
+            assert!((v.norm() - 1.0).abs() < 1e-5);
+        }
+    }
+}

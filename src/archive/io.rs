@@ -630,6 +630,9 @@ impl Archive {
         self.fresh_group(&g, "range_image")?;
         self.write_array(&g, "points", r.points.view(), "mm", None)?;
         self.write_array(&g, "valid", r.valid.view(), "1", None)?;
+        if let Some(n) = &r.normals {
+            self.write_array(&g, "normals", n.view(), "1", None)?;
+        }
         self.set_str(&g, "frame", "world")?;
         let axes: Vec<&str> = r.axes_used.iter().map(|a| a.name()).collect();
         self.set_str(&g, "axes_used", &axes.join("+"))?;
@@ -652,6 +655,11 @@ impl Archive {
         let mut sy = BTreeMap::new();
         let points: Array3<f32> = self.read_checked(&g, "range_image", "points", &mut sy)?;
         let valid: Array2<u8> = self.read_checked(&g, "range_image", "valid", &mut sy)?;
+        let normals = if self.exists(&format!("{g}/normals")) {
+            Some(self.read_checked(&g, "range_image", "normals", &mut sy)?)
+        } else {
+            None
+        };
         let axes_used = self
             .get_str(&g, "axes_used")
             .unwrap_or_default()
@@ -665,6 +673,7 @@ impl Archive {
         Ok(RangeImage {
             points,
             valid,
+            normals,
             axes_used,
         })
     }

@@ -156,6 +156,7 @@ impl Archive {
     /// archive byte-for-byte unchanged.
     pub fn modify<T>(path: &Path, f: impl FnOnce(&Archive) -> Result<T>) -> Result<T> {
         drop(Archive::open(path)?);
+        remove_stale_temps(path);
         let tmp = temp_path(path);
         let r = (|| -> Result<T> {
             std::fs::copy(path, &tmp).map_err(Error::io(&tmp))?;
@@ -243,6 +244,35 @@ fn temp_path(path: &Path) -> PathBuf {
         .map(|d| d.subsec_nanos())
         .unwrap_or(0);
     path.with_file_name(format!(".{name}.tmp-{}-{nanos}", std::process::id()))
+}
+
+/// Removes copies left beside `path` by writers that were killed (their process is gone).
+fn remove_stale_temps(path: &Path) {
+    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
+        return;
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let prefix = format!(".{}.tmp-", name.to_string_lossy());
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let f = e.file_name().to_string_lossy().into_owned();
+        let Some(rest) = f.strip_prefix(&prefix) else {
+            continue;
+        };
+        let Some(pid) = rest.split('-').next().and_then(|p| p.parse::<u32>().ok()) else {
+            continue;
+        };
+        let alive = Path::new("/proc").is_dir() && Path::new(&format!("/proc/{pid}")).exists();
+        if Path::new("/proc").is_dir() && !alive {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
 }
 
 /// fsync the new file, rename it over the old one, fsync the folder.
