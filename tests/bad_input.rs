@@ -199,7 +199,11 @@ fn wrong_dtype_and_shape_named_by_validate() {
     ok(&[&"run", &"decode", &a]);
     // replace a dataset by one of the wrong dtype
     {
-        let f = hdf5::File::open_rw(&a).unwrap();
+        // without HDF5's file lock: children spawned meanwhile by other tests of this binary
+        // inherit the descriptor (HDF5 opens files without O_CLOEXEC), and with it the lock
+        let mut b = hdf5::File::with_options();
+        b.with_fapl(|p| p.file_locking(false));
+        let f = b.open_rw(&a).unwrap();
         f.unlink("decode/station0/pos0/valid").unwrap();
         let arr = ndarray::Array2::<f64>::zeros((48, 64));
         let ds = f
