@@ -8,12 +8,14 @@
 //! |---------------|--------------------------------|------|-------|
 //! | [`ply`]       | PLY (ASCII, binary LE/BE)      | yes  | yes   |
 //! | [`obj`]       | Wavefront OBJ                  | yes  | yes   |
+//! | [`stl`]       | STL (binary, ASCII read)       | yes  | yes   |
 //! | [`vtk_legacy`]| legacy VTK (`.vtk`, binary)    | —    | yes   |
 //! | [`vtk_xml`]   | VTK XML (`.vtp`, `.vtu`, `.vti`)| —   | yes   |
 //! | [`vtkhdf`]    | VTKHDF (ImageData, PolyData, UnstructuredGrid) | — | yes |
 
 pub mod obj;
 pub mod ply;
+pub mod stl;
 mod types;
 pub mod vtk_legacy;
 pub mod vtk_xml;

@@ -211,3 +211,50 @@ fn vtkhdf_image_layout() {
         vec![10]
     );
 }
+
+#[test]
+fn stl_round_trip_and_real_file() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("m.stl");
+    let mut m = mesh();
+    m.points.normals = None;
+    m.points.colors = None;
+    stl::write(&p, &m).unwrap();
+    let r = stl::read(&p).unwrap();
+    assert_eq!(r.points.positions, m.points.positions);
+    assert_eq!(r.triangles, m.triangles);
+    // ASCII
+    let a = d.path().join("a.stl");
+    std::fs::write(&a, "solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\nendsolid t\n").unwrap();
+    assert_eq!(stl::read(&a).unwrap().triangles, vec![[0, 1, 2]]);
+    std::fs::write(&a, b"garbage").unwrap();
+    assert!(stl::read(&a)
+        .unwrap_err()
+        .to_string()
+        .contains("not an STL"));
+    // a real Visible Human bone: closed after merging (every edge shared by two triangles)
+    let tal = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/vhf-lower-limb/bones");
+    let f = std::fs::read_dir(&tal)
+        .unwrap()
+        .flatten()
+        .find(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .to_lowercase()
+                .contains("talus")
+        })
+        .unwrap();
+    let t = stl::read(&f.path()).unwrap();
+    let mut edges = std::collections::HashMap::new();
+    for tri in &t.triangles {
+        for k in 0..3 {
+            let (a, b) = (tri[k].min(tri[(k + 1) % 3]), tri[k].max(tri[(k + 1) % 3]));
+            *edges.entry((a, b)).or_insert(0) += 1;
+        }
+    }
+    assert!(t.triangles.len() > 1000);
+    assert!(
+        edges.values().all(|&c| c == 2),
+        "talus STL is not closed after merging"
+    );
+}
