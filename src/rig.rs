@@ -215,3 +215,106 @@ impl Station {
         Ok(self)
     }
 }
+
+/// The optics and mount of a simulated station.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StationDesign {
+    /// Camera image width, height (pixels).
+    pub camera_size: (u32, u32),
+    /// Camera focal length (pixels).
+    pub camera_focal: f64,
+    /// Projector width, height (pixels).
+    pub projector_size: (u32, u32),
+    /// Projector focal length (pixels).
+    pub projector_focal: f64,
+    /// Projector centre to the camera's right, along the camera's x axis (mm).
+    pub baseline: f64,
+    pub coded: CodedAxes,
+}
+
+impl Default for StationDesign {
+    /// A 1280×1024 camera and a 1024×768 stripe projector, 300 mm apart side by side, both
+    /// with about a 30° horizontal field; column stripes only, as the paper's LCD projector.
+    fn default() -> Self {
+        StationDesign {
+            camera_size: (1280, 1024),
+            camera_focal: 2400.0,
+            projector_size: (1024, 768),
+            projector_focal: 1900.0,
+            baseline: 300.0,
+            coded: CodedAxes {
+                column: true,
+                row: false,
+            },
+        }
+    }
+}
+
+/// Rotation whose rows are the axes of a device at `eye` looking at `target` (z forward,
+/// x horizontal to the right, y down), expressed in the world (z up).
+fn look_rows(eye: &Vector3<f64>, target: &Vector3<f64>) -> Matrix3<f64> {
+    let z = (target - eye).normalize();
+    let up = Vector3::new(0.0, 0.0, 1.0);
+    let mut x = z.cross(&up);
+    if x.norm() < 1e-9 {
+        x = Vector3::new(1.0, 0.0, 0.0);
+    }
+    let x = x.normalize();
+    let y = z.cross(&x);
+    Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()])
+}
+
+impl Station {
+    /// A station whose camera sits at `eye` looking at `target`, with the projector
+    /// `design.baseline` to its right looking at the same target (no lens distortion).
+    pub fn designed(
+        name: &str,
+        eye: Vector3<f64>,
+        target: Vector3<f64>,
+        design: &StationDesign,
+    ) -> Station {
+        let intr = |f: f64, (w, h): (u32, u32)| {
+            Matrix3::new(
+                f,
+                0.0,
+                (w as f64 - 1.0) / 2.0,
+                0.0,
+                f,
+                (h as f64 - 1.0) / 2.0,
+                0.0,
+                0.0,
+                1.0,
+            )
+        };
+        let cam_rows = look_rows(&eye, &target);
+        let cam_to_world = cam_rows.transpose();
+        let proj_c = eye + cam_to_world.column(0) * design.baseline;
+        let proj_rows = look_rows(&proj_c, &target);
+        Station {
+            name: name.to_string(),
+            camera: Camera {
+                k: intr(design.camera_focal, design.camera_size),
+                distortion: Distortion::none(),
+                width: design.camera_size.0,
+                height: design.camera_size.1,
+            },
+            projector: Projector {
+                lens: Camera {
+                    k: intr(design.projector_focal, design.projector_size),
+                    distortion: Distortion::none(),
+                    width: design.projector_size.0,
+                    height: design.projector_size.1,
+                },
+                coded: design.coded,
+            },
+            cam_to_proj: Pose {
+                r: proj_rows * cam_to_world,
+                t: proj_rows * (eye - proj_c),
+            },
+            station_to_world: Pose {
+                r: cam_to_world,
+                t: eye,
+            },
+        }
+    }
+}

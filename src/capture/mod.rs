@@ -1,6 +1,8 @@
 //! Captures: stacks of pattern frames per station and stage position, and the layout
 //! that says which frame is which bit of which axis.
 
+pub mod simulate;
+
 use crate::error::{Error, Result};
 use ndarray::Array3;
 use serde::{Deserialize, Serialize};

@@ -1,0 +1,130 @@
+//! The simulator against its own ground truth: render → decode → triangulate with the
+//! true station, points compared with the true surface.
+
+use nalgebra::Vector3;
+use parry3d::query::PointQuery;
+use rangebody::capture::simulate::{render, Scene, SimParams};
+use rangebody::capture::FrameLayout;
+use rangebody::decode::{decode, DecodeParams};
+use rangebody::range::{triangulate, TriangulateParams};
+use rangebody::rig::{Station, StationDesign};
+
+/// An icosphere of radius `r` centred at `c`, `n` subdivisions.
+fn icosphere(c: [f32; 3], r: f32, n: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    let t = (1.0 + 5f32.sqrt()) / 2.0;
+    let mut v: Vec<[f32; 3]> = vec![
+        [-1., t, 0.],
+        [1., t, 0.],
+        [-1., -t, 0.],
+        [1., -t, 0.],
+        [0., -1., t],
+        [0., 1., t],
+        [0., -1., -t],
+        [0., 1., -t],
+        [t, 0., -1.],
+        [t, 0., 1.],
+        [-t, 0., -1.],
+        [-t, 0., 1.],
+    ];
+    let mut f: Vec<[u32; 3]> = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    for _ in 0..n {
+        let mut mid = std::collections::HashMap::new();
+        let mut nf = Vec::new();
+        for tri in &f {
+            let mut m = [0u32; 3];
+            for k in 0..3 {
+                let (a, b) = (tri[k].min(tri[(k + 1) % 3]), tri[k].max(tri[(k + 1) % 3]));
+                m[k] = *mid.entry((a, b)).or_insert_with(|| {
+                    let (p, q) = (v[a as usize], v[b as usize]);
+                    v.push([
+                        (p[0] + q[0]) / 2.0,
+                        (p[1] + q[1]) / 2.0,
+                        (p[2] + q[2]) / 2.0,
+                    ]);
+                    (v.len() - 1) as u32
+                });
+            }
+            nf.extend([
+                [tri[0], m[0], m[2]],
+                [tri[1], m[1], m[0]],
+                [tri[2], m[2], m[1]],
+                [m[0], m[1], m[2]],
+            ]);
+        }
+        f = nf;
+    }
+    let v = v
+        .into_iter()
+        .map(|p| {
+            let l = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+            [
+                c[0] + r * p[0] / l,
+                c[1] + r * p[1] / l,
+                c[2] + r * p[2] / l,
+            ]
+        })
+        .collect();
+    (v, f)
+}
+
+fn percentile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+#[test]
+fn sphere_points_lie_on_the_true_surface() {
+    let (pos, tri) = icosphere([0.0, 0.0, 120.0], 80.0, 5);
+    let scene = Scene::from_mesh(&pos, &tri, Some(0.0)).unwrap();
+    let st = Station::designed(
+        "s0",
+        Vector3::new(0.0, -800.0, 160.0),
+        Vector3::new(0.0, 0.0, 120.0),
+        &StationDesign::default(),
+    );
+    let layout = FrameLayout::gray_columns(1024);
+    let p = SimParams::default();
+    let cap = render(&scene, &st, &layout, &p, 0).unwrap();
+    assert_eq!(cap.frames.shape(), [22, 1024, 1280]);
+    // deterministic for a seed
+    let again = render(&scene, &st, &layout, &p, 0).unwrap();
+    assert!(cap == again);
+    let d = decode(&cap, &DecodeParams::defaults_for(8)).unwrap();
+    let r = triangulate(&st, &layout, &d, &TriangulateParams::default()).unwrap();
+    let (pts, _) = r.valid_points();
+    let mut err: Vec<f64> = pts
+        .iter()
+        .filter(|p| p[2] > 1.0) // the sphere, not the floor
+        .map(|p| {
+            let q = parry3d::math::Vector::new(p[0], p[1], p[2]);
+            let proj = scene.mesh.project_local_point(q, false);
+            (proj.point - q).length() as f64
+        })
+        .collect();
+    let n = err.len();
+    let (med, p95) = (percentile(&mut err, 0.5), percentile(&mut err, 0.95));
+    eprintln!("sphere: {n} points, median |error| {med:.3} mm, p95 {p95:.3} mm");
+    assert!(n > 100_000, "{n}");
+    assert!(med <= 0.3 && p95 <= 1.0, "median {med} p95 {p95}");
+}
