@@ -71,6 +71,9 @@ pub enum Command {
         #[arg(long)]
         markdown: bool,
     },
+    /// Render the pattern stacks a rig of stations would record of a subject (ground truth
+    /// under /truth, the rig under /rig, the stacks under /captures).
+    Simulate(SimulateArgs),
     /// Run the whole pipeline on the shipped real data into demo/.
     Demo {
         /// Output folder.
@@ -80,6 +83,47 @@ pub enum Command {
         #[arg(long)]
         data: Option<PathBuf>,
     },
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct SimulateArgs {
+    /// The archive (created when missing).
+    pub archive: PathBuf,
+    /// The subject: any triangle mesh (.stl, .ply, .obj), in millimetres after scaling.
+    #[arg(long)]
+    pub subject_mesh: PathBuf,
+    /// Scale applied to the mesh (e.g. 1000 for metres).
+    #[arg(long, default_value_t = 1.0)]
+    pub subject_scale: f64,
+    /// The mesh's up axis (x, y or z; the Stanford scans are y-up); turned to world z.
+    #[arg(long, default_value = "z")]
+    pub up: String,
+    /// Keep the mesh where it is instead of standing it on the floor at the origin.
+    #[arg(long)]
+    pub keep_position: bool,
+    /// Stations around the subject.
+    #[arg(long, default_value_t = 4)]
+    pub stations: usize,
+    /// Stage positions per station.
+    #[arg(long, default_value_t = 2)]
+    pub positions: usize,
+    /// Camera distance from the subject's axis (mm).
+    #[arg(long, default_value_t = 800.0)]
+    pub distance: f64,
+    /// Degrees between stage positions.
+    #[arg(long, default_value_t = 20.0)]
+    pub step: f64,
+    /// Sensor noise σ (grey levels).
+    #[arg(long, default_value_t = 1.0)]
+    pub noise: f64,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// No floor plane under the subject.
+    #[arg(long)]
+    pub no_floor: bool,
+    /// Also project row stripes (OpenCV's layout) instead of columns only.
+    #[arg(long)]
+    pub row_code: bool,
 }
 
 #[derive(Subcommand, Debug)]
@@ -242,6 +286,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             }
         }
         Command::Demo { out, data } => demo(&out, data, q)?,
+        Command::Simulate(a) => simulate(&a, q)?,
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -479,7 +524,7 @@ pub fn run_triangulate(args: &StageArgs, q: bool) -> Result<()> {
     let summaries = Archive::modify(&args.archive, |a| {
         let mut out = Vec::new();
         for (s, p) in &pairs {
-            let station = a.read_station(s)?;
+            let station = a.read_station(s)?.at_position(p);
             let layout = a.read_layout(s, p)?;
             let d = a.read_decoded(s, p)?;
             let r = range::triangulate(&station, &layout, &d, &params)
@@ -680,6 +725,141 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
             arch.display(),
             out.display(),
             t0.elapsed().as_secs_f64()
+        ),
+    );
+    Ok(())
+}
+
+/// `rangebody simulate`: a subject mesh in a ring of stations, rendered.
+pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
+    use crate::capture::simulate::{render, Scene, SimParams};
+    use crate::rig::{ring, RigDesign};
+    if args.stations == 0 || args.positions == 0 {
+        return Err(Error::Param(
+            "--stations and --positions must be at least 1".into(),
+        ));
+    }
+    if !(args.subject_scale.is_finite() && args.subject_scale > 0.0)
+        || !(args.distance > 0.0)
+        || !(args.noise >= 0.0)
+    {
+        return Err(Error::Param(
+            "--subject-scale and --distance must be positive, --noise ≥ 0".into(),
+        ));
+    }
+    let mut mesh = import::read_mesh(&args.subject_mesh)?;
+    let s = args.subject_scale as f32;
+    // right-handed turns taking the given up axis to z
+    let turn = |p: [f32; 3]| -> Result<[f32; 3]> {
+        Ok(match args.up.as_str() {
+            "z" => p,
+            "y" => [p[0], -p[2], p[1]],
+            "x" => [p[1], p[2], p[0]],
+            other => return Err(Error::Param(format!("--up {other}: expected x, y or z"))),
+        })
+    };
+    for p in mesh.points.positions.iter_mut() {
+        let q = turn(*p)?;
+        *p = [q[0] * s, q[1] * s, q[2] * s];
+    }
+    let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+    for p in &mesh.points.positions {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    if !args.keep_position {
+        let shift = [-(lo[0] + hi[0]) / 2.0, -(lo[1] + hi[1]) / 2.0, -lo[2]];
+        for p in mesh.points.positions.iter_mut() {
+            *p = [p[0] + shift[0], p[1] + shift[1], p[2] + shift[2]];
+        }
+        for k in 0..3 {
+            lo[k] += shift[k];
+            hi[k] += shift[k];
+        }
+    }
+    let floor = (!args.no_floor).then_some(lo[2] as f64 - 1e-3);
+    let scene =
+        Scene::from_mesh(&mesh.points.positions, &mesh.triangles, floor).map_err(Error::Param)?;
+    let centre = nalgebra::Vector3::new(
+        (lo[0] + hi[0]) as f64 / 2.0,
+        (lo[1] + hi[1]) as f64 / 2.0,
+        (lo[2] + hi[2]) as f64 / 2.0,
+    );
+    let design = RigDesign {
+        stations: args.stations,
+        positions: args.positions,
+        distance: args.distance,
+        step: args.step.to_radians(),
+        ..RigDesign::default()
+    };
+    let stations = ring(&design, centre);
+    let pw = design.station.projector_size;
+    let layout = if args.row_code {
+        FrameLayout::opencv_graycode(pw.0, pw.1)
+    } else {
+        FrameLayout::gray_columns(pw.0)
+    };
+    let params = SimParams {
+        noise: args.noise,
+        seed: args.seed,
+        ..SimParams::default()
+    };
+    if !args.archive.exists() {
+        let subject = args
+            .subject_mesh
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "subject".into());
+        Archive::create(&args.archive, &subject, false)?;
+    }
+    let total = (stations.len() * args.positions) as u64;
+    let pb = crate::progress::bar(total, "simulate", q);
+    let source = args.subject_mesh.display().to_string();
+    Archive::modify(&args.archive, |a| {
+        a.write_truth_mesh(
+            "skin",
+            &mesh,
+            &source,
+            "subject mesh given to rangebody simulate",
+        )?;
+        for (si, st) in stations.iter().enumerate() {
+            let mut st = st.clone();
+            if args.row_code {
+                st.projector.coded.row = true;
+            }
+            a.write_station(&st, Some("rangebody simulate"))?;
+            for pi in 0..args.positions {
+                let pos = format!("pos{pi}");
+                let cap = render(
+                    &scene,
+                    &st.at_position(&pos),
+                    &layout,
+                    &params,
+                    (si * 1000 + pi) as u64,
+                )
+                .map_err(Error::Param)?;
+                a.write_capture(&st.name, &pos, &cap, "rangebody simulate")?;
+                a.record_provenance(
+                    "simulate",
+                    &format!("captures/{}/{pos}", st.name),
+                    serde_json::json!({"subject_mesh": source, "subject_scale": args.subject_scale, "rig": design, "render": params, "floor": floor}),
+                    &[],
+                )?;
+                pb.inc(1);
+            }
+        }
+        Ok(())
+    })?;
+    pb.finish_and_clear();
+    say(
+        q,
+        format!(
+            "simulated {total} captures of {} ({} triangles) into {}",
+            source,
+            mesh.triangles.len(),
+            args.archive.display()
         ),
     );
     Ok(())

@@ -44,6 +44,11 @@ pub fn export(
 ) -> Result<Vec<PathBuf>> {
     let art = artifact.trim_matches('/');
     let ext = ext_of(out);
+    if let Some(name) = art.strip_prefix("truth/") {
+        let m = a.read_truth_mesh(name)?;
+        export_mesh(&m, out, &ext, opt)?;
+        return Ok(vec![out.to_path_buf()]);
+    }
     let (top, station, position) = split3(art)
         .filter(|(t, _, _)| matches!(*t, "range" | "decode"))
         .ok_or_else(|| {
@@ -161,6 +166,42 @@ fn export_range(r: &RangeImage, out: &Path, ext: &str, opt: &ExportOptions) -> R
         _ => {
             return Err(Error::Param(format!(
                 "{}: range images export to .ply, .vtp, .vtk, .vtu, .vti or .vtkhdf, not '.{ext}'",
+                out.display()
+            )))
+        }
+    }
+    Ok(())
+}
+
+/// Writes a triangle mesh in the format of `ext`.
+pub fn export_mesh(
+    m: &converters::TriMesh,
+    out: &Path,
+    ext: &str,
+    opt: &ExportOptions,
+) -> Result<()> {
+    match ext {
+        "ply" => converters::ply::write_mesh(
+            out,
+            m,
+            if opt.ascii {
+                converters::ply::PlyEncoding::Ascii
+            } else {
+                converters::ply::PlyEncoding::BinaryLittleEndian
+            },
+        )?,
+        "obj" => converters::obj::write(out, m)?,
+        "stl" => converters::stl::write(out, m)?,
+        "vtp" => converters::vtk_xml::write_vtp(out, &PolyData::from(m))?,
+        "vtu" => converters::vtk_xml::write_vtu(out, &UnstructuredGrid::from(&PolyData::from(m)))?,
+        "vtk" => converters::vtk_legacy::write_unstructured(
+            out,
+            &UnstructuredGrid::from(&PolyData::from(m)),
+        )?,
+        "vtkhdf" | "hdf" => converters::vtkhdf::write_polydata(out, &PolyData::from(m))?,
+        _ => {
+            return Err(Error::Param(format!(
+                "{}: meshes export to .ply, .obj, .stl, .vtp, .vtu, .vtk or .vtkhdf, not '.{ext}'",
                 out.display()
             )))
         }

@@ -440,6 +440,29 @@ pub fn read_procam_calibration(path: &Path, opt: &CalibrationOptions) -> Result<
             t: Vector3::from_column_slice(&get(&["translation", "T"], 3, 1)?),
         },
         station_to_world: opt.station_to_world,
+        stage: None,
     };
     station.checked(path)
+}
+
+/// Reads a triangle mesh from PLY, OBJ or STL (by extension).
+pub fn read_mesh(path: &Path) -> Result<converters::TriMesh> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let m = match ext.as_str() {
+        "ply" => converters::ply::read(path)?.to_trimesh(),
+        "obj" => converters::obj::read(path)?,
+        "stl" => converters::stl::read(path)?,
+        _ => return Err(Error::bad_input(path, "mesh files are .ply, .obj or .stl")),
+    };
+    if m.triangles.is_empty() {
+        return Err(Error::bad_input(path, "the mesh has no triangles"));
+    }
+    if m.points.positions.iter().flatten().any(|c| !c.is_finite()) {
+        return Err(Error::bad_input(path, "a vertex is NaN or infinite"));
+    }
+    Ok(m)
 }

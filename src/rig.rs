@@ -153,8 +153,42 @@ pub struct Station {
     pub projector: Projector,
     /// Camera → projector: `Xp = R·Xc + T`.
     pub cam_to_proj: Pose,
-    /// Camera → world.
+    /// Camera → world, at the stage's zero angle.
     pub station_to_world: Pose,
+    /// The motor-driven rotation stage the mount sits on, if any.
+    pub stage: Option<Stage>,
+}
+
+/// A rotation stage: the mount turns about an axis; each named position is an angle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stage {
+    /// A point on the axis, world mm.
+    pub point: Vector3<f64>,
+    /// Unit direction of the axis (right-handed rotation), world.
+    pub direction: Vector3<f64>,
+    /// Position names and their angles (radians).
+    pub positions: Vec<(String, f64)>,
+}
+
+impl Stage {
+    pub fn angle(&self, position: &str) -> Option<f64> {
+        self.positions
+            .iter()
+            .find(|(n, _)| n == position)
+            .map(|p| p.1)
+    }
+    /// The world transform that turns the mount by `angle` about the axis.
+    pub fn rotation(&self, angle: f64) -> Pose {
+        let r = *nalgebra::Rotation3::from_axis_angle(
+            &nalgebra::Unit::new_normalize(self.direction),
+            angle,
+        )
+        .matrix();
+        Pose {
+            r,
+            t: self.point - r * self.point,
+        }
+    }
 }
 
 fn check_intrinsics(what: &str, c: &Camera) -> std::result::Result<(), String> {
@@ -203,10 +237,41 @@ impl Station {
                 ));
             }
         }
+        if let Some(st) = &self.stage {
+            if st
+                .point
+                .iter()
+                .chain(st.direction.iter())
+                .any(|v| !v.is_finite())
+                || st.direction.norm() < 1e-9
+            {
+                return Err("stage axis is not finite or has no direction".into());
+            }
+            if st.positions.iter().any(|p| !p.1.is_finite()) {
+                return Err("a stage angle is not finite".into());
+            }
+        }
         if !self.projector.coded.column && !self.projector.coded.row {
             return Err("projector codes neither columns nor rows".into());
         }
         Ok(())
+    }
+
+    /// The station as it stands at a stage position: its camera → world pose turned by
+    /// the stage. Without a stage, or for a position the stage does not name (an imported
+    /// capture), the station's own pose.
+    pub fn at_position(&self, position: &str) -> Station {
+        let mut s = self.clone();
+        if let Some(stage) = &self.stage {
+            if let Some(a) = stage.angle(position) {
+                let turn = stage.rotation(a);
+                s.station_to_world = Pose {
+                    r: turn.r * self.station_to_world.r,
+                    t: turn.apply(&self.station_to_world.t),
+                };
+            }
+        }
+        s
     }
 
     /// The station, or an error naming `source`.
@@ -315,6 +380,68 @@ impl Station {
                 r: cam_to_world,
                 t: eye,
             },
+            stage: None,
         }
     }
+}
+
+/// A ring of stations around a standing subject, each on a tilting stage.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RigDesign {
+    /// Stations, evenly around the subject's vertical axis, the first in front (+x).
+    pub stations: usize,
+    /// Camera distance from the subject's axis (mm).
+    pub distance: f64,
+    /// Stage positions per station.
+    pub positions: usize,
+    /// Angle between neighbouring stage positions (radians); the stage tilts the mount
+    /// about the camera's horizontal axis, symmetric about level.
+    pub step: f64,
+    pub station: StationDesign,
+}
+
+impl Default for RigDesign {
+    /// The paper's subject-B set-up: four stations (front, left, back, right), two stage
+    /// positions each (eight range images), 0.8 m from the axis, positions 20° apart.
+    fn default() -> Self {
+        RigDesign {
+            stations: 4,
+            distance: 800.0,
+            positions: 2,
+            step: 20f64.to_radians(),
+            station: StationDesign::default(),
+        }
+    }
+}
+
+/// The stations of `design` looking at `centre` (world mm; z up) from its height.
+pub fn ring(design: &RigDesign, centre: Vector3<f64>) -> Vec<Station> {
+    let names4 = ["front", "left", "back", "right"];
+    (0..design.stations)
+        .map(|i| {
+            let az = std::f64::consts::TAU * i as f64 / design.stations as f64;
+            let eye = centre + Vector3::new(az.cos(), az.sin(), 0.0) * design.distance;
+            let name = if design.stations == 4 {
+                names4[i].to_string()
+            } else {
+                format!("station{i}")
+            };
+            let mut s = Station::designed(&name, eye, centre, &design.station);
+            let x_axis = s.station_to_world.r.column(0).into_owned();
+            let positions = (0..design.positions)
+                .map(|k| {
+                    (
+                        format!("pos{k}"),
+                        (k as f64 - (design.positions as f64 - 1.0) / 2.0) * design.step,
+                    )
+                })
+                .collect();
+            s.stage = Some(Stage {
+                point: eye,
+                direction: x_axis,
+                positions,
+            });
+            s
+        })
+        .collect()
 }

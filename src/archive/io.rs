@@ -377,6 +377,30 @@ impl Archive {
             "mm",
             None,
         )?;
+        if let Some(st) = &s.stage {
+            self.write_array(
+                &g,
+                "stage_axis_point",
+                Array1::from(st.point.as_slice().to_vec()).view(),
+                "mm",
+                None,
+            )?;
+            self.write_array(
+                &g,
+                "stage_axis_direction",
+                Array1::from(st.direction.as_slice().to_vec()).view(),
+                "1",
+                None,
+            )?;
+            let angles: Vec<f64> = st.positions.iter().map(|p| p.1).collect();
+            self.write_array(&g, "stage_angles", Array1::from(angles).view(), "rad", None)?;
+            let names: Vec<&str> = st.positions.iter().map(|p| p.0.as_str()).collect();
+            self.set_str(
+                &g,
+                "stage_positions",
+                &serde_json::to_string(&names).expect("json"),
+            )?;
+        }
         let w = s.station_to_world.to_matrix();
         self.write_array(
             &g,
@@ -413,6 +437,29 @@ impl Archive {
         let r = m3(self.read_checked(&g, k, "cam_to_proj_rotation", &mut sy)?);
         let t: Array1<f64> = self.read_checked(&g, k, "cam_to_proj_translation", &mut sy)?;
         let w: Array2<f64> = self.read_checked(&g, k, "station_to_world", &mut sy)?;
+        let stage = if self.exists(&format!("{g}/stage_angles")) {
+            let pt: Array1<f64> = self.read_checked(&g, k, "stage_axis_point", &mut sy)?;
+            let dir: Array1<f64> = self.read_checked(&g, k, "stage_axis_direction", &mut sy)?;
+            let angles: Array1<f64> = self.read_checked(&g, k, "stage_angles", &mut sy)?;
+            let names: Vec<String> = self.get_json(&g, "stage_positions")?;
+            if names.len() != angles.len() {
+                return Err(self.err(
+                    &g,
+                    format!(
+                        "{} stage_positions for {} stage_angles",
+                        names.len(),
+                        angles.len()
+                    ),
+                ));
+            }
+            Some(crate::rig::Stage {
+                point: Vector3::new(pt[0], pt[1], pt[2]),
+                direction: Vector3::new(dir[0], dir[1], dir[2]),
+                positions: names.into_iter().zip(angles.iter().copied()).collect(),
+            })
+        } else {
+            None
+        };
         let s = Station {
             name: name.to_string(),
             camera: Camera {
@@ -438,6 +485,7 @@ impl Archive {
                 t: Vector3::new(t[0], t[1], t[2]),
             },
             station_to_world: Pose::from_matrix(&Matrix4::from_fn(|i, j| w[(i, j)])),
+            stage,
         };
         s.check().map_err(|m| self.err(&g, m))?;
         Ok(s)
@@ -675,6 +723,56 @@ impl Archive {
             valid,
             normals,
             axes_used,
+        })
+    }
+
+    // ---- truth meshes ----
+
+    /// Writes a ground-truth mesh under `/truth/<name>`.
+    pub fn write_truth_mesh(
+        &self,
+        name: &str,
+        m: &converters::TriMesh,
+        source: &str,
+        attribution: &str,
+    ) -> Result<()> {
+        let g = format!("truth/{name}");
+        self.fresh_group(&g, "mesh")?;
+        let v = Array2::from_shape_fn((m.points.positions.len(), 3), |(i, j)| {
+            m.points.positions[i][j]
+        });
+        let t = Array2::from_shape_fn((m.triangles.len(), 3), |(i, j)| m.triangles[i][j]);
+        self.write_array(&g, "vertices", v.view(), "mm", None)?;
+        self.write_array(&g, "triangles", t.view(), "1", None)?;
+        self.set_str(&g, "source", source)?;
+        self.set_str(&g, "attribution", attribution)
+    }
+
+    pub fn read_truth_mesh(&self, name: &str) -> Result<converters::TriMesh> {
+        let g = format!("truth/{name}");
+        if !self.exists(&g) {
+            return Err(Error::MissingInput {
+                file: self.path.clone(),
+                msg: format!("/{g}: no such truth mesh (run `rangebody simulate` first)"),
+            });
+        }
+        let mut sy = BTreeMap::new();
+        let v: Array2<f32> = self.read_checked(&g, "mesh", "vertices", &mut sy)?;
+        let t: Array2<u32> = self.read_checked(&g, "mesh", "triangles", &mut sy)?;
+        let n = v.nrows() as u32;
+        if let Some(bad) = t.iter().find(|&&i| i >= n) {
+            return Err(self.err(
+                format!("/{g}/triangles"),
+                format!("vertex index {bad} out of range ({n} vertices)"),
+            ));
+        }
+        Ok(converters::TriMesh {
+            points: converters::PointCloud {
+                positions: v.outer_iter().map(|r| [r[0], r[1], r[2]]).collect(),
+                ..Default::default()
+            },
+            triangles: t.outer_iter().map(|r| [r[0], r[1], r[2]]).collect(),
+            cell_data: Vec::new(),
         })
     }
 
