@@ -83,8 +83,13 @@ impl Scene {
             .iter()
             .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
             .collect();
-        let mesh =
-            TriMesh::new(v, triangles.to_vec()).map_err(|e| format!("subject mesh: {e:?}"))?;
+        // oriented (pseudo-normals): point containment then works on closed meshes
+        let mesh = TriMesh::with_flags(
+            v,
+            triangles.to_vec(),
+            parry3d::shape::TriMeshFlags::ORIENTED,
+        )
+        .map_err(|e| format!("subject mesh: {e:?}"))?;
         Ok(Scene { mesh, floor })
     }
 

@@ -1,0 +1,290 @@
+//! Synthetic subjects with known ground truth.
+//!
+//! The Visible Human phantom: the real bones and lower-leg muscles of one right leg and
+//! foot (Visible Human Female, University of Denver, CC BY 4.0, see [`VHF_ATTRIBUTION`])
+//! wrapped in a soft-tissue envelope. The envelope is the level set `F = 0` of a smooth
+//! minimum over tissue groups of (distance to the group − the group's tissue thickness):
+//! thin (3 mm) over the tibia, fibula and patella, 3.5 mm over the foot bones, 5 mm over
+//! the muscles, and under the calcaneus a heel pad growing to 15 mm. Distances are exact
+//! Euclidean distance transforms of the voxelised solids; the level set is meshed by
+//! marching tetrahedra, so the skin is closed, manifold and free of self-intersections.
+
+use crate::error::{Error, Result};
+use crate::geometry::{distance_transform, iso_surface, voxelize_into, Grid};
+use converters::TriMesh;
+use std::path::Path;
+
+pub const VHF_ATTRIBUTION: &str = "Visible Human Female lower-extremity geometry, Center for Orthopaedic Biomechanics, University of Denver, CC BY 4.0; Andreassen et al., \"Three-dimensional lower extremity musculoskeletal geometry of the Visible Human Female and Male\", Scientific Data 2022, doi:10.1038/s41597-022-01905-2";
+
+/// A named surface of the phantom.
+#[derive(Debug, Clone)]
+pub struct Part {
+    /// e.g. `bone_tibia`, `muscle_soleus`.
+    pub name: String,
+    pub mesh: TriMesh,
+}
+
+/// A joint centre with its axis (world mm, unit axis).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Joint {
+    pub name: String,
+    pub centre: [f64; 3],
+    pub axis: [f64; 3],
+}
+
+#[derive(Debug, Clone)]
+pub struct Phantom {
+    pub skin: TriMesh,
+    pub parts: Vec<Part>,
+    pub joints: Vec<Joint>,
+    pub attribution: String,
+    pub source: String,
+}
+
+/// Phantom construction parameters.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PhantomParams {
+    /// Voxel size of the distance fields (mm).
+    pub voxel: f64,
+    /// Smooth-minimum blend radius (mm).
+    pub blend: f64,
+}
+
+impl Default for PhantomParams {
+    fn default() -> Self {
+        PhantomParams {
+            voxel: 1.5,
+            blend: 2.0,
+        }
+    }
+}
+
+fn name_of(file: &str) -> String {
+    // VHF_Right_Bone_Tibia_smooth.stl → bone_tibia
+    let s = file.trim_end_matches(".stl").trim_end_matches("_smooth");
+    let s = s.strip_prefix("VHF_Right_").unwrap_or(s);
+    let mut parts = s.splitn(2, '_');
+    let kind = parts.next().unwrap_or("").to_lowercase();
+    let rest = parts
+        .next()
+        .unwrap_or("")
+        .to_lowercase()
+        .replace("calcaneous", "calcaneus");
+    format!("{kind}_{rest}")
+}
+
+/// Reads every STL of `dir` as parts.
+fn read_parts(dir: &Path) -> Result<Vec<Part>> {
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .map_err(|e| Error::bad_input(dir, format!("cannot read: {e}")))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("stl")))
+        .collect();
+    files.sort();
+    files
+        .iter()
+        .map(|f| {
+            Ok(Part {
+                name: name_of(&f.file_name().unwrap_or_default().to_string_lossy()),
+                mesh: converters::stl::read(f)?,
+            })
+        })
+        .collect()
+}
+
+fn bounds(parts: &[&TriMesh]) -> ([f64; 3], [f64; 3]) {
+    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+    for m in parts {
+        for p in &m.points.positions {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k] as f64);
+                hi[k] = hi[k].max(p[k] as f64);
+            }
+        }
+    }
+    (lo, hi)
+}
+
+/// Builds the Visible Human phantom from `data` (the `vhf-lower-limb` folder).
+pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
+    let mut parts = read_parts(&data.join("bones"))?;
+    parts.extend(read_parts(&data.join("muscles"))?);
+    if parts.len() < 10 {
+        return Err(Error::bad_input(
+            data,
+            format!(
+                "expected the VHF bones/ and muscles/ STL files, found {}",
+                parts.len()
+            ),
+        ));
+    }
+    let meshes: Vec<&TriMesh> = parts.iter().map(|x| &x.mesh).collect();
+    let (lo, hi) = bounds(&meshes);
+    let grid = Grid::covering(lo, hi, p.voxel, 24.0);
+    // tissue groups: (members, thickness function)
+    let group_of = |name: &str| -> usize {
+        if name.starts_with("muscle_") {
+            0
+        } else if ["bone_tibia", "bone_fibula", "bone_patella"].contains(&name) {
+            1
+        } else if name == "bone_calcaneus" {
+            3
+        } else {
+            2
+        }
+    };
+    let mut fields = Vec::new();
+    for g in 0..4 {
+        let mut inside = vec![false; grid.len()];
+        for part in parts.iter().filter(|x| group_of(&x.name) == g) {
+            voxelize_into(
+                &grid,
+                &part.mesh.points.positions,
+                &part.mesh.triangles,
+                &mut inside,
+            );
+        }
+        fields.push(distance_transform(&grid, &inside));
+    }
+    // heel pad: thickness grows towards the calcaneus's plantar-posterior side
+    let calc = parts
+        .iter()
+        .find(|x| x.name == "bone_calcaneus")
+        .ok_or_else(|| Error::bad_input(data, "no calcaneus STL"))?;
+    let cpos = &calc.mesh.points.positions;
+    let centroid = {
+        let s = cpos.iter().fold([0f64; 3], |a, v| {
+            [a[0] + v[0] as f64, a[1] + v[1] as f64, a[2] + v[2] as f64]
+        });
+        s.map(|c| c / cpos.len() as f64)
+    };
+    let lowest = cpos
+        .iter()
+        .min_by(|a, b| a[2].total_cmp(&b[2]))
+        .expect("vertices");
+    let mut plantar = [
+        lowest[0] as f64 - centroid[0],
+        lowest[1] as f64 - centroid[1],
+        lowest[2] as f64 - centroid[2],
+    ];
+    let l = (plantar.iter().map(|v| v * v).sum::<f64>()).sqrt();
+    plantar = plantar.map(|v| v / l);
+    let [nx, ny, _] = grid.dims;
+    let k = p.blend;
+    let field: Vec<f32> = (0..grid.len())
+        .map(|i| {
+            let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+            let q = grid.point(x, y, z);
+            let d = [q[0] - centroid[0], q[1] - centroid[1], q[2] - centroid[2]];
+            let dn = (d.iter().map(|v| v * v).sum::<f64>()).sqrt().max(1e-9);
+            let cos = (d[0] * plantar[0] + d[1] * plantar[1] + d[2] * plantar[2]) / dn;
+            let heel = 5.0 + 10.0 * cos.max(0.0).powi(2);
+            let t = [5.0, 3.0, 3.5, heel];
+            // smooth minimum of (distance − thickness) over the groups
+            let vals: Vec<f64> = (0..4).map(|g| fields[g][i] as f64 - t[g]).collect();
+            let m = vals.iter().copied().fold(f64::INFINITY, f64::min);
+            let s: f64 = vals.iter().map(|v| (-(v - m) / k).exp()).sum();
+            let f = m - k * s.ln();
+            // never exactly zero at a grid point (keeps every triangle non-degenerate)
+            (if f == 0.0 { 1e-6 } else { f }) as f32
+        })
+        .collect();
+    let (verts, tris) = iso_surface(&grid, &field);
+    let mut skin = TriMesh {
+        points: converters::PointCloud {
+            positions: verts,
+            ..Default::default()
+        },
+        triangles: tris,
+        cell_data: vec![],
+    };
+    // stand the phantom on the floor (skin's lowest point at z = 0), centred on the z axis
+    let (slo, shi) = bounds(&[&skin]);
+    let shift = [-(slo[0] + shi[0]) / 2.0, -(slo[1] + shi[1]) / 2.0, -slo[2]];
+    let mv = |m: &mut TriMesh| {
+        for v in m.points.positions.iter_mut() {
+            *v = [
+                (v[0] as f64 + shift[0]) as f32,
+                (v[1] as f64 + shift[1]) as f32,
+                (v[2] as f64 + shift[2]) as f32,
+            ];
+        }
+    };
+    mv(&mut skin);
+    for part in parts.iter_mut() {
+        mv(&mut part.mesh);
+    }
+    let joints = joints(&parts)?;
+    Ok(Phantom {
+        skin,
+        parts,
+        joints,
+        attribution: VHF_ATTRIBUTION.into(),
+        source: data.display().to_string(),
+    })
+}
+
+/// Ankle (midway between the malleoli, axis through them) and knee (centre of the tibial
+/// plateau, axis along its medio-lateral extent) from the bone surfaces.
+fn joints(parts: &[Part]) -> Result<Vec<Joint>> {
+    let get = |n: &str| {
+        parts
+            .iter()
+            .find(|p| p.name == n)
+            .map(|p| &p.mesh.points.positions)
+    };
+    let (Some(tibia), Some(fibula)) = (get("bone_tibia"), get("bone_fibula")) else {
+        return Err(Error::Param(
+            "phantom: tibia and fibula are needed for the joints".into(),
+        ));
+    };
+    let lowest = |v: &Vec<[f32; 3]>| {
+        *v.iter()
+            .min_by(|a, b| a[2].total_cmp(&b[2]))
+            .expect("vertices")
+    };
+    let (med, lat) = (lowest(tibia), lowest(fibula));
+    let f = |a: [f32; 3]| a.map(|c| c as f64);
+    let (med, lat) = (f(med), f(lat));
+    let axis = norm([lat[0] - med[0], lat[1] - med[1], lat[2] - med[2]]);
+    let ankle = Joint {
+        name: "ankle".into(),
+        centre: [0, 1, 2].map(|k| (med[k] + lat[k]) / 2.0),
+        axis,
+    };
+    let top = tibia.iter().map(|v| v[2]).fold(f32::MIN, f32::max);
+    let plateau: Vec<[f64; 3]> = tibia
+        .iter()
+        .filter(|v| v[2] > top - 12.0)
+        .map(|v| f(*v))
+        .collect();
+    let c = plateau
+        .iter()
+        .fold([0.0; 3], |a, v| [a[0] + v[0], a[1] + v[1], a[2] + v[2]])
+        .map(|s| s / plateau.len() as f64);
+    // medio-lateral direction: the plateau's longest horizontal extent (principal axis)
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for v in &plateau {
+        let (dx, dy) = (v[0] - c[0], v[1] - c[1]);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let theta = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let mut kaxis = [theta.cos(), theta.sin(), 0.0];
+    if kaxis[0] * axis[0] + kaxis[1] * axis[1] < 0.0 {
+        kaxis = kaxis.map(|v| -v); // same sense as the ankle axis (medial → lateral)
+    }
+    let knee = Joint {
+        name: "knee".into(),
+        centre: c,
+        axis: kaxis,
+    };
+    Ok(vec![knee, ankle])
+}
+
+fn norm(v: [f64; 3]) -> [f64; 3] {
+    let l = (v.iter().map(|x| x * x).sum::<f64>()).sqrt();
+    v.map(|x| x / l)
+}

@@ -1,0 +1,74 @@
+//! The Visible Human phantom: a closed, manifold skin enclosing every bone and muscle.
+
+mod common;
+use parry3d::query::PointQuery;
+use rangebody::geometry::{edge_sharing, is_closed_manifold, volume};
+use rangebody::phantom::{vhf, PhantomParams};
+
+#[test]
+fn vhf_skin_is_closed_manifold_and_encloses_the_anatomy() {
+    let t = std::time::Instant::now();
+    let ph = vhf(
+        &common::data().join("vhf-lower-limb"),
+        &PhantomParams::default(),
+    )
+    .unwrap();
+    let skin = &ph.skin;
+    let (two, other) = edge_sharing(&skin.triangles);
+    eprintln!(
+        "skin: {} vertices, {} triangles, volume {:.0} cm³, built in {:.1} s; edges: {two} shared by 2, {other} otherwise",
+        skin.points.positions.len(),
+        skin.triangles.len(),
+        volume(&skin.points.positions, &skin.triangles) / 1000.0,
+        t.elapsed().as_secs_f64()
+    );
+    assert_eq!(other, 0);
+    assert!(is_closed_manifold(&skin.triangles));
+    assert!(
+        volume(&skin.points.positions, &skin.triangles) > 0.0,
+        "outward orientation"
+    );
+    let scene = rangebody::capture::simulate::Scene::from_mesh(
+        &skin.points.positions,
+        &skin.triangles,
+        None,
+    )
+    .unwrap();
+    let mut min_depth = f64::MAX;
+    let mut outside = Vec::new();
+    for part in &ph.parts {
+        for v in part.mesh.points.positions.iter().step_by(7) {
+            let q = parry3d::math::Vector::new(v[0], v[1], v[2]);
+            let proj = scene.mesh.project_local_point(q, true);
+            let d = (proj.point - q).length() as f64;
+            if !proj.is_inside {
+                outside.push((part.name.clone(), d));
+            }
+            min_depth = min_depth.min(d);
+        }
+    }
+    for (n, d) in outside.iter().take(10) {
+        eprintln!("outside: {n} by {d:.3} mm");
+    }
+    assert!(
+        outside.is_empty(),
+        "{} vertices outside the skin",
+        outside.len()
+    );
+    eprintln!("thinnest tissue over any bone or muscle vertex: {min_depth:.2} mm");
+    assert!(min_depth >= 1.0, "tissue only {min_depth} mm thick");
+    let zmin = skin
+        .points
+        .positions
+        .iter()
+        .map(|p| p[2])
+        .fold(f32::MAX, f32::min);
+    assert!(zmin.abs() < 1e-3, "stands on the floor");
+    assert_eq!(
+        ph.joints
+            .iter()
+            .map(|j| j.name.as_str())
+            .collect::<Vec<_>>(),
+        ["knee", "ankle"]
+    );
+}
