@@ -90,8 +90,15 @@ pub struct SimulateArgs {
     /// The archive (created when missing).
     pub archive: PathBuf,
     /// The subject: any triangle mesh (.stl, .ply, .obj), in millimetres after scaling.
+    #[arg(long, conflicts_with = "phantom")]
+    pub subject_mesh: Option<PathBuf>,
+    /// A built-in phantom: `vhf` (the Visible Human leg and foot, the default without
+    /// --subject-mesh).
     #[arg(long)]
-    pub subject_mesh: PathBuf,
+    pub phantom: Option<String>,
+    /// Folder holding vhf-lower-limb/ (default: found as ../shared/data).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
     /// Scale applied to the mesh (e.g. 1000 for metres).
     #[arg(long, default_value_t = 1.0)]
     pub subject_scale: f64,
@@ -655,15 +662,20 @@ pub fn find_data_dir() -> Option<PathBuf> {
     None
 }
 
-/// The demo: the real chessboard captures end to end.
+/// The demo: the real chessboard captures end to end, then the simulated four-station
+/// rig around the Visible Human phantom end to end.
 pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
     let data = data.or_else(find_data_dir).ok_or_else(|| {
-        Error::Param("cannot find the shared data (../shared/data/procam-chessboard); pass --data DIR or set RANGEBODY_DATA".into())
+        Error::Param(
+            "cannot find the shared data (../shared/data); pass --data DIR or set RANGEBODY_DATA"
+                .into(),
+        )
     })?;
     let board = data.join("procam-chessboard");
     std::fs::create_dir_all(out).map_err(Error::io(out))?;
-    let arch = out.join("chessboard.h5");
     let t0 = std::time::Instant::now();
+    // 1. real captures
+    let arch = out.join("chessboard.h5");
     Archive::create(&arch, "procam-chessboard", true)?;
     import_calibration(
         &arch,
@@ -692,15 +704,8 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
     };
     run_decode(&args, q)?;
     run_triangulate(&args, q)?;
+    check_valid(&arch)?;
     let a = Archive::open(&arch)?;
-    let problems = archive::validate(&a);
-    if !problems.is_empty() {
-        return Err(Error::Archive {
-            file: arch.clone(),
-            object: problems[0].object.clone(),
-            msg: problems[0].msg.clone(),
-        });
-    }
     for k in 0..3 {
         for ext in ["ply", "vtp", "vtk", "vtu", "vti", "vtkhdf"] {
             let f = out.join(format!("range_pos{k}.{ext}"));
@@ -718,16 +723,117 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
             &ExportOptions::default(),
         )?;
     }
+    drop(a);
+    // 2. the simulated rig around the Visible Human phantom
+    let ph = out.join("phantom.h5");
+    if ph.exists() {
+        std::fs::remove_file(&ph).map_err(Error::io(&ph))?;
+    }
+    simulate(
+        &SimulateArgs {
+            archive: ph.clone(),
+            subject_mesh: None,
+            phantom: Some("vhf".into()),
+            data: Some(data.clone()),
+            subject_scale: 1.0,
+            up: "z".into(),
+            keep_position: false,
+            stations: 4,
+            positions: 2,
+            distance: 800.0,
+            step: 20.0,
+            noise: 1.0,
+            seed: 1,
+            no_floor: false,
+            row_code: false,
+        },
+        q,
+    )?;
+    let args = StageArgs {
+        archive: ph.clone(),
+        station: None,
+        position: None,
+        params: vec![],
+    };
+    run_decode(&args, q)?;
+    run_triangulate(&args, q)?;
+    check_valid(&ph)?;
+    let a = Archive::open(&ph)?;
+    for ext in ["ply", "obj", "vtp"] {
+        export::export(
+            &a,
+            "truth/skin",
+            &out.join(format!("phantom_skin.{ext}")),
+            &ExportOptions::default(),
+        )?;
+    }
+    export::export(&a, "rig", &out.join("rig.vtp"), &ExportOptions::default())?;
+    for (s, p) in a.pairs("range") {
+        for ext in ["ply", "vtp"] {
+            export::export(
+                &a,
+                &format!("range/{s}/{p}"),
+                &out.join(format!("phantom_range_{s}_{p}.{ext}")),
+                &ExportOptions::default(),
+            )?;
+        }
+    }
+    write_phantom_picture(&a, &out.join("phantom.png"))?;
     say(
         q,
         format!(
-            "demo: {} valid, exports in {} ({:.1} s)",
+            "demo: {} and {} valid, exports in {} ({:.1} s)",
             arch.display(),
+            ph.display(),
             out.display(),
             t0.elapsed().as_secs_f64()
         ),
     );
     Ok(())
+}
+
+fn check_valid(arch: &Path) -> Result<()> {
+    let a = Archive::open(arch)?;
+    let problems = archive::validate(&a);
+    match problems.first() {
+        Some(p) => Err(Error::Archive {
+            file: arch.to_path_buf(),
+            object: p.object.clone(),
+            msg: p.msg.clone(),
+        }),
+        None => Ok(()),
+    }
+}
+
+/// A shaded picture of the truth skin from a three-quarter view (our own ray caster).
+pub fn write_phantom_picture(a: &Archive, out: &Path) -> Result<()> {
+    use crate::rig::{Station, StationDesign};
+    let skin = a.read_truth_mesh("skin")?;
+    let scene = crate::capture::simulate::Scene::from_mesh(
+        &skin.points.positions,
+        &skin.triangles,
+        Some(-1e-3),
+    )
+    .map_err(Error::Param)?;
+    let zmax = skin
+        .points
+        .positions
+        .iter()
+        .map(|p| p[2])
+        .fold(f32::MIN, f32::max) as f64;
+    let target = nalgebra::Vector3::new(0.0, 0.0, zmax * 0.45);
+    let eye = nalgebra::Vector3::new(-650.0, 750.0, zmax * 0.85);
+    let design = StationDesign {
+        camera_size: (720, 960),
+        camera_focal: 1250.0,
+        ..StationDesign::default()
+    };
+    let st = Station::designed("view", eye, target, &design);
+    let img = crate::capture::simulate::shaded_view(&scene, &st);
+    image::GrayImage::from_raw(720, 960, img)
+        .expect("size")
+        .save_with_format(out, image::ImageFormat::Png)
+        .map_err(|e| Error::bad_input(out, format!("cannot write PNG: {e}")))
 }
 
 /// `rangebody simulate`: a subject mesh in a ring of stations, rendered.
@@ -747,7 +853,43 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
             "--subject-scale and --distance must be positive, --noise ≥ 0".into(),
         ));
     }
-    let mut mesh = import::read_mesh(&args.subject_mesh)?;
+    let mut phantom = None;
+    let (mut mesh, source, attribution) = match (&args.subject_mesh, args.phantom.as_deref()) {
+        (Some(f), _) => (
+            import::read_mesh(f)?,
+            f.display().to_string(),
+            "subject mesh given to rangebody simulate".to_string(),
+        ),
+        (None, None | Some("vhf")) => {
+            let data = args.data.clone().or_else(find_data_dir).ok_or_else(|| {
+                Error::Param(
+                    "cannot find the shared data (../shared/data/vhf-lower-limb); pass --data DIR"
+                        .into(),
+                )
+            })?;
+            let ph = crate::phantom::vhf(
+                &data.join("vhf-lower-limb"),
+                &crate::phantom::PhantomParams::default(),
+            )?;
+            let m = ph.skin.clone();
+            let (src, att) = (
+                format!("vhf phantom from {}", ph.source),
+                ph.attribution.clone(),
+            );
+            phantom = Some(ph);
+            (m, src, att)
+        }
+        (None, Some(other)) => {
+            return Err(Error::Param(format!(
+                "--phantom {other}: the phantoms are: vhf"
+            )))
+        }
+    };
+    if phantom.is_some() && (args.subject_scale != 1.0 || args.up != "z" || args.keep_position) {
+        return Err(Error::Param(
+            "--subject-scale, --up and --keep-position apply to --subject-mesh only".into(),
+        ));
+    }
     let s = args.subject_scale as f32;
     // right-handed turns taking the given up axis to z
     let turn = |p: [f32; 3]| -> Result<[f32; 3]> {
@@ -807,23 +949,26 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
         ..SimParams::default()
     };
     if !args.archive.exists() {
-        let subject = args
-            .subject_mesh
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "subject".into());
+        let subject = match &args.subject_mesh {
+            Some(f) => f
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "subject".into()),
+            None => "vhf-phantom".into(),
+        };
         Archive::create(&args.archive, &subject, false)?;
     }
     let total = (stations.len() * args.positions) as u64;
     let pb = crate::progress::bar(total, "simulate", q);
-    let source = args.subject_mesh.display().to_string();
     Archive::modify(&args.archive, |a| {
-        a.write_truth_mesh(
-            "skin",
-            &mesh,
-            &source,
-            "subject mesh given to rangebody simulate",
-        )?;
+        a.write_truth_mesh("skin", &mesh, &source, &attribution)?;
+        if let Some(ph) = &phantom {
+            for part in &ph.parts {
+                a.write_truth_mesh(&part.name, &part.mesh, &ph.source, &ph.attribution)?;
+            }
+            a.write_truth_joints(&ph.joints)?;
+            a.set_str("/", "attribution", &ph.attribution)?;
+        }
         for (si, st) in stations.iter().enumerate() {
             let mut st = st.clone();
             if args.row_code {
@@ -844,7 +989,7 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
                 a.record_provenance(
                     "simulate",
                     &format!("captures/{}/{pos}", st.name),
-                    serde_json::json!({"subject_mesh": source, "subject_scale": args.subject_scale, "rig": design, "render": params, "floor": floor}),
+                    serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "rig": design, "render": params, "floor": floor}),
                     &[],
                 )?;
                 pb.inc(1);

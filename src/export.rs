@@ -44,6 +44,23 @@ pub fn export(
 ) -> Result<Vec<PathBuf>> {
     let art = artifact.trim_matches('/');
     let ext = ext_of(out);
+    if art == "rig" || art == "rig/stations" {
+        let lines = rig_lines(a)?;
+        match ext.as_str() {
+            "vtp" => converters::vtk_xml::write_vtp(out, &PolyData::from(&lines))?,
+            "vtk" => converters::vtk_legacy::write_unstructured(
+                out,
+                &UnstructuredGrid::from(&PolyData::from(&lines)),
+            )?,
+            "vtkhdf" => converters::vtkhdf::write_polydata(out, &PolyData::from(&lines))?,
+            _ => {
+                return Err(Error::Param(format!(
+                    "the rig exports to .vtp, .vtk or .vtkhdf lines, not '.{ext}'"
+                )))
+            }
+        }
+        return Ok(vec![out.to_path_buf()]);
+    }
     if let Some(name) = art.strip_prefix("truth/") {
         let m = a.read_truth_mesh(name)?;
         export_mesh(&m, out, &ext, opt)?;
@@ -171,6 +188,80 @@ fn export_range(r: &RangeImage, out: &Path, ext: &str, opt: &ExportOptions) -> R
         }
     }
     Ok(())
+}
+
+/// The rig as lines, for ParaView next to the subject: per station and stage position the
+/// camera frustum (to 300 mm), the baseline to the projector centre, and the stage axis
+/// (±150 mm). Cell array `part`: 0 frustum, 1 baseline, 2 stage axis; `station`: index.
+pub fn rig_lines(a: &Archive) -> Result<converters::Polylines> {
+    use nalgebra::Vector3;
+    let mut pts: Vec<[f32; 3]> = Vec::new();
+    let mut lines: Vec<Vec<u32>> = Vec::new();
+    let (mut part, mut station_id) = (Vec::new(), Vec::new());
+    let mut push = |ps: &[Vector3<f64>],
+                    kind: i32,
+                    sid: i32,
+                    pts: &mut Vec<[f32; 3]>,
+                    lines: &mut Vec<Vec<u32>>| {
+        let base = pts.len() as u32;
+        pts.extend(ps.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]));
+        lines.push((0..ps.len() as u32).map(|i| base + i).collect());
+        part.push(kind);
+        station_id.push(sid);
+    };
+    for (si, name) in a.stations().iter().enumerate() {
+        let s = a.read_station(name)?;
+        let positions: Vec<String> = match &s.stage {
+            Some(st) => st.positions.iter().map(|p| p.0.clone()).collect(),
+            None => vec![String::new()],
+        };
+        for pos in positions {
+            let sp = s.at_position(&pos);
+            let w = sp.station_to_world;
+            let c = w.t;
+            let (cw, ch) = (sp.camera.width as f64 - 1.0, sp.camera.height as f64 - 1.0);
+            let corners: Vec<Vector3<f64>> = [(0.0, 0.0), (cw, 0.0), (cw, ch), (0.0, ch)]
+                .iter()
+                .map(|&(u, v)| {
+                    let n = sp.camera.normalize(u, v);
+                    w.apply(&(Vector3::new(n.x, n.y, 1.0) * 300.0))
+                })
+                .collect();
+            for k in 0..4 {
+                push(&[c, corners[k]], 0, si as i32, &mut pts, &mut lines);
+            }
+            push(
+                &[corners[0], corners[1], corners[2], corners[3], corners[0]],
+                0,
+                si as i32,
+                &mut pts,
+                &mut lines,
+            );
+            let proj = w.apply(&(-(sp.cam_to_proj.r.transpose() * sp.cam_to_proj.t)));
+            push(&[c, proj], 1, si as i32, &mut pts, &mut lines);
+        }
+        if let Some(st) = &s.stage {
+            let d = st.direction.normalize() * 150.0;
+            push(
+                &[st.point - d, st.point + d],
+                2,
+                si as i32,
+                &mut pts,
+                &mut lines,
+            );
+        }
+    }
+    Ok(converters::Polylines {
+        points: PointCloud {
+            positions: pts,
+            ..Default::default()
+        },
+        lines,
+        cell_data: vec![
+            Attribute::scalars("part", Values::I32(part)),
+            Attribute::scalars("station", Values::I32(station_id)),
+        ],
+    })
 }
 
 /// Writes a triangle mesh in the format of `ext`.

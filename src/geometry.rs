@@ -199,6 +199,113 @@ pub fn distance_transform(grid: &Grid, sites: &[bool]) -> Vec<f32> {
     g.into_iter().map(|v| (v.sqrt() * grid.h) as f32).collect()
 }
 
+/// Separable Gaussian blur of a grid field, σ in mm (borders clamped).
+pub fn gaussian_blur(grid: &Grid, field: &mut [f32], sigma: f64) {
+    if sigma <= 0.0 {
+        return;
+    }
+    let s = sigma / grid.h;
+    let r = (3.0 * s).ceil() as isize;
+    let k: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f64 / (2.0 * s * s)).exp() as f32)
+        .collect();
+    let sum: f32 = k.iter().sum();
+    let k: Vec<f32> = k.iter().map(|v| v / sum).collect();
+    let [nx, ny, nz] = grid.dims;
+    for (n, stride) in [(nx, 1usize), (ny, nx), (nz, nx * ny)] {
+        let src = field.to_vec();
+        field.par_iter_mut().enumerate().for_each(|(i, out)| {
+            let t = (i / stride) % n;
+            let base = i - t * stride;
+            let mut acc = 0.0f32;
+            for (j, w) in k.iter().enumerate() {
+                let tt = (t as isize + j as isize - r).clamp(0, n as isize - 1) as usize;
+                acc += w * src[base + tt * stride];
+            }
+            *out = acc;
+        });
+    }
+}
+
+/// Number of connected components of a triangle mesh (through shared vertices).
+pub fn components(n_vertices: usize, triangles: &[[u32; 3]]) -> usize {
+    let mut parent: Vec<u32> = (0..n_vertices as u32).collect();
+    fn find(p: &mut [u32], mut x: u32) -> u32 {
+        while p[x as usize] != x {
+            p[x as usize] = p[p[x as usize] as usize];
+            x = p[x as usize];
+        }
+        x
+    }
+    for t in triangles {
+        let a = find(&mut parent, t[0]);
+        for &v in &t[1..] {
+            let b = find(&mut parent, v);
+            parent[b as usize] = a;
+        }
+    }
+    let mut used = vec![false; n_vertices];
+    for t in triangles {
+        for &v in t {
+            used[v as usize] = true;
+        }
+    }
+    (0..n_vertices as u32)
+        .filter(|&v| used[v as usize] && find(&mut parent, v) == v)
+        .count()
+}
+
+/// The triangles of the largest connected component (by triangle count), with their
+/// vertices renumbered.
+pub fn largest_component(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    let n = positions.len();
+    let mut parent: Vec<u32> = (0..n as u32).collect();
+    fn find(p: &mut [u32], mut x: u32) -> u32 {
+        while p[x as usize] != x {
+            p[x as usize] = p[p[x as usize] as usize];
+            x = p[x as usize];
+        }
+        x
+    }
+    for t in triangles {
+        let a = find(&mut parent, t[0]);
+        for &v in &t[1..] {
+            let b = find(&mut parent, v);
+            parent[b as usize] = a;
+        }
+    }
+    let mut count: HashMap<u32, usize> = HashMap::new();
+    let roots: Vec<u32> = triangles.iter().map(|t| find(&mut parent, t[0])).collect();
+    for &r in &roots {
+        *count.entry(r).or_insert(0) += 1;
+    }
+    let Some((&best, _)) = count
+        .iter()
+        .max_by_key(|(&r, &c)| (c, std::cmp::Reverse(r)))
+    else {
+        return (Vec::new(), Vec::new());
+    };
+    let mut map = vec![u32::MAX; n];
+    let mut verts = Vec::new();
+    let mut tris = Vec::new();
+    for (t, &r) in triangles.iter().zip(&roots) {
+        if r != best {
+            continue;
+        }
+        tris.push(t.map(|v| {
+            if map[v as usize] == u32::MAX {
+                map[v as usize] = verts.len() as u32;
+                verts.push(positions[v as usize]);
+            }
+            map[v as usize]
+        }));
+    }
+    (verts, tris)
+}
+
 /// The closed iso-surface `field = 0` (negative inside) by marching tetrahedra over the
 /// Freudenthal split of every cell, so neighbouring cells agree and the surface is
 /// watertight and manifold; triangles face the positive side.

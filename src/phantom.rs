@@ -48,13 +48,23 @@ pub struct PhantomParams {
     pub voxel: f64,
     /// Smooth-minimum blend radius (mm).
     pub blend: f64,
+    /// Gaussian smoothing of the envelope field, σ (mm): rounds the surface and fills
+    /// clefts narrower than a few σ, as subcutaneous fat does.
+    pub smooth: f64,
+    /// Tissue never thinner than this over any bone or muscle (mm).
+    pub min_thickness: f64,
+    /// Radius of the morphological closing of the anatomy (mm).
+    pub closing: f64,
 }
 
 impl Default for PhantomParams {
     fn default() -> Self {
         PhantomParams {
             voxel: 1.5,
-            blend: 2.0,
+            blend: 3.0,
+            smooth: 3.0,
+            min_thickness: 2.5,
+            closing: 12.0,
         }
     }
 }
@@ -121,7 +131,7 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
     }
     let meshes: Vec<&TriMesh> = parts.iter().map(|x| &x.mesh).collect();
     let (lo, hi) = bounds(&meshes);
-    let grid = Grid::covering(lo, hi, p.voxel, 24.0);
+    let grid = Grid::covering(lo, hi, p.voxel, 24.0 + p.closing);
     // tissue groups: (members, thickness function)
     let group_of = |name: &str| -> usize {
         if name.starts_with("muscle_") {
@@ -170,9 +180,33 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
     ];
     let l = (plantar.iter().map(|v| v * v).sum::<f64>()).sqrt();
     plantar = plantar.map(|v| v / l);
+    // the patellar ligament (not in the data): a 6 mm thick band from the patella's apex
+    // to the tibial tuberosity, so the patella is held where the knee has it
+    let pos_of = |n: &str| {
+        parts
+            .iter()
+            .find(|x| x.name == n)
+            .map(|x| &x.mesh.points.positions)
+    };
+    let ligament = match (pos_of("bone_patella"), pos_of("bone_tibia")) {
+        (Some(pat), Some(tib)) => {
+            let apex = *pat
+                .iter()
+                .min_by(|a, b| a[2].total_cmp(&b[2]))
+                .expect("vertices");
+            let top = tib.iter().map(|v| v[2]).fold(f32::MIN, f32::max);
+            let tub = tib
+                .iter()
+                .filter(|v| v[2] > top - 60.0 && v[2] < top - 20.0)
+                .max_by(|a, b| a[1].total_cmp(&b[1]))
+                .copied();
+            tub.map(|t| (apex.map(|c| c as f64), t.map(|c| c as f64)))
+        }
+        _ => None,
+    };
     let [nx, ny, _] = grid.dims;
     let k = p.blend;
-    let field: Vec<f32> = (0..grid.len())
+    let field_groups: Vec<f32> = (0..grid.len())
         .map(|i| {
             let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
             let q = grid.point(x, y, z);
@@ -182,7 +216,15 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
             let heel = 5.0 + 10.0 * cos.max(0.0).powi(2);
             let t = [5.0, 3.0, 3.5, heel];
             // smooth minimum of (distance − thickness) over the groups
-            let vals: Vec<f64> = (0..4).map(|g| fields[g][i] as f64 - t[g]).collect();
+            let mut vals: Vec<f64> = (0..4).map(|g| fields[g][i] as f64 - t[g]).collect();
+            if let Some((a, b)) = ligament {
+                let ab = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                let aq = [q[0] - a[0], q[1] - a[1], q[2] - a[2]];
+                let l2 = ab.iter().map(|v| v * v).sum::<f64>().max(1e-9);
+                let s = ((aq[0] * ab[0] + aq[1] * ab[1] + aq[2] * ab[2]) / l2).clamp(0.0, 1.0);
+                let d = [0, 1, 2].map(|c| q[c] - (a[c] + s * ab[c]));
+                vals.push((d.iter().map(|v| v * v).sum::<f64>()).sqrt() - 6.0 - 3.0);
+            }
             let m = vals.iter().copied().fold(f64::INFINITY, f64::min);
             let s: f64 = vals.iter().map(|v| (-(v - m) / k).exp()).sum();
             let f = m - k * s.ln();
@@ -190,7 +232,33 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
             (if f == 0.0 { 1e-6 } else { f }) as f32
         })
         .collect();
+    // morphological closing of the whole anatomy (radius `closing`): fills the clefts and
+    // gaps between structures as the subcutaneous tissue of a real leg does, and makes
+    // one body of it
+    let nearest: Vec<f32> = (0..grid.len())
+        .map(|i| (0..4).map(|g| fields[g][i]).fold(f32::INFINITY, f32::min))
+        .collect();
+    let r = p.closing as f32;
+    let outside_dilation: Vec<bool> = nearest.iter().map(|&d| d > r).collect();
+    let d2 = distance_transform(&grid, &outside_dilation);
+    let closed: Vec<bool> = d2.iter().map(|&d| d >= r).collect();
+    let d3 = distance_transform(&grid, &closed);
+    let mut field: Vec<f32> = field_groups
+        .iter()
+        .zip(&d3)
+        .map(|(&f, &d)| f.min(d - p.min_thickness as f32))
+        .collect();
+    // smooth, then make sure the minimum thickness holds everywhere
+    crate::geometry::gaussian_blur(&grid, &mut field, p.smooth);
+    for (f, d) in field.iter_mut().zip(&nearest) {
+        *f = f.min(*d - p.min_thickness as f32);
+        if *f == 0.0 {
+            *f = 1e-6;
+        }
+    }
     let (verts, tris) = iso_surface(&grid, &field);
+    // the outer surface (the level set may also enclose small internal voids)
+    let (verts, tris) = crate::geometry::largest_component(&verts, &tris);
     let mut skin = TriMesh {
         points: converters::PointCloud {
             positions: verts,

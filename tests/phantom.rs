@@ -24,6 +24,9 @@ fn vhf_skin_is_closed_manifold_and_encloses_the_anatomy() {
     );
     assert_eq!(other, 0);
     assert!(is_closed_manifold(&skin.triangles));
+    let nc = rangebody::geometry::components(skin.points.positions.len(), &skin.triangles);
+    eprintln!("components: {nc}");
+    assert_eq!(nc, 1, "one skin");
     assert!(
         volume(&skin.points.positions, &skin.triangles) > 0.0,
         "outward orientation"

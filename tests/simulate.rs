@@ -224,3 +224,27 @@ fn foreign_mesh_stanford_bunny_through_simulate_decode_triangulate() {
     assert!(med <= 0.3 && p95 <= 1.0, "median {med} p95 {p95}");
     assert!(cov >= 0.85, "coverage {cov}");
 }
+
+#[test]
+fn vhf_phantom_eight_range_images_against_the_true_skin() {
+    use common::*;
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("vhf.h5");
+    ok(&[&"simulate", &a, &"--phantom", &"vhf"]);
+    ok(&[&"run", &"decode", &a]);
+    ok(&[&"run", &"triangulate", &a]);
+    ok(&[&"validate", &a]);
+    let ar = rangebody::archive::Archive::open(&a).unwrap();
+    assert_eq!(ar.pairs("range").len(), 8);
+    assert!(
+        ar.read_truth_mesh("bone_tibia").is_ok() && ar.read_truth_mesh("muscle_soleus").is_ok()
+    );
+    drop(ar);
+    let (med, p95, cov, n) = compare_to_truth(&a);
+    eprintln!(
+        "vhf phantom: {n} points, median |error| {med:.3} mm, p95 {p95:.3} mm, coverage {:.1}%",
+        100.0 * cov
+    );
+    assert!(med <= 0.3 && p95 <= 1.0, "median {med} p95 {p95}");
+    assert!(cov >= 0.85, "coverage {cov}");
+}

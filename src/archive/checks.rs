@@ -95,7 +95,21 @@ pub fn validate(a: &Archive) -> Vec<Problem> {
     let mut groups = Vec::new();
     all_groups(a, "/", &mut groups);
     for g in &groups {
-        for spec in &schema.groups {
+        // a group is checked against the patterns it matches; where several match (truth/joints
+        // and truth/{name}), the one of its own kind
+        let kind = a.get_str(g, "kind").ok();
+        let matching: Vec<_> = schema
+            .groups
+            .iter()
+            .filter(|s| match_path(&s.path, g).is_some())
+            .collect();
+        let own: Vec<_> = matching
+            .iter()
+            .copied()
+            .filter(|s| Some(&s.kind) == kind.as_ref())
+            .collect();
+        let chosen = if own.is_empty() { matching } else { own };
+        for spec in chosen {
             let Some(bind) = match_path(&spec.path, g) else {
                 continue;
             };

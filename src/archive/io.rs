@@ -748,6 +748,18 @@ impl Archive {
         self.set_str(&g, "attribution", attribution)
     }
 
+    /// Writes ground-truth joints under `/truth/joints`.
+    pub fn write_truth_joints(&self, joints: &[crate::phantom::Joint]) -> Result<()> {
+        let g = "truth/joints";
+        self.fresh_group(g, "joints")?;
+        let c = Array2::from_shape_fn((joints.len(), 3), |(i, j)| joints[i].centre[j]);
+        let a = Array2::from_shape_fn((joints.len(), 3), |(i, j)| joints[i].axis[j]);
+        self.write_array(g, "centres", c.view(), "mm", None)?;
+        self.write_array(g, "axes", a.view(), "1", None)?;
+        let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
+        self.set_str(g, "names", &serde_json::to_string(&names).expect("json"))
+    }
+
     pub fn read_truth_mesh(&self, name: &str) -> Result<converters::TriMesh> {
         let g = format!("truth/{name}");
         if !self.exists(&g) {

@@ -353,3 +353,31 @@ pub fn render(
         layout: layout.clone(),
     })
 }
+
+/// A shaded grey image of the scene as `station`'s camera sees it, lit from the camera
+/// (for pictures of subjects; no patterns, no noise). Row-major, `height × width`.
+pub fn shaded_view(scene: &Scene, station: &Station) -> Vec<u8> {
+    let cam = &station.camera;
+    let (rows, cols) = (cam.height as usize, cam.width as usize);
+    let w = station.station_to_world;
+    (0..rows * cols)
+        .into_par_iter()
+        .map(|i| {
+            let (y, x) = (i / cols, i % cols);
+            let n = cam.normalize(x as f64, y as f64);
+            let dir = (w.r * Vector3::new(n.x, n.y, 1.0)).normalize();
+            match scene.hit(&w.t, &dir, 1e6) {
+                None => 255,
+                Some((_, nrm, floor)) => {
+                    let c = (-nrm.dot(&dir)).max(0.0);
+                    let v = if floor {
+                        200.0 + 30.0 * c
+                    } else {
+                        30.0 + 200.0 * c.powf(0.8)
+                    };
+                    v.round().clamp(0.0, 255.0) as u8
+                }
+            }
+        })
+        .collect()
+}

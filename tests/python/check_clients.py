@@ -148,5 +148,25 @@ for k in range(3):
     for ext in ("ply", "vtk", "vtu"):
         check(f"meshio reads range_pos{k}.{ext}", meshio_reads(k, ext))
 
+def phantom_exports():
+    with h5py.File(demo / "phantom.h5", "r") as f:
+        nv = f["truth/skin/vertices"].shape[0]
+        nt = f["truth/skin/triangles"].shape[0]
+        assert "Andreassen" in as_str(f.attrs["attribution"])
+        names = json.loads(as_str(f["truth/joints"].attrs["names"]))
+        assert names == ["knee", "ankle"], names
+        nrange = int(f["range/front/pos0/valid"][()].astype(bool).sum())
+    for ext in ("ply", "obj", "vtp"):
+        m = pv.read(demo / f"phantom_skin.{ext}")
+        assert m.n_points == nv and m.n_cells == nt, (ext, m.n_points, m.n_cells)
+    m = meshio.read(demo / "phantom_skin.obj")
+    assert len(m.points) == nv
+    rig = pv.read(demo / "rig.vtp")
+    assert rig.n_lines == 4 * 2 * 6 + 4, rig.n_lines
+    assert pv.read(demo / "phantom_range_front_pos0.ply").n_points == nrange
+
+
+check("phantom skin, rig and range exports open in pyvista and meshio", phantom_exports)
+
 print(f"{passed} passed, {failed} failed")
 sys.exit(1 if failed else 0)
