@@ -47,3 +47,14 @@ if imp:
     for r in imp:
         ratio = r["total_ms_per_frame"] / ours["total_ms_per_frame"] if ours else float("nan")
         print(f"| {r['impl']} | {r['png_decode_ms_per_frame']} | {r['write_ms_per_frame']} | {r['total_ms_per_frame']} | {ratio:.2f} |")
+
+sim = [r for r in rows if r["bench"] == "simulate"]
+if sim:
+    print("\n## Simulate\n")
+    print("The VHF phantom's skin, then 8 stacks at 1280×1024 (4 stations × 2 stage positions), 22 frames each")
+    print("(10 column bits + inverses + white + black), 2 threads; target ≤ 30 s for the 8 stacks. No peer: a")
+    print("renderer of our own model; the figures are absolute.\n")
+    print("| stacks | frames each | skin triangles | phantom s | render s |")
+    print("|---|---|---|---|---|")
+    for r in sim:
+        print(f"| {r['stacks']} | {r['frames_per_stack']} | {r['skin_triangles']} | {r['phantom_seconds']} | {r['render_seconds']} |")

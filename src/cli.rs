@@ -93,7 +93,7 @@ pub struct SimulateArgs {
     #[arg(long, conflicts_with = "phantom")]
     pub subject_mesh: Option<PathBuf>,
     /// A built-in phantom: `vhf` (the Visible Human leg and foot, the default without
-    /// --subject-mesh).
+    /// --subject-mesh) or `analytic` (a few thousand triangles, for fast tests).
     #[arg(long)]
     pub phantom: Option<String>,
     /// Folder holding vhf-lower-limb/ (default: found as ../shared/data).
@@ -879,9 +879,16 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
             phantom = Some(ph);
             (m, src, att)
         }
+        (None, Some("analytic")) => {
+            let ph = crate::phantom::analytic(10.0);
+            let m = ph.skin.clone();
+            let (src, att) = (ph.source.clone(), ph.attribution.clone());
+            phantom = Some(ph);
+            (m, src, att)
+        }
         (None, Some(other)) => {
             return Err(Error::Param(format!(
-                "--phantom {other}: the phantoms are: vhf"
+                "--phantom {other}: the phantoms are vhf and analytic"
             )))
         }
     };

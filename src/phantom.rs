@@ -284,6 +284,26 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
         mv(&mut part.mesh);
     }
     let joints = joints(&parts)?;
+    // the calf muscle: gastrocnemius (both heads) and soleus, as three closed shells
+    let mut calf = TriMesh::default();
+    for n in [
+        "muscle_gastrocnemiusmedial",
+        "muscle_gastrocnemiuslateral",
+        "muscle_soleus",
+    ] {
+        if let Some(m) = parts.iter().find(|x| x.name == n) {
+            let base = calf.points.positions.len() as u32;
+            calf.points
+                .positions
+                .extend_from_slice(&m.mesh.points.positions);
+            calf.triangles
+                .extend(m.mesh.triangles.iter().map(|t| t.map(|i| i + base)));
+        }
+    }
+    parts.push(Part {
+        name: "calf".into(),
+        mesh: calf,
+    });
     Ok(Phantom {
         skin,
         parts,
@@ -355,4 +375,148 @@ fn joints(parts: &[Part]) -> Result<Vec<Joint>> {
 fn norm(v: [f64; 3]) -> [f64; 3] {
     let l = (v.iter().map(|x| x * x).sum::<f64>()).sqrt();
     v.map(|x| x / l)
+}
+
+/// A generalized cylinder with elliptic sections along a straight axis: semi-axes
+/// `(a, b)` vary linearly from `from` to `to`; `a` is along `side` (unit, ⟂ axis).
+#[derive(Debug, Clone, Copy)]
+struct EllipticTube {
+    from: [f64; 3],
+    to: [f64; 3],
+    side: [f64; 3],
+    a: (f64, f64),
+    b: (f64, f64),
+}
+
+impl EllipticTube {
+    /// Approximate signed distance (mm): the section's normalised radius, rounded caps.
+    fn sdf(&self, q: [f64; 3]) -> f64 {
+        let ax = sub3(self.to, self.from);
+        let len = dot3(ax, ax).sqrt();
+        let u = ax.map(|v| v / len);
+        let w = cross3(u, self.side);
+        let d = sub3(q, self.from);
+        let s = dot3(d, u);
+        let t = (s / len).clamp(0.0, 1.0);
+        let (ra, rb) = (
+            self.a.0 + t * (self.a.1 - self.a.0),
+            self.b.0 + t * (self.b.1 - self.b.0),
+        );
+        let (x, y) = (dot3(d, self.side), dot3(d, w));
+        let r = ((x / ra).powi(2) + (y / rb).powi(2)).sqrt();
+        let radial = (r - 1.0) * ra.min(rb);
+        let along = if s < 0.0 {
+            -s
+        } else if s > len {
+            s - len
+        } else {
+            0.0
+        };
+        if along > 0.0 {
+            (radial.max(0.0).powi(2) + along * along).sqrt() + radial.min(0.0)
+        } else {
+            radial
+        }
+    }
+}
+
+fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn cross3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// A small analytic foot and shank for fast tests: a shank (elliptic tube, 45→55 mm
+/// semi-axes, ankle to knee), a foot (flattened tube from the heel to the toes) and a
+/// heel, smoothly united and meshed by marching tetrahedra at `voxel` mm (10 mm: about
+/// twelve thousand triangles). Standing on z = 0, toes towards +y. Joints: knee and ankle.
+pub fn analytic(voxel: f64) -> Phantom {
+    let tubes = [
+        EllipticTube {
+            from: [0.0, 0.0, 70.0],
+            to: [0.0, 0.0, 430.0],
+            side: [1.0, 0.0, 0.0],
+            a: (32.0, 48.0),
+            b: (30.0, 52.0),
+        },
+        EllipticTube {
+            from: [0.0, -20.0, 35.0],
+            to: [0.0, 150.0, 22.0],
+            side: [1.0, 0.0, 0.0],
+            a: (30.0, 42.0),
+            b: (24.0, 16.0),
+        },
+        EllipticTube {
+            from: [0.0, -25.0, 40.0],
+            to: [0.0, 5.0, 75.0],
+            side: [1.0, 0.0, 0.0],
+            a: (30.0, 30.0),
+            b: (30.0, 30.0),
+        },
+    ];
+    let grid = Grid::covering(
+        [-80.0, -80.0, -10.0],
+        [80.0, 220.0, 470.0],
+        voxel,
+        2.0 * voxel,
+    );
+    let [nx, ny, _] = grid.dims;
+    let k = 8.0;
+    let field: Vec<f32> = (0..grid.len())
+        .map(|i| {
+            let q = grid.point(i % nx, (i / nx) % ny, i / (nx * ny));
+            let v: Vec<f64> = tubes.iter().map(|t| t.sdf(q)).collect();
+            let m = v.iter().copied().fold(f64::INFINITY, f64::min);
+            let f = m - k * v.iter().map(|x| (-(x - m) / k).exp()).sum::<f64>().ln();
+            // flat sole and flat knee cut
+            let f = f.max(q[2].mul_add(-1.0, 0.0) + 0.0).max(q[2] - 440.0);
+            (if f == 0.0 { 1e-6 } else { f }) as f32
+        })
+        .collect();
+    let (verts, tris) = iso_surface(&grid, &field);
+    let (verts, tris) = crate::geometry::largest_component(&verts, &tris);
+    let mut skin = TriMesh {
+        points: converters::PointCloud {
+            positions: verts,
+            ..Default::default()
+        },
+        triangles: tris,
+        cell_data: vec![],
+    };
+    let zmin = skin
+        .points
+        .positions
+        .iter()
+        .map(|p| p[2])
+        .fold(f32::MAX, f32::min);
+    for p in skin.points.positions.iter_mut() {
+        p[2] -= zmin;
+    }
+    let joints = vec![
+        Joint {
+            name: "knee".into(),
+            centre: [0.0, 0.0, 430.0 - zmin as f64],
+            axis: [1.0, 0.0, 0.0],
+        },
+        Joint {
+            name: "ankle".into(),
+            centre: [0.0, 0.0, 70.0 - zmin as f64],
+            axis: [1.0, 0.0, 0.0],
+        },
+    ];
+    Phantom {
+        skin,
+        parts: Vec::new(),
+        joints,
+        attribution: "analytic phantom (rangebody)".into(),
+        source: "analytic".into(),
+    }
 }

@@ -75,3 +75,22 @@ fn vhf_skin_is_closed_manifold_and_encloses_the_anatomy() {
         ["knee", "ankle"]
     );
 }
+
+#[test]
+fn analytic_phantom_is_small_closed_and_manifold() {
+    let ph = rangebody::phantom::analytic(10.0);
+    let s = &ph.skin;
+    eprintln!(
+        "analytic: {} triangles, volume {:.0} cm³",
+        s.triangles.len(),
+        volume(&s.points.positions, &s.triangles) / 1000.0
+    );
+    assert!(is_closed_manifold(&s.triangles));
+    assert_eq!(
+        rangebody::geometry::components(s.points.positions.len(), &s.triangles),
+        1
+    );
+    assert!(s.triangles.len() < 20_000);
+    let v = volume(&s.points.positions, &s.triangles);
+    assert!(v > 1.0e6 && v < 5.0e6, "volume {v} mm³");
+}

@@ -248,3 +248,27 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
     assert!(med <= 0.3 && p95 <= 1.0, "median {med} p95 {p95}");
     assert!(cov >= 0.85, "coverage {cov}");
 }
+
+#[test]
+fn analytic_phantom_through_the_pipeline_with_one_station() {
+    use common::*;
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("an.h5");
+    ok(&[
+        &"simulate",
+        &a,
+        &"--phantom",
+        &"analytic",
+        &"--stations",
+        &"1",
+        &"--positions",
+        &"1",
+        &"--seed",
+        &"7",
+    ]);
+    ok(&[&"run", &"decode", &a]);
+    ok(&[&"run", &"triangulate", &a]);
+    let (med, p95, _, n) = compare_to_truth(&a);
+    eprintln!("analytic, one view: {n} points, median {med:.3} mm, p95 {p95:.3} mm");
+    assert!(n > 100_000 && med <= 0.3 && p95 <= 1.0);
+}
