@@ -40,3 +40,38 @@ fn one_and_two_threads_give_identical_outputs() {
     assert!(sums[0].len() >= 9);
     assert_eq!(sums[0], sums[1]);
 }
+
+#[test]
+fn simulate_is_identical_with_one_and_two_threads() {
+    let d = tempfile::tempdir().unwrap();
+    let mut sums = Vec::new();
+    for threads in ["1", "2"] {
+        let a = d.path().join(format!("s{threads}.h5"));
+        let o = Command::new(bin())
+            .args(["--quiet", "simulate"])
+            .arg(&a)
+            .args([
+                "--phantom",
+                "analytic",
+                "--stations",
+                "2",
+                "--positions",
+                "1",
+                "--seed",
+                "3",
+            ])
+            .env("RAYON_NUM_THREADS", threads)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let ar = Archive::open(&a).unwrap();
+        let mut s = Vec::new();
+        for (st, p) in ar.pairs("captures") {
+            s.push(dataset_checksum(&ar, &format!("captures/{st}/{p}/frames")).unwrap());
+        }
+        s.push(dataset_checksum(&ar, "truth/skin/vertices").unwrap());
+        sums.push(s);
+    }
+    assert_eq!(sums[0].len(), 3);
+    assert_eq!(sums[0], sums[1]);
+}
