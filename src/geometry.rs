@@ -227,8 +227,8 @@ pub fn gaussian_blur(grid: &Grid, field: &mut [f32], sigma: f64) {
     }
 }
 
-/// Number of connected components of a triangle mesh (through shared vertices).
-pub fn components(n_vertices: usize, triangles: &[[u32; 3]]) -> usize {
+/// The component root of every vertex (union–find over the triangles' vertices).
+fn vertex_roots(n_vertices: usize, triangles: &[[u32; 3]]) -> Vec<u32> {
     let mut parent: Vec<u32> = (0..n_vertices as u32).collect();
     fn find(p: &mut [u32], mut x: u32) -> u32 {
         while p[x as usize] != x {
@@ -244,15 +244,17 @@ pub fn components(n_vertices: usize, triangles: &[[u32; 3]]) -> usize {
             parent[b as usize] = a;
         }
     }
-    let mut used = vec![false; n_vertices];
-    for t in triangles {
-        for &v in t {
-            used[v as usize] = true;
-        }
-    }
     (0..n_vertices as u32)
-        .filter(|&v| used[v as usize] && find(&mut parent, v) == v)
-        .count()
+        .map(|v| find(&mut parent, v))
+        .collect()
+}
+
+/// Number of connected components of a triangle mesh (through shared vertices).
+pub fn components(n_vertices: usize, triangles: &[[u32; 3]]) -> usize {
+    let roots = vertex_roots(n_vertices, triangles);
+    let set: std::collections::HashSet<u32> =
+        triangles.iter().map(|t| roots[t[0] as usize]).collect();
+    set.len()
 }
 
 /// The triangles of the largest connected component (by triangle count), with their
@@ -262,23 +264,9 @@ pub fn largest_component(
     triangles: &[[u32; 3]],
 ) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     let n = positions.len();
-    let mut parent: Vec<u32> = (0..n as u32).collect();
-    fn find(p: &mut [u32], mut x: u32) -> u32 {
-        while p[x as usize] != x {
-            p[x as usize] = p[p[x as usize] as usize];
-            x = p[x as usize];
-        }
-        x
-    }
-    for t in triangles {
-        let a = find(&mut parent, t[0]);
-        for &v in &t[1..] {
-            let b = find(&mut parent, v);
-            parent[b as usize] = a;
-        }
-    }
+    let vroots = vertex_roots(n, triangles);
+    let roots: Vec<u32> = triangles.iter().map(|t| vroots[t[0] as usize]).collect();
     let mut count: HashMap<u32, usize> = HashMap::new();
-    let roots: Vec<u32> = triangles.iter().map(|t| find(&mut parent, t[0])).collect();
     for &r in &roots {
         *count.entry(r).or_insert(0) += 1;
     }
@@ -438,17 +426,17 @@ pub fn iso_surface(grid: &Grid, field: &[f32]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>)
     (verts, out)
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [
         a[1] * b[2] - a[2] * b[1],
         a[2] * b[0] - a[0] * b[2],
         a[0] * b[1] - a[1] * b[0],
     ]
 }
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 

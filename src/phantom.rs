@@ -10,7 +10,7 @@
 //! marching tetrahedra, so the skin is closed, manifold and free of self-intersections.
 
 use crate::error::{Error, Result};
-use crate::geometry::{distance_transform, iso_surface, voxelize_into, Grid};
+use crate::geometry::{cross, distance_transform, dot, iso_surface, sub, voxelize_into, Grid};
 use converters::TriMesh;
 use std::path::Path;
 
@@ -391,18 +391,18 @@ struct EllipticTube {
 impl EllipticTube {
     /// Approximate signed distance (mm): the section's normalised radius, rounded caps.
     fn sdf(&self, q: [f64; 3]) -> f64 {
-        let ax = sub3(self.to, self.from);
-        let len = dot3(ax, ax).sqrt();
+        let ax = sub(self.to, self.from);
+        let len = dot(ax, ax).sqrt();
         let u = ax.map(|v| v / len);
-        let w = cross3(u, self.side);
-        let d = sub3(q, self.from);
-        let s = dot3(d, u);
+        let w = cross(u, self.side);
+        let d = sub(q, self.from);
+        let s = dot(d, u);
         let t = (s / len).clamp(0.0, 1.0);
         let (ra, rb) = (
             self.a.0 + t * (self.a.1 - self.a.0),
             self.b.0 + t * (self.b.1 - self.b.0),
         );
-        let (x, y) = (dot3(d, self.side), dot3(d, w));
+        let (x, y) = (dot(d, self.side), dot(d, w));
         let r = ((x / ra).powi(2) + (y / rb).powi(2)).sqrt();
         let radial = (r - 1.0) * ra.min(rb);
         let along = if s < 0.0 {
@@ -418,20 +418,6 @@ impl EllipticTube {
             radial
         }
     }
-}
-
-fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 /// A small analytic foot and shank for fast tests: a shank (elliptic tube, 45→55 mm
