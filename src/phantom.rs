@@ -39,6 +39,8 @@ pub struct Phantom {
     pub joints: Vec<Joint>,
     pub attribution: String,
     pub source: String,
+    /// Turn applied to the foot bones about the ankle axis to stand the foot (radians).
+    pub dorsiflexion: f64,
 }
 
 /// Phantom construction parameters.
@@ -63,7 +65,7 @@ impl Default for PhantomParams {
             voxel: 1.5,
             blend: 3.0,
             smooth: 3.0,
-            min_thickness: 2.5,
+            min_thickness: 4.0,
             closing: 12.0,
         }
     }
@@ -129,6 +131,7 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
             ),
         ));
     }
+    let dorsiflexion = stand_foot(&mut parts)?;
     let meshes: Vec<&TriMesh> = parts.iter().map(|x| &x.mesh).collect();
     let (lo, hi) = bounds(&meshes);
     let grid = Grid::covering(lo, hi, p.voxel, 24.0 + p.closing);
@@ -250,6 +253,10 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
         .collect();
     // smooth, then make sure the minimum thickness holds everywhere
     crate::geometry::gaussian_blur(&grid, &mut field, p.smooth);
+    // the thickness floor from a lightly smoothed distance (the raw transform of voxel
+    // centres is a staircase that would print on the skin where the floor is active)
+    let mut nearest = nearest;
+    crate::geometry::gaussian_blur(&grid, &mut nearest, 1.5 * p.voxel);
     for (f, d) in field.iter_mut().zip(&nearest) {
         *f = f.min(*d - p.min_thickness as f32);
         if *f == 0.0 {
@@ -305,12 +312,84 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
         mesh: calf,
     });
     Ok(Phantom {
+        dorsiflexion,
         skin,
         parts,
         joints,
         attribution: VHF_ATTRIBUTION.into(),
         source: data.display().to_string(),
     })
+}
+
+/// The foot bones (everything but the tibia, fibula, patella and the muscles), turned
+/// about the ankle axis.
+const FOOT_BONES: [&str; 8] = [
+    "bone_calcaneus",
+    "bone_talus",
+    "bone_navicular",
+    "bone_cuboid",
+    "bone_medialcuneiform",
+    "bone_intermediatecuneiform",
+    "bone_lateralcuneiform",
+    "bone_phalanges",
+];
+
+/// The cadaver's foot is plantarflexed (the heel about 85 mm above the toes). Turns the
+/// foot bones about the ankle axis until the calcaneus's lowest point stands 11.5 mm above
+/// the toes' lowest point (the 15 mm heel pad against the 3.5 mm under the forefoot), so
+/// the phantom stands on heel and forefoot. Returns the angle (radians).
+fn stand_foot(parts: &mut [Part]) -> Result<f64> {
+    let ankle = joints(parts)?
+        .into_iter()
+        .find(|j| j.name == "ankle")
+        .expect("ankle");
+    let rot = |theta: f64| {
+        nalgebra::Rotation3::from_axis_angle(
+            &nalgebra::Unit::new_normalize(nalgebra::Vector3::from(ankle.axis)),
+            theta,
+        )
+    };
+    let c = nalgebra::Vector3::from(ankle.centre);
+    let min_z = |parts: &[Part], names: &[&str], theta: f64| -> f64 {
+        let r = rot(theta);
+        parts
+            .iter()
+            .filter(|p| names.contains(&p.name.as_str()))
+            .flat_map(|p| p.mesh.points.positions.iter())
+            .map(|v| {
+                (r * (nalgebra::Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64) - c) + c).z
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let gap = |theta: f64| {
+        min_z(parts, &["bone_calcaneus"], theta) - min_z(parts, &["bone_phalanges"], theta) - 11.5
+    };
+    // the sign of the turn that lowers the heel
+    let sign = if gap(0.1) < gap(0.0) { 1.0 } else { -1.0 };
+    let (mut lo, mut hi) = (0.0f64, 60f64.to_radians());
+    if gap(0.0) <= 0.0 || gap(sign * hi) > 0.0 {
+        return Ok(0.0);
+    }
+    for _ in 0..50 {
+        let mid = 0.5 * (lo + hi);
+        if gap(sign * mid) > 0.0 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let theta = sign * 0.5 * (lo + hi);
+    let r = rot(theta);
+    for p in parts
+        .iter_mut()
+        .filter(|p| FOOT_BONES.contains(&p.name.as_str()))
+    {
+        for v in p.mesh.points.positions.iter_mut() {
+            let q = r * (nalgebra::Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64) - c) + c;
+            *v = [q.x as f32, q.y as f32, q.z as f32];
+        }
+    }
+    Ok(theta)
 }
 
 /// Ankle (midway between the malleoli, axis through them) and knee (centre of the tibial
@@ -504,5 +583,6 @@ pub fn analytic(voxel: f64) -> Phantom {
         joints,
         attribution: "analytic phantom (rangebody)".into(),
         source: "analytic".into(),
+        dorsiflexion: 0.0,
     }
 }

@@ -94,3 +94,33 @@ fn analytic_phantom_is_small_closed_and_manifold() {
     let v = volume(&s.points.positions, &s.triangles);
     assert!(v > 1.0e6 && v < 5.0e6, "volume {v} mm³");
 }
+
+#[test]
+fn vhf_foot_stands_on_heel_and_forefoot() {
+    let ph = vhf(
+        &common::data().join("vhf-lower-limb"),
+        &PhantomParams::default(),
+    )
+    .unwrap();
+    let low = |n: &str| {
+        ph.parts
+            .iter()
+            .find(|p| p.name == n)
+            .unwrap()
+            .mesh
+            .points
+            .positions
+            .iter()
+            .map(|v| v[2])
+            .fold(f32::MAX, f32::min)
+    };
+    let (heel, toes) = (low("bone_calcaneus"), low("bone_phalanges"));
+    eprintln!(
+        "dorsiflexion {:.1}°, calcaneus {heel:.1} mm, toes {toes:.1} mm above the floor",
+        ph.dorsiflexion.to_degrees()
+    );
+    assert!((heel - toes - 11.5).abs() < 0.5);
+    assert!(
+        ph.dorsiflexion.abs() > 10f64.to_radians() && ph.dorsiflexion.abs() < 45f64.to_radians()
+    );
+}
