@@ -32,14 +32,7 @@ fn abort_before_commit_leaves_archive_unchanged() {
             .count()
     };
     assert_eq!(temps(), 1, "the aborted writer leaves its copy");
-    ok(&[
-        &"import",
-        &"captures",
-        &a,
-        &board().join("capture_0"),
-        &"--station",
-        &"station0",
-    ]);
+    import_board(&a, "capture_0", "pos0");
     assert_eq!(temps(), 0, "stale copy not removed");
 }
 
@@ -47,14 +40,7 @@ fn abort_before_commit_leaves_archive_unchanged() {
 fn sigkill_mid_write_leaves_archive_unchanged() {
     let d = tempfile::tempdir().unwrap();
     let a = archive_with_calibration(d.path());
-    ok(&[
-        &"import",
-        &"captures",
-        &a,
-        &board().join("capture_0"),
-        &"--station",
-        &"station0",
-    ]);
+    import_board(&a, "capture_0", "pos0");
     let before = sha(&a);
     // decode + write of a 42-frame capture: kill it once its temporary copy exists
     let mut killed_mid_write = 0;

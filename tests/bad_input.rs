@@ -12,6 +12,23 @@ fn setup() -> (tempfile::TempDir, std::path::PathBuf) {
     (d, a)
 }
 
+/// `import captures` of a synthetic 64×48 capture must fail naming `needles`.
+fn fails_import(a: &Path, cap: &Path, needles: &[&str]) {
+    fails(
+        &[
+            &"import",
+            &"captures",
+            &a,
+            &cap,
+            &"--station",
+            &"station0",
+            &"--layout",
+            &"opencv-graycode:64x48",
+        ],
+        needles,
+    );
+}
+
 fn unchanged(a: &Path, f: impl FnOnce()) {
     let before = sha(a);
     f();
@@ -45,17 +62,9 @@ fn wrong_frame_count() {
     let n = synthetic_capture(&cap, 64, 48);
     std::fs::remove_file(cap.join(format!("frame_{:02}.png", n - 1))).unwrap();
     unchanged(&a, || {
-        fails(
-            &[
-                &"import",
-                &"captures",
-                &a,
-                &cap,
-                &"--station",
-                &"station0",
-                &"--layout",
-                &"opencv-graycode:64x48",
-            ],
+        fails_import(
+            &a,
+            &cap,
             &[
                 "cap",
                 &format!("{} PNG frames", n - 1),
@@ -74,19 +83,7 @@ fn mixed_sizes() {
         .save(cap.join("frame_05.png"))
         .unwrap();
     unchanged(&a, || {
-        fails(
-            &[
-                &"import",
-                &"captures",
-                &a,
-                &cap,
-                &"--station",
-                &"station0",
-                &"--layout",
-                &"opencv-graycode:64x48",
-            ],
-            &["frame_05.png", "32×48", "64×48"],
-        );
+        fails_import(&a, &cap, &["frame_05.png", "32×48", "64×48"]);
     });
 }
 
@@ -99,19 +96,7 @@ fn truncated_png() {
     let bytes = std::fs::read(&f).unwrap();
     std::fs::write(&f, &bytes[..bytes.len() / 2]).unwrap();
     unchanged(&a, || {
-        fails(
-            &[
-                &"import",
-                &"captures",
-                &a,
-                &cap,
-                &"--station",
-                &"station0",
-                &"--layout",
-                &"opencv-graycode:64x48",
-            ],
-            &["frame_07.png", "cannot decode PNG"],
-        );
+        fails_import(&a, &cap, &["frame_07.png", "cannot decode PNG"]);
     });
 }
 

@@ -9,14 +9,7 @@ use std::process::Command;
 fn one_and_two_threads_give_identical_outputs() {
     let d = tempfile::tempdir().unwrap();
     let a = archive_with_calibration(d.path());
-    ok(&[
-        &"import",
-        &"captures",
-        &a,
-        &board().join("capture_2"),
-        &"--station",
-        &"station0",
-    ]);
+    import_board(&a, "capture_2", "pos0");
     let mut sums = Vec::new();
     for threads in ["1", "2"] {
         for stage in ["decode", "triangulate"] {

@@ -34,16 +34,7 @@ fn archive() -> &'static PathBuf {
         let dir = tempfile::tempdir().unwrap().keep();
         let a = archive_with_calibration(&dir);
         for k in 0..3 {
-            ok(&[
-                &"import",
-                &"captures",
-                &a,
-                &board().join(format!("capture_{k}")),
-                &"--station",
-                &"station0",
-                &"--position",
-                &format!("pos{k}"),
-            ]);
+            import_board(&a, &format!("capture_{k}"), &format!("pos{k}"));
         }
         ok(&[&"run", &"decode", &a]);
         ok(&[&"run", &"triangulate", &a]);
@@ -187,14 +178,7 @@ fn reference_decode(dir: &std::path::Path) -> (Vec<u16>, Vec<bool>, usize, usize
 fn decode_agrees_with_reference_decoder() {
     let dir = tempfile::tempdir().unwrap();
     let a = archive_with_calibration(dir.path());
-    ok(&[
-        &"import",
-        &"captures",
-        &a,
-        &board().join("capture_0"),
-        &"--station",
-        &"station0",
-    ]);
+    import_board(&a, "capture_0", "pos0");
     ok(&[&"run", &"decode", &a, &"--param", &"preset=opencv"]);
     let (rc, rv, w, h) = reference_decode(&board().join("capture_0"));
     let ar = Archive::open(&a).unwrap();

@@ -191,40 +191,6 @@ fn blurred_bit(a: &AxisLayout, x: f64, k: usize, sigma: f64) -> f64 {
         .sum()
 }
 
-/// Separable Gaussian blur of one image (clamped borders).
-fn blur(img: &mut [f32], rows: usize, cols: usize, sigma: f64) {
-    if sigma <= 0.0 {
-        return;
-    }
-    let r = (3.0 * sigma).ceil() as isize;
-    let k: Vec<f32> = (-r..=r)
-        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
-        .collect();
-    let s: f32 = k.iter().sum();
-    let k: Vec<f32> = k.iter().map(|v| v / s).collect();
-    let mut tmp = vec![0f32; img.len()];
-    for y in 0..rows {
-        for x in 0..cols {
-            let mut acc = 0.0;
-            for (j, w) in k.iter().enumerate() {
-                let xx = (x as isize + j as isize - r).clamp(0, cols as isize - 1) as usize;
-                acc += w * img[y * cols + xx];
-            }
-            tmp[y * cols + x] = acc;
-        }
-    }
-    for y in 0..rows {
-        for x in 0..cols {
-            let mut acc = 0.0;
-            for (j, w) in k.iter().enumerate() {
-                let yy = (y as isize + j as isize - r).clamp(0, rows as isize - 1) as usize;
-                acc += w * tmp[yy * cols + x];
-            }
-            img[y * cols + x] = acc;
-        }
-    }
-}
-
 /// Renders the frames of `layout` as seen by `station` (its `station_to_world` pose is
 /// where the camera is for this capture). `key` separates the noise of different
 /// captures rendered with one seed.
@@ -330,7 +296,13 @@ pub fn render(
                     }
                 })
                 .collect();
-            blur(&mut img, rows, cols, p.camera_blur);
+            // a camera image is a grid of one z slice, spacing one pixel
+            let grid = crate::geometry::Grid {
+                origin: [0.0; 3],
+                h: 1.0,
+                dims: [cols, rows, 1],
+            };
+            crate::geometry::gaussian_blur(&grid, &mut img, p.camera_blur);
             let seed = p.seed
                 ^ key.wrapping_mul(0xA24B_AED4_963E_E407)
                 ^ (f as u64).wrapping_mul(0x9FB2_1C65_1E98_DF25);

@@ -129,3 +129,17 @@ pub fn import_synthetic(dir: &Path, archive: &Path) {
         &"opencv-graycode:64x48",
     ]);
 }
+
+/// Imports the real procam-chessboard `capture` (e.g. "capture_0") as station0/`position`.
+pub fn import_board(archive: &Path, capture: &str, position: &str) {
+    ok(&[
+        &"import",
+        &"captures",
+        &archive,
+        &board().join(capture),
+        &"--station",
+        &"station0",
+        &"--position",
+        &position,
+    ]);
+}
