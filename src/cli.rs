@@ -923,6 +923,21 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
         for p in mesh.points.positions.iter_mut() {
             *p = [p[0] + shift[0], p[1] + shift[1], p[2] + shift[2]];
         }
+        // a phantom's anatomy moves with its skin
+        if let Some(ph) = phantom.as_mut() {
+            for p in ph
+                .parts
+                .iter_mut()
+                .flat_map(|x| x.mesh.points.positions.iter_mut())
+            {
+                *p = [p[0] + shift[0], p[1] + shift[1], p[2] + shift[2]];
+            }
+            for j in ph.joints.iter_mut() {
+                for k in 0..3 {
+                    j.centre[k] += shift[k] as f64;
+                }
+            }
+        }
         for k in 0..3 {
             lo[k] += shift[k];
             hi[k] += shift[k];

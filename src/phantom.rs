@@ -10,8 +10,11 @@
 //! marching tetrahedra, so the skin is closed, manifold and free of self-intersections.
 
 use crate::error::{Error, Result};
-use crate::geometry::{cross, distance_transform, dot, iso_surface, sub, voxelize_into, Grid};
+use crate::geometry::{
+    distance_transform, iso_surface, voxelize_into, GeneralizedCylinder, Grid, Section, Spline,
+};
 use converters::TriMesh;
+use rayon::prelude::*;
 use std::path::Path;
 
 pub const VHF_ATTRIBUTION: &str = "Visible Human Female lower-extremity geometry, Center for Orthopaedic Biomechanics, University of Denver, CC BY 4.0; Andreassen et al., \"Three-dimensional lower extremity musculoskeletal geometry of the Visible Human Female and Male\", Scientific Data 2022, doi:10.1038/s41597-022-01905-2";
@@ -456,77 +459,144 @@ fn norm(v: [f64; 3]) -> [f64; 3] {
     v.map(|x| x / l)
 }
 
-/// A generalized cylinder with elliptic sections along a straight axis: semi-axes
-/// `(a, b)` vary linearly from `from` to `to`; `a` is along `side` (unit, ⟂ axis).
-#[derive(Debug, Clone, Copy)]
-struct EllipticTube {
-    from: [f64; 3],
-    to: [f64; 3],
-    side: [f64; 3],
-    a: (f64, f64),
-    b: (f64, f64),
+/// A generalized cylinder of the analytic phantom: an axis through `axis` and round or
+/// elliptic sections `(at, a, b)`, `a` along x (medio-lateral).
+fn gc(axis: &[[f64; 3]], sections: &[(f64, f64, f64)]) -> GeneralizedCylinder {
+    GeneralizedCylinder::new(
+        Spline::new(axis).expect("analytic phantom axes are valid"),
+        sections
+            .iter()
+            .map(|&(at, a, b)| Section {
+                at,
+                a,
+                b,
+                twist: 0.0,
+            })
+            .collect(),
+        [1.0, 0.0, 0.0],
+    )
+    .expect("analytic phantom sections are valid")
 }
 
-impl EllipticTube {
-    /// Approximate signed distance (mm): the section's normalised radius, rounded caps.
-    fn sdf(&self, q: [f64; 3]) -> f64 {
-        let ax = sub(self.to, self.from);
-        let len = dot(ax, ax).sqrt();
-        let u = ax.map(|v| v / len);
-        let w = cross(u, self.side);
-        let d = sub(q, self.from);
-        let s = dot(d, u);
-        let t = (s / len).clamp(0.0, 1.0);
-        let (ra, rb) = (
-            self.a.0 + t * (self.a.1 - self.a.0),
-            self.b.0 + t * (self.b.1 - self.b.0),
-        );
-        let (x, y) = (dot(d, self.side), dot(d, w));
-        let r = ((x / ra).powi(2) + (y / rb).powi(2)).sqrt();
-        let radial = (r - 1.0) * ra.min(rb);
-        let along = if s < 0.0 {
-            -s
-        } else if s > len {
-            s - len
-        } else {
-            0.0
-        };
-        if along > 0.0 {
-            (radial.max(0.0).powi(2) + along * along).sqrt() + radial.min(0.0)
-        } else {
-            radial
-        }
-    }
-}
+/// Medio-lateral positions (x, mm) of the five rays at the metatarsal heads, big toe
+/// first (a right foot, toes towards +y: the big toe is medial, at −x).
+const RAY_X: [f64; 5] = [-24.0, -6.0, 7.0, 18.0, 28.0];
 
-/// A small analytic foot and shank for fast tests: a shank (elliptic tube, 45→55 mm
-/// semi-axes, ankle to knee), a foot (flattened tube from the heel to the toes) and a
-/// heel, smoothly united and meshed by marching tetrahedra at `voxel` mm (10 mm: about
-/// twelve thousand triangles). Standing on z = 0, toes towards +y. Joints: knee and ankle.
+/// A small analytic right foot and shank for fast tests, built entirely from generalized
+/// cylinders: the skin is the smooth union of a shank (curved axis, elliptic sections
+/// swelling at the calf), a heel, a flattened foot and five toes, cut flat at the sole and
+/// the knee and meshed by marching tetrahedra at `voxel` mm (10 mm: about twelve thousand
+/// triangles; the toes then merge into one forefoot, finer voxels separate them). Inside:
+/// tibia, fibula, calcaneus, talus, five metatarsals and five toes as bones, the calf
+/// muscle, each meshed from its own cylinder. Joints: knee, ankle and the five MTP joints
+/// (at the metatarsal heads, axis medio-lateral). Stands on z = 0, toes towards +y.
 pub fn analytic(voxel: f64) -> Phantom {
-    let tubes = [
-        EllipticTube {
-            from: [0.0, 0.0, 70.0],
-            to: [0.0, 0.0, 430.0],
-            side: [1.0, 0.0, 0.0],
-            a: (32.0, 48.0),
-            b: (30.0, 52.0),
+    let skin_parts = {
+        let mut v = vec![
+            gc(
+                &[[0.0, 0.0, 70.0], [0.0, -6.0, 250.0], [0.0, 0.0, 430.0]],
+                &[(0.0, 32.0, 30.0), (0.55, 46.0, 52.0), (1.0, 50.0, 48.0)],
+            ),
+            gc(
+                &[[0.0, -20.0, 35.0], [0.0, 70.0, 32.0], [0.0, 150.0, 22.0]],
+                &[(0.0, 30.0, 24.0), (0.5, 38.0, 20.0), (1.0, 44.0, 16.0)],
+            ),
+            gc(
+                &[[0.0, -25.0, 40.0], [0.0, 5.0, 75.0]],
+                &[(0.0, 30.0, 30.0), (1.0, 30.0, 30.0)],
+            ),
+        ];
+        for (i, &x) in RAY_X.iter().enumerate() {
+            let (r, len) = if i == 0 {
+                (12.0, 45.0)
+            } else {
+                (8.5, 38.0 - 3.0 * i as f64)
+            };
+            v.push(gc(
+                &[[x, 140.0, 20.0], [x * 1.05, 140.0 + len, 14.0]],
+                &[(0.0, r, r), (1.0, r * 0.85, r * 0.8)],
+            ));
+        }
+        v
+    };
+    let mut bones: Vec<(String, GeneralizedCylinder)> = vec![
+        (
+            "bone_tibia".into(),
+            gc(
+                &[[-6.0, 4.0, 90.0], [-6.0, 2.0, 250.0], [-6.0, 0.0, 415.0]],
+                &[(0.0, 16.0, 14.0), (0.5, 11.0, 11.0), (1.0, 24.0, 20.0)],
+            ),
+        ),
+        (
+            "bone_fibula".into(),
+            gc(
+                &[[24.0, -6.0, 85.0], [23.0, -8.0, 250.0], [22.0, -6.0, 395.0]],
+                &[(0.0, 6.0, 6.0), (0.5, 4.5, 4.5), (1.0, 7.0, 7.0)],
+            ),
+        ),
+        (
+            "bone_talus".into(),
+            gc(
+                &[[-2.0, -5.0, 52.0], [-2.0, 25.0, 45.0]],
+                &[(0.0, 16.0, 11.0), (1.0, 11.0, 8.0)],
+            ),
+        ),
+        (
+            "bone_calcaneus".into(),
+            gc(
+                &[[0.0, -24.0, 44.0], [0.0, 0.0, 46.0], [2.0, 30.0, 40.0]],
+                &[(0.0, 13.0, 13.0), (0.5, 15.0, 16.0), (1.0, 12.0, 11.0)],
+            ),
+        ),
+    ];
+    let mut joints = vec![
+        Joint {
+            name: "knee".into(),
+            centre: [0.0, 0.0, 415.0],
+            axis: [1.0, 0.0, 0.0],
         },
-        EllipticTube {
-            from: [0.0, -20.0, 35.0],
-            to: [0.0, 150.0, 22.0],
-            side: [1.0, 0.0, 0.0],
-            a: (30.0, 42.0),
-            b: (24.0, 16.0),
-        },
-        EllipticTube {
-            from: [0.0, -25.0, 40.0],
-            to: [0.0, 5.0, 75.0],
-            side: [1.0, 0.0, 0.0],
-            a: (30.0, 30.0),
-            b: (30.0, 30.0),
+        Joint {
+            name: "ankle".into(),
+            centre: [0.0, 0.0, 70.0],
+            axis: [1.0, 0.0, 0.0],
         },
     ];
+    for (i, &x) in RAY_X.iter().enumerate() {
+        let base = [x * 0.6, 60.0, 36.0];
+        let head = [x, 138.0, 20.0];
+        let (r, len) = if i == 0 {
+            (7.0, 40.0)
+        } else {
+            (4.0, 33.0 - 3.0 * i as f64)
+        };
+        bones.push((
+            format!("bone_metatarsal{}", i + 1),
+            gc(
+                &[base, head],
+                &[(0.0, r, r), (0.8, r * 0.8, r * 0.8), (1.0, r * 1.2, r)],
+            ),
+        ));
+        bones.push((
+            format!("bone_toe{}", i + 1),
+            gc(
+                &[[x, 145.0, 19.0], [x * 1.05, 140.0 + len, 15.0]],
+                &[(0.0, r * 0.9, r * 0.8), (1.0, r * 0.6, r * 0.5)],
+            ),
+        ));
+        joints.push(Joint {
+            name: format!("mtp{}", i + 1),
+            centre: head,
+            axis: [1.0, 0.0, 0.0],
+        });
+    }
+    let calf = gc(
+        &[
+            [0.0, -24.0, 170.0],
+            [0.0, -30.0, 290.0],
+            [0.0, -20.0, 390.0],
+        ],
+        &[(0.0, 16.0, 8.0), (0.5, 30.0, 17.0), (1.0, 26.0, 12.0)],
+    );
     let grid = Grid::covering(
         [-80.0, -80.0, -10.0],
         [80.0, 220.0, 470.0],
@@ -536,50 +606,58 @@ pub fn analytic(voxel: f64) -> Phantom {
     let [nx, ny, _] = grid.dims;
     let k = 8.0;
     let field: Vec<f32> = (0..grid.len())
+        .into_par_iter()
         .map(|i| {
             let q = grid.point(i % nx, (i / nx) % ny, i / (nx * ny));
-            let v: Vec<f64> = tubes.iter().map(|t| t.sdf(q)).collect();
+            let v: Vec<f64> = skin_parts.iter().map(|t| t.sdf(q)).collect();
             let m = v.iter().copied().fold(f64::INFINITY, f64::min);
             let f = m - k * v.iter().map(|x| (-(x - m) / k).exp()).sum::<f64>().ln();
             // flat sole and flat knee cut
-            let f = f.max(q[2].mul_add(-1.0, 0.0) + 0.0).max(q[2] - 440.0);
+            let f = f.max(-q[2]).max(q[2] - 440.0);
             (if f == 0.0 { 1e-6 } else { f }) as f32
         })
         .collect();
     let (verts, tris) = iso_surface(&grid, &field);
     let (verts, tris) = crate::geometry::largest_component(&verts, &tris);
-    let mut skin = TriMesh {
+    let mesh_of = |(v, t): (Vec<[f32; 3]>, Vec<[u32; 3]>)| TriMesh {
         points: converters::PointCloud {
-            positions: verts,
+            positions: v,
             ..Default::default()
         },
-        triangles: tris,
+        triangles: t,
         cell_data: vec![],
     };
+    let mut skin = mesh_of((verts, tris));
     let zmin = skin
         .points
         .positions
         .iter()
         .map(|p| p[2])
         .fold(f32::MAX, f32::min);
-    for p in skin.points.positions.iter_mut() {
+    let mut parts: Vec<Part> = bones
+        .iter()
+        .map(|(n, c)| Part {
+            name: n.clone(),
+            mesh: mesh_of(c.mesh(24, 16)),
+        })
+        .collect();
+    parts.push(Part {
+        name: "calf".into(),
+        mesh: mesh_of(calf.mesh(24, 16)),
+    });
+    for p in skin.points.positions.iter_mut().chain(
+        parts
+            .iter_mut()
+            .flat_map(|p| p.mesh.points.positions.iter_mut()),
+    ) {
         p[2] -= zmin;
     }
-    let joints = vec![
-        Joint {
-            name: "knee".into(),
-            centre: [0.0, 0.0, 430.0 - zmin as f64],
-            axis: [1.0, 0.0, 0.0],
-        },
-        Joint {
-            name: "ankle".into(),
-            centre: [0.0, 0.0, 70.0 - zmin as f64],
-            axis: [1.0, 0.0, 0.0],
-        },
-    ];
+    for j in joints.iter_mut() {
+        j.centre[2] -= zmin as f64;
+    }
     Phantom {
         skin,
-        parts: Vec::new(),
+        parts,
         joints,
         attribution: "analytic phantom (rangebody)".into(),
         source: "analytic".into(),

@@ -31,33 +31,7 @@ fn vhf_skin_is_closed_manifold_and_encloses_the_anatomy() {
         volume(&skin.points.positions, &skin.triangles) > 0.0,
         "outward orientation"
     );
-    let scene = rangebody::capture::simulate::Scene::from_mesh(
-        &skin.points.positions,
-        &skin.triangles,
-        None,
-    )
-    .unwrap();
-    let mut min_depth = f64::MAX;
-    let mut outside = Vec::new();
-    for part in &ph.parts {
-        for v in part.mesh.points.positions.iter().step_by(7) {
-            let q = parry3d::math::Vector::new(v[0], v[1], v[2]);
-            let proj = scene.mesh.project_local_point(q, true);
-            let d = (proj.point - q).length() as f64;
-            if !proj.is_inside {
-                outside.push((part.name.clone(), d));
-            }
-            min_depth = min_depth.min(d);
-        }
-    }
-    for (n, d) in outside.iter().take(10) {
-        eprintln!("outside: {n} by {d:.3} mm");
-    }
-    assert!(
-        outside.is_empty(),
-        "{} vertices outside the skin",
-        outside.len()
-    );
+    let min_depth = thinnest_tissue(&ph);
     eprintln!("thinnest tissue over any bone or muscle vertex: {min_depth:.2} mm");
     assert!(min_depth >= 1.0, "tissue only {min_depth} mm thick");
     let zmin = skin
@@ -93,6 +67,42 @@ fn analytic_phantom_is_small_closed_and_manifold() {
     assert!(s.triangles.len() < 20_000);
     let v = volume(&s.points.positions, &s.triangles);
     assert!(v > 1.0e6 && v < 5.0e6, "volume {v} mm³");
+    // built from generalized cylinders: 14 bones and the calf, each a closed tube
+    assert_eq!(ph.parts.len(), 15);
+    for p in &ph.parts {
+        assert!(is_closed_manifold(&p.mesh.triangles), "{}", p.name);
+        assert!(volume(&p.mesh.points.positions, &p.mesh.triangles) > 0.0);
+    }
+    let min_depth = thinnest_tissue(&ph);
+    eprintln!("analytic: thinnest tissue {min_depth:.2} mm");
+    assert!(min_depth >= 1.0, "tissue only {min_depth} mm thick");
+    let names: Vec<&str> = ph.joints.iter().map(|j| j.name.as_str()).collect();
+    assert_eq!(
+        names,
+        ["knee", "ankle", "mtp1", "mtp2", "mtp3", "mtp4", "mtp5"]
+    );
+    // each MTP joint sits at the head of its metatarsal
+    for i in 1..=5 {
+        let j = &ph.joints[1 + i];
+        let mt = &ph
+            .parts
+            .iter()
+            .find(|p| p.name == format!("bone_metatarsal{i}"))
+            .unwrap()
+            .mesh;
+        let near = mt
+            .points
+            .positions
+            .iter()
+            .map(|v| {
+                (0..3)
+                    .map(|k| (v[k] as f64 - j.centre[k]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .fold(f64::MAX, f64::min);
+        assert!(near < 10.0, "mtp{i} {near} mm from its metatarsal");
+    }
 }
 
 #[test]
@@ -123,4 +133,40 @@ fn vhf_foot_stands_on_heel_and_forefoot() {
     assert!(
         ph.dorsiflexion.abs() > 10f64.to_radians() && ph.dorsiflexion.abs() < 45f64.to_radians()
     );
+}
+
+/// The thinnest tissue (mm) over any part vertex; panics if a vertex is outside the skin.
+fn thinnest_tissue(ph: &rangebody::phantom::Phantom) -> f64 {
+    let skin = &ph.skin;
+    let scene = rangebody::capture::simulate::Scene::from_mesh(
+        &skin.points.positions,
+        &skin.triangles,
+        None,
+    )
+    .unwrap();
+    let mut min_depth = f64::MAX;
+    let mut outside = Vec::new();
+    for part in &ph.parts {
+        let mut thinnest = f64::MAX;
+        for v in part.mesh.points.positions.iter().step_by(7) {
+            let q = parry3d::math::Vector::new(v[0], v[1], v[2]);
+            let proj = scene.mesh.project_local_point(q, true);
+            let d = (proj.point - q).length() as f64;
+            if !proj.is_inside {
+                outside.push((part.name.clone(), d));
+            }
+            min_depth = min_depth.min(d);
+            thinnest = thinnest.min(d);
+        }
+        eprintln!("  {}: tissue ≥ {thinnest:.2} mm", part.name);
+    }
+    for (n, d) in outside.iter().take(10) {
+        eprintln!("outside: {n} by {d:.3} mm");
+    }
+    assert!(
+        outside.is_empty(),
+        "{} vertices outside the skin",
+        outside.len()
+    );
+    min_depth
 }

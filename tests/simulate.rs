@@ -268,6 +268,26 @@ fn analytic_phantom_through_the_pipeline_with_one_station() {
     ]);
     ok(&[&"run", &"decode", &a]);
     ok(&[&"run", &"triangulate", &a]);
+    // the anatomy is stored where the skin is: every bone inside the stored skin
+    let ar = rangebody::archive::Archive::open(&a).unwrap();
+    let skin = ar.read_truth_mesh("skin").unwrap();
+    let scene = rangebody::capture::simulate::Scene::from_mesh(
+        &skin.points.positions,
+        &skin.triangles,
+        None,
+    )
+    .unwrap();
+    for name in ["bone_tibia", "bone_metatarsal1", "bone_toe5", "calf"] {
+        let m = ar.read_truth_mesh(name).unwrap();
+        for v in &m.points.positions {
+            let q = parry3d::math::Vector::new(v[0], v[1], v[2]);
+            assert!(
+                parry3d::query::PointQuery::contains_local_point(&scene.mesh, q),
+                "{name} vertex {v:?} outside the stored skin"
+            );
+        }
+    }
+    drop(ar);
     let (med, p95, _, n) = compare_to_truth(&a);
     eprintln!("analytic, one view: {n} points, median {med:.3} mm, p95 {p95:.3} mm");
     assert!(n > 100_000 && med <= 0.3 && p95 <= 1.0);

@@ -1,5 +1,9 @@
 //! Plain geometry on grids and meshes: solid voxelisation of closed meshes, Euclidean
-//! distance transforms, iso-surfaces by marching tetrahedra, and mesh checks.
+//! distance transforms, iso-surfaces by marching tetrahedra, and mesh checks; spline axes
+//! and generalized cylinders in [`cylinder`].
+
+pub mod cylinder;
+pub use cylinder::{GeneralizedCylinder, Section, Spline};
 
 use rayon::prelude::*;
 use std::collections::HashMap;
