@@ -147,6 +147,9 @@ pub enum ImportCmd {
         /// Default: opencv-graycode at the station's projector resolution (1024x768 without one).
         #[arg(long)]
         layout: Option<String>,
+        /// The frames show the reference object: a capture for `run calibrate`.
+        #[arg(long)]
+        calibration: bool,
     },
     /// An OpenCV FileStorage calibration (XML or YAML) as written by procam-calibration.
     Calibration {
@@ -184,6 +187,21 @@ pub enum RunCmd {
     Decode(StageArgs),
     /// Triangulate decoded captures into range images.
     Triangulate(StageArgs),
+    /// Calibrate stations (camera, projector, world frame) from their decoded
+    /// calibration captures of a reference object; writes /rig/stations/*.
+    Calibrate(CalibrateArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct CalibrateArgs {
+    #[command(flatten)]
+    pub stage: StageArgs,
+    /// The reference object: chessboard:COLSxROWS:SQUARE_MM (inner corners).
+    #[arg(long)]
+    pub reference: String,
+    /// Projector resolution WIDTHxHEIGHT, when the capture layout does not give both.
+    #[arg(long)]
+    pub projector_size: Option<String>,
 }
 
 fn say(quiet: bool, msg: impl AsRef<str>) {
@@ -213,8 +231,14 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             station,
             position,
             layout,
+            calibration,
         }) => {
             import_captures(&archive, &dir, &station, &position, layout.as_deref(), q)?;
+            if calibration {
+                Archive::modify(&archive, |a| {
+                    a.mark_calibration_capture(&station, &position)
+                })?;
+            }
         }
         Command::Import(ImportCmd::Calibration {
             archive,
@@ -236,6 +260,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Run(RunCmd::Decode(a)) => run_decode(&a, q)?,
         Command::Run(RunCmd::Triangulate(a)) => run_triangulate(&a, q)?,
+        Command::Run(RunCmd::Calibrate(a)) => run_calibrate(&a, q)?,
         Command::Export {
             archive,
             artifact,
@@ -442,6 +467,147 @@ fn select(a: &Archive, top: &str, args: &StageArgs) -> Vec<(String, String)> {
 fn split_param(kv: &str) -> Result<(&str, &str)> {
     kv.split_once('=')
         .ok_or_else(|| Error::Param(format!("--param '{kv}': expected KEY=VALUE")))
+}
+
+/// `rangebody run calibrate`: every station with calibration captures, from their decodes.
+pub fn run_calibrate(args: &CalibrateArgs, q: bool) -> Result<()> {
+    use crate::calibrate::{self, CalibrateParams, CalibrationView, Reference};
+    let reference = Reference::parse(&args.reference)?;
+    let mut params = CalibrateParams::default();
+    for kv in &args.stage.params {
+        let (k, v) = split_param(kv)?;
+        params.set(k, v)?;
+    }
+    let a = Archive::open(&args.stage.archive)?;
+    let pairs: Vec<(String, String)> = select(&a, "captures", &args.stage)
+        .into_iter()
+        .filter(|(s, p)| a.is_calibration_capture(s, p))
+        .collect();
+    if pairs.is_empty() {
+        return Err(Error::MissingInput {
+            file: args.stage.archive.clone(),
+            msg: "no calibration captures under /captures (import the reference object's \
+                  captures with `rangebody import captures --calibration`)"
+                .into(),
+        });
+    }
+    let mut stations: Vec<String> = pairs.iter().map(|p| p.0.clone()).collect();
+    stations.dedup();
+    let pb = crate::progress::bar(stations.len() as u64, "calibrate", q);
+    let mut results = Vec::new();
+    for s in &stations {
+        let mut views = Vec::new();
+        let mut inputs = Vec::new();
+        let mut size: (Option<u32>, Option<u32>) = (None, None);
+        let mut coded = crate::rig::CodedAxes {
+            column: false,
+            row: false,
+        };
+        for (_, p) in pairs.iter().filter(|x| &x.0 == s) {
+            let cap = a.read_capture(s, p)?;
+            if !a.exists(&format!("decode/{s}/{p}")) {
+                return Err(Error::MissingInput {
+                    file: args.stage.archive.clone(),
+                    msg: format!(
+                        "/decode/{s}/{p} does not exist: run `rangebody run decode` before calibrate"
+                    ),
+                });
+            }
+            let dec = a.read_decoded(s, p)?;
+            let white = white_frame(&cap).map_err(|m| a.err(format!("/captures/{s}/{p}"), m))?;
+            for al in &cap.layout.axes {
+                match al.axis {
+                    crate::capture::Axis::Column => {
+                        coded.column = true;
+                        size.0 = Some(al.resolution);
+                    }
+                    crate::capture::Axis::Row => {
+                        coded.row = true;
+                        size.1 = Some(al.resolution);
+                    }
+                }
+            }
+            views.push(CalibrationView {
+                name: format!("/captures/{s}/{p}"),
+                white,
+                codes: calibrate::projector_codes(&dec, &cap.layout),
+            });
+            inputs.extend(a.datasets_of(&format!("captures/{s}/{p}")));
+            inputs.extend(a.datasets_of(&format!("decode/{s}/{p}")));
+        }
+        let given = args.projector_size.as_deref().map(parse_size).transpose()?;
+        let existing = a
+            .read_station(s)
+            .ok()
+            .map(|st| (st.projector.lens.width, st.projector.lens.height));
+        let projector_size = match (given, size, existing) {
+            (Some(g), _, _) => g,
+            (None, (Some(w), Some(h)), _) => (w, h),
+            (None, (Some(w), None), Some((_, h))) => (w, h),
+            _ => {
+                return Err(Error::Param(format!(
+                    "station {s}: the capture layout does not give the projector's height; pass --projector-size WIDTHxHEIGHT"
+                )))
+            }
+        };
+        let cal =
+            calibrate::calibrate_station(s, &views, &reference, projector_size, coded, &params)?;
+        results.push((cal, inputs));
+        pb.inc(1);
+    }
+    drop(a);
+    pb.finish_and_clear();
+    Archive::modify(&args.stage.archive, |a| {
+        for (cal, inputs) in &results {
+            a.write_station(&cal.station, Some("rangebody run calibrate"))?;
+            a.record_provenance(
+                "calibrate",
+                &format!("rig/stations/{}", cal.station.name),
+                serde_json::json!({"parameters": params, "result": cal.report}),
+                inputs,
+            )?;
+        }
+        Ok(())
+    })?;
+    for (cal, _) in &results {
+        let r = &cal.report;
+        say(
+            q,
+            format!(
+                "calibrated station {} from {} views of {}: camera rms {:.3} px, projector rms {:.3} px",
+                cal.station.name,
+                r["views"].as_array().map_or(0, |v| v.len()),
+                r["reference"].as_str().unwrap_or(""),
+                r["camera_rms_px"].as_f64().unwrap_or(f64::NAN),
+                r["projector_rms_px"].as_f64().unwrap_or(f64::NAN),
+            ),
+        );
+    }
+    Ok(())
+}
+
+/// The white frame of a capture as a grey image.
+fn white_frame(
+    cap: &crate::capture::Capture,
+) -> std::result::Result<crate::calibrate::corners::Gray, String> {
+    let k = cap
+        .layout
+        .white
+        .ok_or("the layout has no white frame: corner detection needs one")?;
+    let [_, h, w] = cap.frames.shape();
+    let data: Vec<f32> = match &cap.frames {
+        crate::capture::Frames::U8(f) => f
+            .index_axis(ndarray::Axis(0), k)
+            .iter()
+            .map(|&v| v as f32)
+            .collect(),
+        crate::capture::Frames::U16(f) => f
+            .index_axis(ndarray::Axis(0), k)
+            .iter()
+            .map(|&v| v as f32 / 257.0)
+            .collect(),
+    };
+    Ok(crate::calibrate::corners::Gray::new(w, h, data))
 }
 
 pub fn run_decode(args: &StageArgs, q: bool) -> Result<()> {

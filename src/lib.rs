@@ -7,6 +7,7 @@
 //! at the edge with the neutral formats of the `converters` crate.
 
 pub mod archive;
+pub mod calibrate;
 pub mod capture;
 pub mod cli;
 pub mod decode;

@@ -570,6 +570,21 @@ impl Archive {
         self.set_str(&path, "units", "DN")
     }
 
+    /// Marks a capture as a calibration capture (of the reference object).
+    pub fn mark_calibration_capture(&self, station: &str, position: &str) -> Result<()> {
+        self.set_str(
+            &format!("captures/{station}/{position}"),
+            "purpose",
+            "calibration",
+        )
+    }
+
+    /// Whether a capture is a calibration capture.
+    pub fn is_calibration_capture(&self, station: &str, position: &str) -> bool {
+        self.get_str(&format!("captures/{station}/{position}"), "purpose")
+            .is_ok_and(|p| p == "calibration")
+    }
+
     pub fn read_layout(&self, station: &str, position: &str) -> Result<FrameLayout> {
         let g = format!("captures/{station}/{position}");
         let l: FrameLayout = self.get_json(&g, "layout")?;

@@ -143,3 +143,80 @@ pub fn import_board(archive: &Path, capture: &str, position: &str) {
         &position,
     ]);
 }
+
+/// The outline of the printed checker pattern (the outer corners of its border squares)
+/// in each capture's image, in pixels: found once with OpenCV's findChessboardCorners +
+/// cornerSubPix on the white frame (9 × 7 inner corners), extrapolated one square out.
+pub const BOARD: [[[f64; 2]; 4]; 3] = [
+    [
+        [254.5, 201.7],
+        [955.1, 201.9],
+        [955.5, 767.0],
+        [240.4, 760.6],
+    ],
+    [
+        [837.7, 811.2],
+        [377.8, 774.9],
+        [442.7, 190.4],
+        [901.1, 108.0],
+    ],
+    [[72.0, 104.0], [760.9, 168.9], [789.3, 776.4], [94.0, 790.2]],
+];
+
+pub fn inside(q: &[[f64; 2]; 4], x: f64, y: f64) -> bool {
+    let mut sign = 0.0;
+    for i in 0..4 {
+        let (a, b) = (q[i], q[(i + 1) % 4]);
+        let c = (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0]);
+        if sign == 0.0 {
+            sign = c.signum();
+        } else if c.signum() != sign && c != 0.0 {
+            return false;
+        }
+    }
+    true
+}
+
+/// (fraction of board pixels with a point, plane RMS in mm, points) for capture k
+/// (stored as station0/pos{k}).
+pub fn board_plane(archive: &Path, k: usize) -> (f64, f64, usize) {
+    let a = rangebody::archive::Archive::open(archive).unwrap();
+    let r = a.read_range("station0", &format!("pos{k}")).unwrap();
+    let (rows, cols) = r.shape();
+    let (mut n_board, mut pts) = (0usize, Vec::new());
+    for y in 0..rows {
+        for x in 0..cols {
+            if inside(&BOARD[k], x as f64, y as f64) {
+                n_board += 1;
+                if r.valid[(y, x)] != 0 {
+                    let p = nalgebra::Vector3::new(
+                        r.points[(y, x, 0)] as f64,
+                        r.points[(y, x, 1)] as f64,
+                        r.points[(y, x, 2)] as f64,
+                    );
+                    assert!(
+                        p.iter().all(|v| v.is_finite()),
+                        "valid point must be finite"
+                    );
+                    pts.push(p);
+                }
+            }
+        }
+    }
+    let n = pts.len() as f64;
+    let mean = pts.iter().sum::<nalgebra::Vector3<f64>>() / n;
+    let mut cov = nalgebra::Matrix3::zeros();
+    for p in &pts {
+        let d = p - mean;
+        cov += d * d.transpose();
+    }
+    let eig = cov.symmetric_eigen();
+    let i = eig.eigenvalues.imin();
+    let normal = eig.eigenvectors.column(i).into_owned();
+    let ss: f64 = pts.iter().map(|p| (p - mean).dot(&normal).powi(2)).sum();
+    (
+        pts.len() as f64 / n_board as f64,
+        (ss / n).sqrt(),
+        pts.len(),
+    )
+}
