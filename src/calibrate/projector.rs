@@ -202,6 +202,43 @@ fn line_camera(points: &[Vector3<f64>], u: &[f64]) -> Option<(f64, f64, Pose)> {
     ))
 }
 
+/// Camera and projector reprojection residuals (px) of `views` for the parameters
+/// `shared` = camera lens 9 | projector lens 9 | camera→projector 6 and one board pose
+/// (6) per view in `poses`.
+fn residuals(
+    shared: &[f64],
+    poses: &[f64],
+    views: &[ProcamView],
+    coded: CodedAxes,
+) -> (Vec<f64>, Vec<f64>) {
+    let (cl, pl) = (&shared[0..9], &shared[9..18]);
+    let c2p = zhang::pose_from(&shared[18..24]);
+    let (mut rc, mut rp) = (Vec::new(), Vec::new());
+    for (v, view) in views.iter().enumerate() {
+        let pose = zhang::pose_from(&poses[6 * v..6 * v + 6]);
+        for ((o, i), pj) in view
+            .board
+            .object
+            .iter()
+            .zip(&view.board.image)
+            .zip(&view.projector)
+        {
+            let x = pose.apply(&Vector3::new(o[0], o[1], 0.0));
+            let q = zhang::project(cl, &x);
+            rc.push(q.x - i[0]);
+            rc.push(q.y - i[1]);
+            let qp = zhang::project(pl, &c2p.apply(&x));
+            if let Some(u) = pj[0].filter(|_| coded.column) {
+                rp.push(qp.x - u);
+            }
+            if let Some(vv) = pj[1].filter(|_| coded.row) {
+                rp.push(qp.y - vv);
+            }
+        }
+    }
+    (rc, rp)
+}
+
 /// Calibrates camera and projector together. `proj_size` is the projector's resolution;
 /// `coded` which of its axes the views observe.
 pub fn calibrate_procam(
@@ -251,9 +288,8 @@ pub fn calibrate_procam(
                 b[k] = *v;
             }
             if let Ok(s) = a.svd(true, true).solve(&b, 1e-12) {
-                if s[0].abs() > 1e-6 {
-                    // a negative fy means the row direction is flipped: turn r₁, r₂ by π about r₃?
-                    fy = s[0].abs();
+                if s[0] > 1e-6 {
+                    fy = s[0];
                     pose.t.y = s[1] / s[0];
                     cy = s[2];
                 }
@@ -269,51 +305,19 @@ pub fn calibrate_procam(
         p0.extend_from_slice(&zhang::pose_params(q));
     }
     let nv = views.len();
-    let residuals = |p: &[f64], split: bool| -> (Vec<f64>, Vec<f64>) {
-        let (cl, pl) = (&p[0..9], &p[9..18]);
-        let c2p = zhang::pose_from(&p[18..24]);
-        let (mut rc, mut rp) = (Vec::new(), Vec::new());
-        for (v, view) in views.iter().enumerate() {
-            let pose = zhang::pose_from(&p[24 + 6 * v..30 + 6 * v]);
-            for ((o, i), pj) in view
-                .board
-                .object
-                .iter()
-                .zip(&view.board.image)
-                .zip(&view.projector)
-            {
-                let x = pose.apply(&Vector3::new(o[0], o[1], 0.0));
-                let q = zhang::project(cl, &x);
-                rc.push(q.x - i[0]);
-                rc.push(q.y - i[1]);
-                let xp = c2p.apply(&x);
-                let qp = zhang::project(pl, &xp);
-                if let Some(u) = pj[0].filter(|_| coded.column) {
-                    rp.push(qp.x - u);
-                }
-                if let Some(vv) = pj[1].filter(|_| coded.row) {
-                    rp.push(qp.y - vv);
-                }
-            }
-        }
-        let _ = split;
-        (rc, rp)
-    };
     let f = |p: &[f64]| {
-        let (mut a, b) = residuals(p, false);
+        let (mut a, b) = residuals(&p[..24], &p[24..], views, coded);
         a.extend(b);
         a
     };
     let mut free = vec![true; p0.len()];
-    let dterms = terms.free();
-    free[4..9].copy_from_slice(&dterms);
-    // projector: distortion per the terms; the row intrinsics only when rows are coded
+    free[4..9].copy_from_slice(&terms.free());
+    // first the projector without distortion, its row intrinsics only when rows are coded
     free[13..18].fill(false);
     if !coded.row {
         free[10] = false; // fy
         free[12] = false; // cy
     }
-    // the projector's t_y is unobservable without rows? No: it moves the stripe planes
     let fit = lm::minimise(&p0, &free, 100, f);
     free[13..18].copy_from_slice(&projector_terms.free());
     if !coded.row {
@@ -323,48 +327,26 @@ pub fn calibrate_procam(
     }
     let fit = lm::minimise(&fit.params, &free, 300, f);
     let p = fit.params;
-    let (rc, rp) = residuals(&p, true);
+    let per = if coded.row { 2.0 } else { 1.0 };
     let rms = |r: &[f64], per: f64| {
         (r.iter().map(|v| v * v).sum::<f64>() / (r.len() as f64 / per).max(1.0)).sqrt()
     };
-    let mut view_rms = Vec::new();
-    let mut projector_corners = Vec::new();
-    for v in 0..nv {
-        let one = &views[v..v + 1];
-        let mut q = p[..24].to_vec();
-        q.extend_from_slice(&p[24 + 6 * v..30 + 6 * v]);
-        let sub = |q: &[f64]| {
-            let (cl, pl) = (&q[0..9], &q[9..18]);
-            let c2p = zhang::pose_from(&q[18..24]);
-            let pose = zhang::pose_from(&q[24..30]);
-            let (mut rc, mut rp) = (Vec::new(), Vec::new());
-            for ((o, i), pj) in one[0]
-                .board
-                .object
-                .iter()
-                .zip(&one[0].board.image)
-                .zip(&one[0].projector)
-            {
-                let x = pose.apply(&Vector3::new(o[0], o[1], 0.0));
-                let qc = zhang::project(cl, &x);
-                rc.push(qc.x - i[0]);
-                rc.push(qc.y - i[1]);
-                let qp = zhang::project(pl, &c2p.apply(&x));
-                if let Some(u) = pj[0].filter(|_| coded.column) {
-                    rp.push(qp.x - u);
-                }
-                if let Some(vv) = pj[1].filter(|_| coded.row) {
-                    rp.push(qp.y - vv);
-                }
-            }
-            (rc, rp)
-        };
-        let (a, b) = sub(&q);
-        let per = if coded.row { 2.0 } else { 1.0 };
-        view_rms.push([rms(&a, 2.0), rms(&b, per)]);
-        projector_corners.push(views[v].projector.iter().filter(|q| q[0].is_some()).count());
-    }
-    let per = if coded.row { 2.0 } else { 1.0 };
+    let (rc, rp) = residuals(&p[..24], &p[24..], views, coded);
+    let view_rms = (0..nv)
+        .map(|v| {
+            let (a, b) = residuals(
+                &p[..24],
+                &p[24 + 6 * v..30 + 6 * v],
+                &views[v..v + 1],
+                coded,
+            );
+            [rms(&a, 2.0), rms(&b, per)]
+        })
+        .collect();
+    let projector_corners = views
+        .iter()
+        .map(|v| v.projector.iter().filter(|q| q[0].is_some()).count())
+        .collect();
     let mut camera: Lens = [0.0; 9];
     camera.copy_from_slice(&p[0..9]);
     let mut projector: Lens = [0.0; 9];
