@@ -17,6 +17,8 @@ use ndarray::Array2;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+mod substripe;
+
 /// Decode parameters (grey levels of the stored frames).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DecodeParams {
@@ -44,6 +46,12 @@ pub struct DecodeParams {
     /// surfaces without blurring across stripes. 0: off.
     #[serde(default)]
     pub stripe_smooth: u32,
+    /// Sub-stripe decoding: stripe edges located at the sign change of the flipping
+    /// bit's pattern − inverse difference between neighbouring pixels, codes interpolated
+    /// between edges (see `substripe`). Pixels without bracketing edges get the smoothed
+    /// integer code (`smooth_radius`), or none when that is 0.
+    #[serde(default)]
+    pub sub_stripe: bool,
 }
 
 fn default_jump() -> f64 {
@@ -68,6 +76,7 @@ impl DecodeParams {
             min_support: 3,
             smooth_radius: 1,
             stripe_smooth: 3,
+            sub_stripe: true,
         }
     }
 
@@ -82,10 +91,12 @@ impl DecodeParams {
             min_support: 0,
             smooth_radius: 0,
             stripe_smooth: 0,
+            sub_stripe: false,
         }
     }
 
-    pub const KEYS: [&'static str; 6] = [
+    pub const KEYS: [&'static str; 7] = [
+        "sub_stripe",
         "stripe_smooth",
         "shadow_threshold",
         "contrast_threshold",
@@ -106,6 +117,10 @@ impl DecodeParams {
                 ))
             })?;
         match key {
+            "sub_stripe" if v == 0.0 || v == 1.0 => self.sub_stripe = v == 1.0,
+            "sub_stripe" => {
+                return Err(Error::Param(format!("sub_stripe={value}: expected 0 or 1")))
+            }
             "max_code_jump" => self.max_code_jump = v,
             "stripe_smooth" if v <= 16.0 && v.fract() == 0.0 => self.stripe_smooth = v as u32,
             "stripe_smooth" => {
@@ -604,6 +619,7 @@ fn decode_typed<T: Px>(
         &DecodeParams {
             stripe_smooth: 0,
             smooth_radius: 0,
+            sub_stripe: false,
             ..*p
         },
         &plain,
@@ -679,9 +695,35 @@ fn decode_pass<T: Px>(
             spike_filter(a, p);
         }
     }
+    if p.sub_stripe {
+        for (a, al) in axes.iter_mut().zip(&layout.axes) {
+            a.fine = Some(substripe::sub_stripe_codes(
+                data,
+                rows,
+                cols,
+                layout,
+                al,
+                a,
+                p.stripe_smooth as usize,
+            ));
+        }
+    }
+    // pixels without sub-stripe edges (or all, with sub_stripe off) get the smoothed
+    // integer code; sub-stripe codes are not smoothed further (measured: averaging them
+    // over 3×3 made the real board less flat, docs/pipeline.md)
     if p.smooth_radius > 0 {
         for a in axes.iter_mut() {
-            a.fine = Some(smooth_codes(a, p.smooth_radius as usize));
+            let mut smoothed = smooth_codes(a, p.smooth_radius as usize);
+            if let Some(sub) = a.fine.take() {
+                ndarray::Zip::from(&mut smoothed)
+                    .and(&sub)
+                    .for_each(|s, &f| {
+                        if f.is_finite() {
+                            *s = f;
+                        }
+                    });
+            }
+            a.fine = Some(smoothed);
         }
     }
     // every axis's mask already includes `lit`
