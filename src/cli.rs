@@ -128,6 +128,11 @@ pub struct SimulateArgs {
     /// No floor plane under the subject.
     #[arg(long)]
     pub no_floor: bool,
+    /// Also render the captures a calibration needs: per station four handheld boards and,
+    /// at every stage position (at least three), a reference prism with boards on its
+    /// faces (marked as calibration captures, for `run calibrate`).
+    #[arg(long)]
+    pub calibration_captures: bool,
     /// Also project row stripes (OpenCV's layout) instead of columns only.
     #[arg(long)]
     pub row_code: bool,
@@ -174,8 +179,9 @@ pub struct StageArgs {
     pub archive: PathBuf,
     #[arg(long)]
     pub station: Option<String>,
+    /// Only these positions (capture names; repeatable).
     #[arg(long)]
-    pub position: Option<String>,
+    pub position: Vec<String>,
     /// Stage parameter, KEY=VALUE (repeatable).
     #[arg(long = "param", value_name = "KEY=VALUE")]
     pub params: Vec<String>,
@@ -196,9 +202,11 @@ pub enum RunCmd {
 pub struct CalibrateArgs {
     #[command(flatten)]
     pub stage: StageArgs,
-    /// The reference object: chessboard:COLSxROWS:SQUARE_MM (inner corners).
+    /// The reference object: chessboard:COLSxROWS:SQUARE_MM (inner corners), or a JSON
+    /// file of boards (see docs/pipeline.md). Default: the reference the calibration
+    /// captures name (simulate --calibration-captures records it).
     #[arg(long)]
-    pub reference: String,
+    pub reference: Option<String>,
     /// Projector resolution WIDTHxHEIGHT, when the capture layout does not give both.
     #[arg(long)]
     pub projector_size: Option<String>,
@@ -459,7 +467,7 @@ fn select(a: &Archive, top: &str, args: &StageArgs) -> Vec<(String, String)> {
         .into_iter()
         .filter(|(s, p)| {
             args.station.as_ref().is_none_or(|x| x == s)
-                && args.position.as_ref().is_none_or(|x| x == p)
+                && (args.position.is_empty() || args.position.contains(p))
         })
         .collect()
 }
@@ -471,8 +479,19 @@ fn split_param(kv: &str) -> Result<(&str, &str)> {
 
 /// `rangebody run calibrate`: every station with calibration captures, from their decodes.
 pub fn run_calibrate(args: &CalibrateArgs, q: bool) -> Result<()> {
+    use crate::calibrate::reference::ReferenceObject;
     use crate::calibrate::{self, CalibrateParams, CalibrationView, Reference};
-    let reference = Reference::parse(&args.reference)?;
+    enum Ref {
+        Board(Reference),
+        Object(ReferenceObject),
+    }
+    let given_ref = match args.reference.as_deref() {
+        Some(r) if r.starts_with("chessboard:") || !r.contains('.') => {
+            Some(Ref::Board(Reference::parse(r)?))
+        }
+        Some(r) => Some(Ref::Object(ReferenceObject::read(Path::new(r))?)),
+        None => None,
+    };
     let mut params = CalibrateParams::default();
     for kv in &args.stage.params {
         let (k, v) = split_param(kv)?;
@@ -497,6 +516,8 @@ pub fn run_calibrate(args: &CalibrateArgs, q: bool) -> Result<()> {
     let mut results = Vec::new();
     for s in &stations {
         let mut views = Vec::new();
+        let mut stage_positions = Vec::new();
+        let mut stored: Option<String> = None;
         let mut inputs = Vec::new();
         let mut size: (Option<u32>, Option<u32>) = (None, None);
         let mut coded = crate::rig::CodedAxes {
@@ -527,6 +548,10 @@ pub fn run_calibrate(args: &CalibrateArgs, q: bool) -> Result<()> {
                     }
                 }
             }
+            stage_positions.push(a.stage_position_of(s, p));
+            if stored.is_none() {
+                stored = a.reference_of(s, p);
+            }
             views.push(CalibrationView {
                 name: format!("/captures/{s}/{p}"),
                 white,
@@ -550,8 +575,40 @@ pub fn run_calibrate(args: &CalibrateArgs, q: bool) -> Result<()> {
                 )))
             }
         };
-        let cal =
-            calibrate::calibrate_station(s, &views, &reference, projector_size, coded, &params)?;
+        let reference = match (&given_ref, &stored) {
+            (Some(Ref::Board(b)), _) => Ref::Board(b.clone()),
+            (Some(Ref::Object(o)), _) => Ref::Object(o.clone()),
+            (None, Some(json)) => {
+                let o: ReferenceObject = serde_json::from_str(json).map_err(|e| {
+                    a.err(
+                        format!("/captures/{s}"),
+                        format!("the stored reference is not valid: {e}"),
+                    )
+                })?;
+                o.check().map_err(|m| a.err(format!("/captures/{s}"), m))?;
+                Ref::Object(o)
+            }
+            (None, None) => {
+                return Err(Error::Param(format!(
+                    "station {s}: no --reference given and its calibration captures name none \
+                     (e.g. --reference chessboard:9x7:75)"
+                )))
+            }
+        };
+        let cal = match &reference {
+            Ref::Board(b) => {
+                calibrate::calibrate_station(s, &views, b, projector_size, coded, &params)?
+            }
+            Ref::Object(o) => calibrate::rig::calibrate_stage_station(
+                s,
+                &views,
+                &stage_positions,
+                o,
+                projector_size,
+                coded,
+                &params,
+            )?,
+        };
         results.push((cal, inputs));
         pb.inc(1);
     }
@@ -577,7 +634,7 @@ pub fn run_calibrate(args: &CalibrateArgs, q: bool) -> Result<()> {
                 "calibrated station {} from {} views of {}: camera rms {:.3} px, projector rms {:.3} px",
                 cal.station.name,
                 r["views"].as_array().map_or(0, |v| v.len()),
-                r["reference"].as_str().unwrap_or(""),
+                r["reference"].as_str().unwrap_or("the reference"),
                 r["camera_rms_px"].as_f64().unwrap_or(f64::NAN),
                 r["projector_rms_px"].as_f64().unwrap_or(f64::NAN),
             ),
@@ -697,7 +754,7 @@ pub fn run_triangulate(args: &StageArgs, q: bool) -> Result<()> {
     let summaries = Archive::modify(&args.archive, |a| {
         let mut out = Vec::new();
         for (s, p) in &pairs {
-            let station = a.read_station(s)?.at_position(p);
+            let station = a.read_station(s)?.at_position(&a.stage_position_of(s, p));
             let layout = a.read_layout(s, p)?;
             let d = a.read_decoded(s, p)?;
             let r = range::triangulate(&station, &layout, &d, &params)
@@ -828,8 +885,9 @@ pub fn find_data_dir() -> Option<PathBuf> {
     None
 }
 
-/// The demo: the real chessboard captures end to end, then the simulated four-station
-/// rig around the Visible Human phantom end to end.
+/// The demo: the real chessboard captures end to end (calibrated from themselves), then
+/// the simulated four-station rig around the Visible Human phantom end to end (calibrated
+/// from its simulated reference captures).
 pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
     let data = data.or_else(find_data_dir).ok_or_else(|| {
         Error::Param(
@@ -840,18 +898,9 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
     let board = data.join("procam-chessboard");
     std::fs::create_dir_all(out).map_err(Error::io(out))?;
     let t0 = std::time::Instant::now();
-    // 1. real captures
+    // 1. real captures: calibrated from themselves (the board is the reference)
     let arch = out.join("chessboard.h5");
     Archive::create(&arch, "procam-chessboard", true)?;
-    import_calibration(
-        &arch,
-        &board.join("calibration_result.xml"),
-        "station0",
-        "1024x768",
-        "column,row",
-        "upright",
-        q,
-    )?;
     for k in 0..3 {
         import_captures(
             &arch,
@@ -861,14 +910,23 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
             None,
             q,
         )?;
+        Archive::modify(&arch, |a| a.mark_calibration_capture("station0", &format!("pos{k}")))?;
     }
     let args = StageArgs {
         archive: arch.clone(),
         station: None,
-        position: None,
+        position: vec![],
         params: vec![],
     };
     run_decode(&args, q)?;
+    run_calibrate(
+        &CalibrateArgs {
+            stage: args.clone(),
+            reference: Some("chessboard:9x7:75".into()),
+            projector_size: None,
+        },
+        q,
+    )?;
     run_triangulate(&args, q)?;
     check_valid(&arch)?;
     let a = Archive::open(&arch)?;
@@ -912,17 +970,34 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
             seed: 1,
             no_floor: false,
             row_code: false,
+            calibration_captures: true,
         },
         q,
     )?;
     let args = StageArgs {
         archive: ph.clone(),
         station: None,
-        position: None,
+        position: vec![],
         params: vec![],
     };
     run_decode(&args, q)?;
-    run_triangulate(&args, q)?;
+    // the rig calibrated from its reference captures replaces the true one in /rig (the
+    // truth stays in /truth/rig); the subject is measured with the calibrated rig
+    run_calibrate(
+        &CalibrateArgs {
+            stage: args.clone(),
+            reference: None,
+            projector_size: None,
+        },
+        q,
+    )?;
+    run_triangulate(
+        &StageArgs {
+            position: vec!["pos0".into(), "pos1".into()],
+            ..args.clone()
+        },
+        q,
+    )?;
     check_valid(&ph)?;
     let a = Archive::open(&ph)?;
     for ext in ["ply", "obj", "vtp"] {
@@ -1124,7 +1199,19 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
         step: args.step.to_radians(),
         ..RigDesign::default()
     };
-    let stations = ring(&design, centre);
+    let mut stations = ring(&design, centre);
+    let plan = if args.calibration_captures {
+        let p = crate::capture::calibration::plan(&stations, &design, centre, floor)
+            .map_err(Error::Param)?;
+        for st in stations.iter_mut() {
+            if let Some(stage) = st.stage.as_mut() {
+                stage.positions.extend(p.extra_positions.iter().cloned());
+            }
+        }
+        Some(p)
+    } else {
+        None
+    };
     let pw = design.station.projector_size;
     let layout = if args.row_code {
         FrameLayout::opencv_graycode(pw.0, pw.1)
@@ -1146,7 +1233,8 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
         };
         Archive::create(&args.archive, &subject, false)?;
     }
-    let total = (stations.len() * args.positions) as u64;
+    let total =
+        (stations.len() * args.positions + plan.as_ref().map_or(0, |p| p.shots.len())) as u64;
     let pb = crate::progress::bar(total, "simulate", q);
     Archive::modify(&args.archive, |a| {
         a.write_truth_mesh("skin", &mesh, &source, &attribution)?;
@@ -1163,6 +1251,7 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
                 st.projector.coded.row = true;
             }
             a.write_station(&st, Some("rangebody simulate"))?;
+            a.write_truth_station(&st)?;
             for pi in 0..args.positions {
                 let pos = format!("pos{pi}");
                 let cap = render(
@@ -1178,6 +1267,38 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
                     "simulate",
                     &format!("captures/{}/{pos}", st.name),
                     serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "rig": design, "render": params, "floor": floor}),
+                    &[],
+                )?;
+                pb.inc(1);
+            }
+        }
+        if let Some(plan) = &plan {
+            let reference = serde_json::to_string(&plan.reference).expect("json");
+            for (k, shot) in plan.shots.iter().enumerate() {
+                let mut st = stations[shot.station].clone();
+                if args.row_code {
+                    st.projector.coded.row = true;
+                }
+                let cap = render(
+                    &plan.scenes[shot.scene],
+                    &st.at_position(&shot.stage_position),
+                    &layout,
+                    &params,
+                    (500_000 + k) as u64,
+                )
+                .map_err(Error::Param)?;
+                a.write_capture(&st.name, &shot.name, &cap, "rangebody simulate")?;
+                a.mark_calibration_capture(&st.name, &shot.name)?;
+                a.set_calibration_info(
+                    &st.name,
+                    &shot.name,
+                    &shot.stage_position,
+                    Some(&reference),
+                )?;
+                a.record_provenance(
+                    "simulate",
+                    &format!("captures/{}/{}", st.name, shot.name),
+                    serde_json::json!({"calibration": plan.reference.name, "stage_position": shot.stage_position, "rig": design, "render": params}),
                     &[],
                 )?;
                 pb.inc(1);

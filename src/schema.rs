@@ -31,6 +31,9 @@ pub struct GroupSpec {
     pub datasets: Vec<DatasetSpec>,
     #[serde(default)]
     pub relations: Vec<Relation>,
+    /// Takes the attributes, datasets and relations of the group with this path.
+    #[serde(default)]
+    pub like: Option<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -120,8 +123,22 @@ impl Schema {
     pub fn get() -> &'static Schema {
         static S: std::sync::OnceLock<Schema> = std::sync::OnceLock::new();
         S.get_or_init(|| {
-            serde_json::from_str(SCHEMA_JSON)
-                .expect("schema/rangebody.schema.json is valid (tested)")
+            let mut s: Schema = serde_json::from_str(SCHEMA_JSON)
+                .expect("schema/rangebody.schema.json is valid (tested)");
+            // `like`: the group takes the other group's attributes, datasets, relations
+            let copy = s.groups.clone();
+            for g in s.groups.iter_mut() {
+                if let Some(other) = &g.like {
+                    let o = copy
+                        .iter()
+                        .find(|x| &x.path == other)
+                        .expect("a schema `like` names a group of the schema (tested)");
+                    g.attributes = o.attributes.clone();
+                    g.datasets = o.datasets.clone();
+                    g.relations = o.relations.clone();
+                }
+            }
+            s
         })
     }
 

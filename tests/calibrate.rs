@@ -287,3 +287,112 @@ fn calibrated_from_three_captures_the_board_is_metric_and_flat() {
         );
     }
 }
+
+/// Station `name`'s camera → world pose at each of its stage positions.
+fn poses_at(st: &rangebody::rig::Station) -> Vec<(String, rangebody::rig::Pose)> {
+    st.stage
+        .as_ref()
+        .unwrap()
+        .positions
+        .iter()
+        .map(|(p, _)| (p.clone(), st.at_position(p).station_to_world))
+        .collect()
+}
+
+/// A simulated four-station rig, two measurement positions each, calibrated from its own
+/// simulated reference captures (handheld boards and the prism at three stage positions),
+/// not from truth: camera centres and stage axes against the true rig, and the subject
+/// reconstructed with the calibrated rig against the one reconstructed with the true rig.
+#[test]
+fn simulated_rig_calibrates_from_its_reference_captures() {
+    use common::*;
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("rig.h5");
+    ok(&[
+        &"simulate",
+        &a,
+        &"--phantom",
+        &"analytic",
+        &"--calibration-captures",
+        &"--seed",
+        &"5",
+    ]);
+    ok(&[&"run", &"decode", &a]);
+    let cal = d.path().join("cal.h5");
+    std::fs::copy(&a, &cal).unwrap();
+    // with the true rig (the measurement positions only)
+    let only = [
+        &"--position" as &dyn AsRef<std::ffi::OsStr>,
+        &"pos0",
+        &"--position",
+        &"pos1",
+    ];
+    let tri = |f: &std::path::Path| {
+        let mut v: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"run", &"triangulate"];
+        v.push(&f as &dyn AsRef<std::ffi::OsStr>);
+        v.extend_from_slice(&only);
+        ok(&v);
+    };
+    tri(&a);
+    let (med_true, p95_true, _, _) = compare_to_truth(&a);
+    // calibrated (the stored reference: no --reference needed)
+    ok(&[&"run", &"calibrate", &cal]);
+    ok(&[&"validate", &cal]);
+    let ar = rangebody::archive::Archive::open(&cal).unwrap();
+    for s in ar.stations() {
+        let (c, t) = (
+            ar.read_station(&s).unwrap(),
+            ar.read_truth_station(&s).unwrap(),
+        );
+        let (dc, dt) = (
+            c.stage.as_ref().unwrap().direction,
+            t.stage.as_ref().unwrap().direction,
+        );
+        let axis = dc.dot(&dt).abs().min(1.0).acos().to_degrees();
+        let truth: std::collections::HashMap<_, _> = poses_at(&t).into_iter().collect();
+        let mut worst: f64 = 0.0;
+        for (p, w) in poses_at(&c) {
+            worst = worst.max((w.t - truth[&p].t).norm());
+        }
+        eprintln!("{s}: stage axis {axis:.4}° from truth, camera centres within {worst:.3} mm");
+        assert!(axis < 0.05, "{s}: axis {axis}°");
+        assert!(worst < 0.5, "{s}: camera centre {worst} mm off");
+    }
+    drop(ar);
+    tri(&cal);
+    let (med_cal, p95_cal, _, _) = compare_to_truth(&cal);
+    eprintln!(
+        "subject vs truth: true rig median {med_true:.3} mm (p95 {p95_true:.3}), calibrated rig median {med_cal:.3} mm (p95 {p95_cal:.3})"
+    );
+    assert!(
+        med_cal <= 1.2 * med_true,
+        "calibrated {med_cal} vs true {med_true}"
+    );
+}
+
+/// One view of a board cannot calibrate a camera: a clear error naming the station.
+#[test]
+fn one_view_is_too_few() {
+    use common::*;
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("one.h5");
+    ok(&[&"new", &a, &"--subject", &"board"]);
+    ok(&[
+        &"import",
+        &"captures",
+        &a,
+        &board().join("capture_0"),
+        &"--station",
+        &"station0",
+        &"--position",
+        &"pos0",
+        &"--calibration",
+    ]);
+    ok(&[&"run", &"decode", &a]);
+    fails(
+        &[&"run", &"calibrate", &a, &"--reference", &"chessboard:9x7:75"],
+        &["station0", "at least 2"],
+    );
+    // no reference given and none stored with the captures
+    fails(&[&"run", &"calibrate", &a], &["station0", "--reference"]);
+}

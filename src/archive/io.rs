@@ -318,7 +318,26 @@ impl Archive {
     // ---- stations ----
 
     pub fn write_station(&self, s: &Station, source: Option<&str>) -> Result<()> {
-        let g = format!("rig/stations/{}", s.name);
+        self.write_station_in("rig", s, source)
+    }
+
+    /// Writes the rig a simulation rendered with under `/truth/rig`: the truth a
+    /// calibration is judged against.
+    pub fn write_truth_station(&self, s: &Station) -> Result<()> {
+        if !self.exists("truth/rig") {
+            self.ensure_group("truth/rig")?;
+            self.set_str("truth/rig", "kind", "truth_rig")?;
+        }
+        self.write_station_in("truth/rig", s, Some("rangebody simulate"))
+    }
+
+    /// Reads a station of the simulated truth rig.
+    pub fn read_truth_station(&self, name: &str) -> Result<Station> {
+        self.read_station_in("truth/rig", name)
+    }
+
+    fn write_station_in(&self, base: &str, s: &Station, source: Option<&str>) -> Result<()> {
+        let g = format!("{base}/stations/{}", s.name);
         self.fresh_group(&g, "station")?;
         if let Some(src) = source {
             self.set_str(&g, "source", src)?;
@@ -416,7 +435,11 @@ impl Archive {
     }
 
     pub fn read_station(&self, name: &str) -> Result<Station> {
-        let g = format!("rig/stations/{name}");
+        self.read_station_in("rig", name)
+    }
+
+    fn read_station_in(&self, base: &str, name: &str) -> Result<Station> {
+        let g = format!("{base}/stations/{name}");
         if !self.exists(&g) {
             return Err(Error::MissingInput {
                 file: self.path.clone(),
@@ -577,6 +600,36 @@ impl Archive {
             "purpose",
             "calibration",
         )
+    }
+
+    /// Records which stage position a calibration capture was taken at (when its name is
+    /// not itself a stage position) and the reference object it shows (JSON).
+    pub fn set_calibration_info(
+        &self,
+        station: &str,
+        capture: &str,
+        stage_position: &str,
+        reference: Option<&str>,
+    ) -> Result<()> {
+        let g = format!("captures/{station}/{capture}");
+        self.set_str(&g, "stage_position", stage_position)?;
+        if let Some(r) = reference {
+            self.set_str(&g, "reference", r)?;
+        }
+        Ok(())
+    }
+
+    /// The stage position a capture was taken at: its `stage_position` attribute, else its
+    /// name.
+    pub fn stage_position_of(&self, station: &str, capture: &str) -> String {
+        self.get_str(&format!("captures/{station}/{capture}"), "stage_position")
+            .unwrap_or_else(|_| capture.to_string())
+    }
+
+    /// The reference object a calibration capture says it shows (JSON), if any.
+    pub fn reference_of(&self, station: &str, capture: &str) -> Option<String> {
+        self.get_str(&format!("captures/{station}/{capture}"), "reference")
+            .ok()
     }
 
     /// Whether a capture is a calibration capture.

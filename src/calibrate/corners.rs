@@ -391,21 +391,40 @@ pub fn find_chessboard(
     rows: usize,
     p: &CornerParams,
 ) -> Result<BoardCorners, String> {
+    let found = find_chessboards(img, &[(cols, rows)], p)?;
+    found.into_iter().next().map(|(_, b)| b).ok_or_else(|| {
+        let n = candidates(img, p).len();
+        format!("no {cols}×{rows} chessboard found ({n} corner-like points)")
+    })
+}
+
+/// Finds every board of the listed sizes that the image shows whole (each size at most
+/// once): returns (index into `sizes`, corners). Candidates are computed once; lattices
+/// grow from the strongest seeds, and a lattice of a listed size is accepted unless it
+/// shares corners with one already found.
+pub fn find_chessboards(
+    img: &Gray,
+    sizes: &[(usize, usize)],
+    p: &CornerParams,
+) -> Result<Vec<(usize, BoardCorners)>, String> {
     let cands = candidates(img, p);
-    if cands.len() < cols * rows {
+    let smallest = sizes.iter().map(|s| s.0 * s.1).min().unwrap_or(0);
+    if cands.len() < smallest {
         return Err(format!(
-            "only {} corner-like points in the image, the board has {} inner corners",
-            cands.len(),
-            cols * rows
+            "only {} corner-like points in the image, the smallest board has {smallest} inner corners",
+            cands.len()
         ));
     }
     let mut order: Vec<usize> = (0..cands.len()).collect();
     order.sort_by(|&a, &b| cands[b].response.total_cmp(&cands[a].response));
-    let mut best = 0;
     let blur = img.blurred(0.7);
-    for &seed in order.iter().take(40) {
+    let mut used = vec![false; cands.len()];
+    let mut out: Vec<(usize, BoardCorners)> = Vec::new();
+    for &seed in order.iter().take(60 * sizes.len().max(1)) {
+        if used[seed] || out.len() == sizes.len() {
+            continue;
+        }
         let g = grow(&cands, seed);
-        best = best.max(g.len());
         let (imin, imax) = g
             .keys()
             .fold((i32::MAX, i32::MIN), |(l, h), k| (l.min(k.0), h.max(k.0)));
@@ -413,10 +432,16 @@ pub fn find_chessboard(
             .keys()
             .fold((i32::MAX, i32::MIN), |(l, h), k| (l.min(k.1), h.max(k.1)));
         let (ni, nj) = ((imax - imin + 1) as usize, (jmax - jmin + 1) as usize);
-        let fits = (ni == cols && nj == rows) || (ni == rows && nj == cols);
-        if !fits || g.len() != cols * rows {
+        let Some(si) = sizes
+            .iter()
+            .position(|&(c, r)| g.len() == c * r && ((ni == c && nj == r) || (ni == r && nj == c)))
+        else {
+            continue;
+        };
+        if out.iter().any(|o| o.0 == si) || g.values().any(|&k| used[k]) {
             continue;
         }
+        let (cols, rows) = sizes[si];
         let swap = ni != cols;
         let at = |i: usize, j: usize| -> [f64; 2] {
             let key = if swap {
@@ -452,25 +477,28 @@ pub fn find_chessboard(
             })
             .unwrap_or((false, false));
         let mut points = Vec::with_capacity(cols * rows);
+        let mut ok = true;
         for j in 0..rows {
             for i in 0..cols {
                 let (ii, jj) = (
                     if fi { cols - 1 - i } else { i },
                     if fj { rows - 1 - j } else { j },
                 );
-                let q = at(ii, jj);
-                points.push(
-                    refine(&blur, q, p.window)
-                        .ok_or_else(|| format!("corner ({i}, {j}) could not be refined"))?,
-                );
+                match refine(&blur, at(ii, jj), p.window) {
+                    Some(q) => points.push(q),
+                    None => ok = false,
+                }
             }
         }
-        return Ok(BoardCorners { cols, rows, points });
+        if !ok {
+            continue;
+        }
+        for &k in g.values() {
+            used[k] = true;
+        }
+        out.push((si, BoardCorners { cols, rows, points }));
     }
-    Err(format!(
-        "no {cols}×{rows} chessboard found ({} candidates, largest lattice {best} corners)",
-        cands.len()
-    ))
+    Ok(out)
 }
 
 /// The X-junction candidates (pixels) before lattice growth: for diagnostics.

@@ -4,6 +4,8 @@
 pub mod corners;
 pub mod lm;
 pub mod projector;
+pub mod reference;
+pub mod rig;
 pub mod zhang;
 
 use crate::capture::{Axis, FrameLayout};
@@ -115,6 +117,13 @@ impl CalibrateParams {
                 self.projector_distortion = DistortionTerms::parse(value).ok_or_else(bad)?
             }
             "window" => self.window = value.parse().ok().filter(|&w| w >= 3).ok_or_else(bad)?,
+            "corner_window" => {
+                self.corners.window = value
+                    .parse()
+                    .ok()
+                    .filter(|&w| (2..=30).contains(&w))
+                    .ok_or_else(bad)?
+            }
             "corner_sigma" => {
                 self.corners.sigma = value
                     .parse()

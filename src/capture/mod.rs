@@ -1,6 +1,7 @@
 //! Captures: stacks of pattern frames per station and stage position, and the layout
 //! that says which frame is which bit of which axis.
 
+pub mod calibration;
 pub mod simulate;
 
 use crate::error::{Error, Result};

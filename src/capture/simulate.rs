@@ -70,6 +70,35 @@ pub struct Scene {
     pub mesh: TriMesh,
     /// Height of a floor plane (z = floor), if any.
     pub floor: Option<f64>,
+    /// Chessboards printed on the subject's surface (world frame): their squares replace
+    /// the subject's albedo (reference objects for calibration).
+    pub boards: Vec<crate::calibrate::reference::Board>,
+}
+
+/// Albedo of the printed squares (dark, light).
+const BOARD_ALBEDO: (f64, f64) = (0.08, 0.8);
+
+impl Scene {
+    /// The printed albedo at a surface point, if it lies on a board.
+    fn board_albedo(&self, q: &Vector3<f64>) -> Option<f64> {
+        self.boards.iter().find_map(|b| {
+            let (o, x, y) = (
+                Vector3::from(b.origin),
+                Vector3::from(b.x_axis),
+                Vector3::from(b.y_axis),
+            );
+            let d = q - o;
+            if d.dot(&x.cross(&y)).abs() > 0.5 {
+                return None;
+            }
+            b.albedo(
+                d.dot(&x) / b.square,
+                d.dot(&y) / b.square,
+                BOARD_ALBEDO.0,
+                BOARD_ALBEDO.1,
+            )
+        })
+    }
 }
 
 impl Scene {
@@ -90,7 +119,11 @@ impl Scene {
             parry3d::shape::TriMeshFlags::ORIENTED,
         )
         .map_err(|e| format!("subject mesh: {e:?}"))?;
-        Ok(Scene { mesh, floor })
+        Ok(Scene {
+            mesh,
+            floor,
+            boards: Vec::new(),
+        })
     }
 
     /// The nearest hit along a ray: (distance, unit normal facing the ray origin, is floor).
@@ -143,34 +176,22 @@ struct Px {
     v: f32,
 }
 
-/// Counter-based standard normal deviate (splitmix64 + Box–Muller).
-fn gauss(seed: u64, idx: u64) -> f64 {
+/// Counter-based pair of independent standard normal deviates (splitmix64 + Box–Muller):
+/// pixel `i` of a frame takes `.0` or `.1` of pair `i / 2`.
+fn gauss_pair(seed: u64, pair: u64) -> (f64, f64) {
     let mix = |mut z: u64| {
         z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)
     };
-    let a = mix(seed ^ mix(2 * idx));
-    let b = mix(seed ^ mix(2 * idx + 1));
+    let a = mix(seed ^ mix(2 * pair));
+    let b = mix(seed ^ mix(2 * pair + 1));
     let u1 = ((a >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
     let u2 = (b >> 11) as f64 / (1u64 << 53) as f64;
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-}
-
-/// Value (0 or 1) of bit `k` (0 = most significant) of an axis's code at projector pixel `x`.
-fn code_bit(a: &AxisLayout, x: f64, k: usize) -> f64 {
-    let pixel = (x + 0.5).floor();
-    if pixel < 0.0 || pixel >= a.resolution as f64 {
-        return 0.0;
-    }
-    let code = ((pixel as i64 - a.offset as i64).max(0) / a.step as i64) as u32;
-    let c = if a.code == CodeKind::Gray {
-        code ^ (code >> 1)
-    } else {
-        code
-    };
-    ((c >> (a.bits as usize - 1 - k)) & 1) as f64
+    let r = (-2.0 * u1.ln()).sqrt();
+    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+    (r * c, r * s)
 }
 
 /// 5-point Gauss–Hermite nodes and weights (for ∫ f(x) e^{−x²} dx, weights / √π).
@@ -181,15 +202,6 @@ const GH: [(f64, f64); 5] = [
     (0.958_572_464_613_819, 0.222_075_922_005_613),
     (2.020_182_870_456_086, 0.011_257_411_327_721),
 ];
-
-fn blurred_bit(a: &AxisLayout, x: f64, k: usize, sigma: f64) -> f64 {
-    if sigma <= 0.0 {
-        return code_bit(a, x, k);
-    }
-    GH.iter()
-        .map(|&(n, w)| w * code_bit(a, x + std::f64::consts::SQRT_2 * sigma * n, k))
-        .sum()
-}
 
 /// Renders the frames of `layout` as seen by `station` (its `station_to_world` pose is
 /// where the camera is for this capture). `key` separates the noise of different
@@ -224,8 +236,29 @@ pub fn render(
             let Some((t, nrm, floor)) = scene.hit(&w.t, &dir, 1e6) else {
                 return none;
             };
-            let albedo = if floor { p.floor_albedo } else { p.albedo };
             let x_w = w.t + dir * t;
+            let albedo = if floor {
+                p.floor_albedo
+            } else if scene.boards.is_empty() {
+                p.albedo
+            } else {
+                // printed squares, averaged over 3 × 3 sub-pixel rays on the hit's plane
+                let mut acc = 0.0;
+                for sy in [-1.0, 0.0, 1.0] {
+                    for sx in [-1.0, 0.0, 1.0] {
+                        let m = cam.normalize(x as f64 + sx / 3.0, y as f64 + sy / 3.0);
+                        let d2 = (w.r * Vector3::new(m.x, m.y, 1.0)).normalize();
+                        let den = d2.dot(&nrm);
+                        let q = if den.abs() > 1e-9 {
+                            w.t + d2 * ((x_w - w.t).dot(&nrm) / den)
+                        } else {
+                            x_w
+                        };
+                        acc += scene.board_albedo(&q).unwrap_or(p.albedo);
+                    }
+                }
+                acc / 9.0
+            };
             let base = (albedo * p.ambient) as f32;
             // projector pixel of the point
             let x_c = w.r.transpose() * (x_w - w.t);
@@ -261,36 +294,87 @@ pub fn render(
         .collect();
     let roles = layout.roles();
     let max = 255.0f32;
+    // per lit pixel and coded axis, the stripe code (as transmitted: Gray or binary) at
+    // each Gauss–Hermite node of the projector blur, computed once for all frames
+    const OUT: u32 = u32::MAX;
+    let nodes: Vec<(f64, f64)> = if p.projector_blur > 0.0 {
+        GH.iter()
+            .map(|&(n, w)| (std::f64::consts::SQRT_2 * p.projector_blur * n, w))
+            .collect()
+    } else {
+        vec![(0.0, 1.0)]
+    };
+    let nn = nodes.len();
+    let codes_at = |a: &AxisLayout, x: f64, out: &mut [u32]| {
+        for (o, &(dx, _)) in out.iter_mut().zip(&nodes) {
+            *o = {
+                let pixel = (x + dx + 0.5).floor();
+                if pixel < 0.0 || pixel >= a.resolution as f64 {
+                    *o = OUT;
+                    continue;
+                }
+                let code = ((pixel as i64 - a.offset as i64).max(0) / a.step as i64) as u32;
+                if a.code == CodeKind::Gray {
+                    code ^ (code >> 1)
+                } else {
+                    code
+                }
+            };
+        }
+    };
+    let axis_codes: Vec<(Axis, Vec<u32>)> = layout
+        .axes
+        .iter()
+        .map(|a| {
+            let mut c = vec![OUT; geo.len() * nn];
+            c.par_chunks_mut(nn)
+                .zip(geo.par_iter())
+                .for_each(|(out, g)| {
+                    if g.lit > 0.0 {
+                        let x = if a.axis == Axis::Column { g.u } else { g.v };
+                        codes_at(a, x as f64, out);
+                    }
+                });
+            (a.axis, c)
+        })
+        .collect();
     let frames: Vec<Vec<u8>> = roles
         .par_iter()
         .enumerate()
         .map(|(f, role)| {
-            let pattern = |g: &Px| -> f64 {
-                let coord = |axis: Axis| {
-                    if axis == Axis::Column {
-                        g.u as f64
-                    } else {
-                        g.v as f64
-                    }
-                };
+            let bit_value = |i: usize, axis: Axis, bit: u32| -> f64 {
+                let a = layout.axis(axis).expect("role from layout");
+                let shift = a.bits - 1 - bit;
+                let (_, codes) = axis_codes
+                    .iter()
+                    .find(|(x, _)| *x == axis)
+                    .expect("role from layout");
+                codes[i * nn..(i + 1) * nn]
+                    .iter()
+                    .zip(&nodes)
+                    .map(|(&c, &(_, w))| {
+                        if c == OUT {
+                            0.0
+                        } else {
+                            w * ((c >> shift) & 1) as f64
+                        }
+                    })
+                    .sum()
+            };
+            let pattern = |i: usize| -> f64 {
                 match *role {
                     FrameRole::White => 1.0,
                     FrameRole::Black | FrameRole::Unused => 0.0,
-                    FrameRole::Pattern { axis, bit } => {
-                        let a = layout.axis(axis).expect("role from layout");
-                        blurred_bit(a, coord(axis), bit as usize, p.projector_blur)
-                    }
-                    FrameRole::Inverse { axis, bit } => {
-                        let a = layout.axis(axis).expect("role from layout");
-                        1.0 - blurred_bit(a, coord(axis), bit as usize, p.projector_blur)
-                    }
+                    FrameRole::Pattern { axis, bit } => bit_value(i, axis, bit),
+                    FrameRole::Inverse { axis, bit } => 1.0 - bit_value(i, axis, bit),
                 }
             };
             let mut img: Vec<f32> = geo
                 .iter()
-                .map(|g| {
+                .enumerate()
+                .map(|(i, g)| {
                     if g.lit > 0.0 {
-                        g.base + g.lit * pattern(g) as f32
+                        g.base + g.lit * pattern(i) as f32
                     } else {
                         g.base
                     }
@@ -306,14 +390,15 @@ pub fn render(
             let seed = p.seed
                 ^ key.wrapping_mul(0xA24B_AED4_963E_E407)
                 ^ (f as u64).wrapping_mul(0x9FB2_1C65_1E98_DF25);
-            img.iter()
-                .enumerate()
-                .map(|(i, &v)| {
-                    (v as f64 + p.noise * gauss(seed, i as u64))
-                        .round()
-                        .clamp(0.0, max as f64) as u8
-                })
-                .collect()
+            let mut out = vec![0u8; img.len()];
+            for (k, (o, v)) in out.chunks_mut(2).zip(img.chunks(2)).enumerate() {
+                let (g0, g1) = gauss_pair(seed, k as u64);
+                for (j, (oo, &vv)) in o.iter_mut().zip(v).enumerate() {
+                    let g = if j == 0 { g0 } else { g1 };
+                    *oo = (vv as f64 + p.noise * g).round().clamp(0.0, max as f64) as u8;
+                }
+            }
+            out
         })
         .collect();
     let mut data = Vec::with_capacity(frames.len() * rows * cols);

@@ -217,6 +217,9 @@ pub fn gaussian_blur(grid: &Grid, field: &mut [f32], sigma: f64) {
     let k: Vec<f32> = k.iter().map(|v| v / sum).collect();
     let [nx, ny, nz] = grid.dims;
     for (n, stride) in [(nx, 1usize), (ny, nx), (nz, nx * ny)] {
+        if n == 1 {
+            continue; // a flat axis (an image): nothing to blur
+        }
         let src = field.to_vec();
         field.par_iter_mut().enumerate().for_each(|(i, out)| {
             let t = (i / stride) % n;

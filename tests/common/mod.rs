@@ -220,3 +220,89 @@ pub fn board_plane(archive: &Path, k: usize) -> (f64, f64, usize) {
         pts.len(),
     )
 }
+
+/// Median and 95th percentile of |point − true surface| over all range images of the subject (not of calibration captures), and the
+/// fraction of the true surface area above the floor that is seen: triangles whose
+/// centroid has a measured point within 1 mm.
+pub fn compare_to_truth(archive: &std::path::Path) -> (f64, f64, f64, usize) {
+    use parry3d::query::PointQuery;
+    let a = rangebody::archive::Archive::open(archive).unwrap();
+    let truth = a.read_truth_mesh("skin").unwrap();
+    let scene = rangebody::capture::simulate::Scene::from_mesh(
+        &truth.points.positions,
+        &truth.triangles,
+        None,
+    )
+    .unwrap();
+    let zmin = truth
+        .points
+        .positions
+        .iter()
+        .map(|p| p[2])
+        .fold(f32::MAX, f32::min);
+    let mut err = Vec::new();
+    let mut grid: std::collections::HashMap<[i32; 3], Vec<[f32; 3]>> =
+        std::collections::HashMap::new();
+    let cell = |p: [f32; 3]| p.map(|c| c.floor() as i32);
+    for (s, p) in a.pairs("range") {
+        if a.is_calibration_capture(&s, &p) {
+            continue; // the reference object, not the subject
+        }
+        let r = a.read_range(&s, &p).unwrap();
+        let (pts, _) = r.valid_points();
+        for q in pts {
+            if q[2] < zmin + 0.5 {
+                continue; // the floor
+            }
+            let v = parry3d::math::Vector::new(q[0], q[1], q[2]);
+            let proj = scene.mesh.project_local_point(v, false);
+            err.push((proj.point - v).length() as f64);
+            grid.entry(cell(q)).or_default().push(q);
+        }
+    }
+    let pos = |i: u32| truth.points.positions[i as usize];
+    let (mut total, mut covered) = (0.0, 0.0);
+    for t in &truth.triangles {
+        let p =
+            t.map(|i| nalgebra::Vector3::new(pos(i)[0] as f64, pos(i)[1] as f64, pos(i)[2] as f64));
+        if p.iter().any(|v| v.z <= zmin as f64 + 2.0) {
+            continue;
+        }
+        let area = (p[1] - p[0]).cross(&(p[2] - p[0])).norm() / 2.0;
+        let c = (p[0] + p[1] + p[2]) / 3.0;
+        let cc = cell([c.x as f32, c.y as f32, c.z as f32]);
+        let mut seen = false;
+        'search: for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(v) = grid.get(&[cc[0] + dx, cc[1] + dy, cc[2] + dz]) {
+                        if v.iter().any(|q| {
+                            (nalgebra::Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64) - c)
+                                .norm()
+                                < 1.0
+                        }) {
+                            seen = true;
+                            break 'search;
+                        }
+                    }
+                }
+            }
+        }
+        total += area;
+        if seen {
+            covered += area;
+        }
+    }
+    let n = err.len();
+    (
+        percentile(&mut err, 0.5),
+        percentile(&mut err, 0.95),
+        covered / total,
+        n,
+    )
+}
+
+pub fn percentile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}

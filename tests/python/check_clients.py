@@ -161,8 +161,12 @@ def phantom_exports():
         assert m.n_points == nv and m.n_cells == nt, (ext, m.n_points, m.n_cells)
     m = meshio.read(demo / "phantom_skin.obj")
     assert len(m.points) == nv
+    with h5py.File(demo / "phantom.h5", "r") as f:
+        # calibrated stations, each with its stage positions (the two measured + cal0)
+        npos = sum(len(f[f"rig/stations/{s}/stage_angles"]) for s in f["rig/stations"])
+        assert "truth" in f and "rig" in f["truth"]
     rig = pv.read(demo / "rig.vtp")
-    assert rig.n_lines == 4 * 2 * 6 + 4, rig.n_lines
+    assert rig.n_lines == npos * 6 + 4, (rig.n_lines, npos)
     assert pv.read(demo / "phantom_range_front_pos0.ply").n_points == nrange
 
 
