@@ -193,9 +193,20 @@ pub enum RunCmd {
     Decode(StageArgs),
     /// Triangulate decoded captures into range images.
     Triangulate(StageArgs),
+    /// Fuse range images into the extended octree (/fusion).
+    Fuse(FuseArgs),
     /// Calibrate stations (camera, projector, world frame) from their decoded
     /// calibration captures of a reference object; writes /rig/stations/*.
     Calibrate(CalibrateArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct FuseArgs {
+    #[command(flatten)]
+    pub stage: StageArgs,
+    /// Voxel edge (mm).
+    #[arg(long, default_value_t = 1.0)]
+    pub voxel: f64,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -269,6 +280,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Run(RunCmd::Decode(a)) => run_decode(&a, q)?,
         Command::Run(RunCmd::Triangulate(a)) => run_triangulate(&a, q)?,
         Command::Run(RunCmd::Calibrate(a)) => run_calibrate(&a, q)?,
+        Command::Run(RunCmd::Fuse(a)) => run_fuse(&a, q)?,
         Command::Export {
             archive,
             artifact,
@@ -475,6 +487,195 @@ fn select(a: &Archive, top: &str, args: &StageArgs) -> Vec<(String, String)> {
 fn split_param(kv: &str) -> Result<(&str, &str)> {
     kv.split_once('=')
         .ok_or_else(|| Error::Param(format!("--param '{kv}': expected KEY=VALUE")))
+}
+
+/// `rangebody run fuse`: every selected range image of the subject (not of calibration
+/// captures, unless those are all there is) into `/fusion`.
+pub fn run_fuse(args: &FuseArgs, q: bool) -> Result<()> {
+    let a = Archive::open(&args.stage.archive)?;
+    let all = select(&a, "range", &args.stage);
+    let subject: Vec<_> = all
+        .iter()
+        .filter(|(s, p)| !a.is_calibration_capture(s, p))
+        .cloned()
+        .collect();
+    let pairs = if subject.is_empty() { all } else { subject };
+    if pairs.is_empty() {
+        return Err(Error::MissingInput {
+            file: args.stage.archive.clone(),
+            msg: "no range images under /range to fuse (run `rangebody run triangulate` first)"
+                .into(),
+        });
+    }
+    let mut params = crate::fuse::FuseParams {
+        voxel: args.voxel,
+        ..Default::default()
+    };
+    let mut floor = "auto".to_string();
+    let mut empty_level = 3.0f64;
+    for kv in &args.stage.params {
+        let (k, v) = split_param(kv)?;
+        let num = || -> Result<f64> {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(|| {
+                    Error::Param(format!("fuse parameter {k}={v}: expected a number ≥ 0"))
+                })
+        };
+        match k {
+            "band" => params.band = num()?,
+            "smooth_iterations" => params.smooth_iterations = num()? as u32,
+            "smooth_weight" => params.smooth_weight = num()?,
+            "empty_level" => empty_level = num()?,
+            "min_occluded" => params.min_occluded = num()? as u32,
+            "floor" => floor = v.to_string(),
+            _ => {
+                return Err(Error::Param(format!(
+                    "fuse has no parameter {k} (known: band, floor, smooth_iterations, smooth_weight, empty_level, min_occluded)"
+                )))
+            }
+        }
+    }
+    if !(params.voxel > 0.0 && params.voxel.is_finite()) {
+        return Err(Error::Param(format!(
+            "--voxel {}: must be a positive size in mm",
+            params.voxel
+        )));
+    }
+    let pb = crate::progress::bar(pairs.len() as u64 + 1, "fuse", q);
+    let mut views = Vec::new();
+    let mut inputs = Vec::new();
+    let mut zs: Vec<f32> = Vec::new();
+    let mut stations_seen: Vec<String> = Vec::new();
+    for (s, p) in &pairs {
+        let r = a.read_range(s, p)?;
+        let st = a.read_station(s)?.at_position(&a.stage_position_of(s, p));
+        let w = st.station_to_world;
+        let rt = w.r.transpose();
+        let empty = if empty_level > 0.0 && a.exists(&format!("captures/{s}/{p}")) {
+            let cap = a.read_capture(s, p)?;
+            let (wi, bi) = (cap.layout.white, cap.layout.black);
+            match (wi, bi, &cap.frames) {
+                (Some(wi), Some(bi), crate::capture::Frames::U8(f)) => {
+                    let (wf, bf) = (
+                        f.index_axis(ndarray::Axis(0), wi),
+                        f.index_axis(ndarray::Axis(0), bi),
+                    );
+                    Some(ndarray::Zip::from(&wf).and(&bf).map_collect(|&x, &y| {
+                        ((x as f64) < empty_level && (y as f64) < empty_level) as u8
+                    }))
+                }
+                (Some(wi), Some(bi), crate::capture::Frames::U16(f)) => {
+                    let (wf, bf) = (
+                        f.index_axis(ndarray::Axis(0), wi),
+                        f.index_axis(ndarray::Axis(0), bi),
+                    );
+                    let l = empty_level * 257.0;
+                    Some(
+                        ndarray::Zip::from(&wf)
+                            .and(&bf)
+                            .map_collect(|&x, &y| ((x as f64) < l && (y as f64) < l) as u8),
+                    )
+                }
+                _ => None,
+            }
+        } else {
+            None
+        };
+        zs.extend(r.points.outer_iter().flat_map(|row| {
+            row.outer_iter()
+                .filter_map(|v| v[2].is_finite().then_some(v[2]))
+                .collect::<Vec<_>>()
+        }));
+        let group = stations_seen
+            .iter()
+            .position(|x| x == s)
+            .unwrap_or_else(|| {
+                stations_seen.push(s.clone());
+                stations_seen.len() - 1
+            });
+        views.push(crate::fuse::View {
+            name: format!("/range/{s}/{p}"),
+            group,
+            camera: st.camera.clone(),
+            world_to_camera: crate::rig::Pose {
+                r: rt,
+                t: -(rt * w.t),
+            },
+            points: r.points,
+            empty,
+        });
+        inputs.push(format!("/range/{s}/{p}"));
+        pb.inc(1);
+    }
+    params.floor = match floor.as_str() {
+        "none" => None,
+        "auto" => detect_floor(&mut zs),
+        z => Some(
+            z.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| {
+                    Error::Param(format!("floor={z}: expected auto, none or a height in mm"))
+                })?,
+        ),
+    };
+    drop(zs);
+    let fused = crate::fuse::fuse(&views, &params).map_err(Error::Param)?;
+    pb.finish_and_clear();
+    let ds: Vec<String> = pairs
+        .iter()
+        .flat_map(|(s, p)| a.datasets_of(&format!("range/{s}/{p}")))
+        .collect();
+    drop(a);
+    drop(views);
+    Archive::modify(&args.stage.archive, |a| {
+        a.write_fusion(&fused, &params, &inputs)?;
+        a.record_provenance(
+            "fuse",
+            "fusion",
+            serde_json::to_value(params).expect("json"),
+            &ds,
+        )
+    })?;
+    let (sparse, dense) = fused.label_bytes();
+    say(
+        q,
+        format!(
+            "fused {} range images at {} mm: {} surface points, {} split and {} coarse blocks ({:.1}% of a dense grid's bytes){}",
+            inputs.len(),
+            params.voxel,
+            fused.surface.len(),
+            fused.leaves.len(),
+            fused.coarse.len(),
+            100.0 * sparse as f64 / dense as f64,
+            params.floor.map_or(String::new(), |f| format!(", floor at z = {f:.1} mm removed"))
+        ),
+    );
+    Ok(())
+}
+
+/// A floor under the subject: the 1 mm slice among the lowest tenth of the points' heights
+/// that holds the most points, if it holds at least 5 % of all.
+fn detect_floor(zs: &mut [f32]) -> Option<f64> {
+    if zs.len() < 100 {
+        return None;
+    }
+    zs.sort_by(f32::total_cmp);
+    let (lo, hi) = (zs[0] as f64, zs[zs.len() - 1] as f64);
+    let top = lo + 0.1 * (hi - lo);
+    let mut best = (0usize, lo);
+    let mut z = lo;
+    while z <= top {
+        let a = zs.partition_point(|&v| (v as f64) < z - 0.5);
+        let b = zs.partition_point(|&v| (v as f64) < z + 0.5);
+        if b - a > best.0 {
+            best = (b - a, z);
+        }
+        z += 0.5;
+    }
+    (best.0 * 20 >= zs.len()).then_some(best.1)
 }
 
 /// `rangebody run calibrate`: every station with calibration captures, from their decodes.
@@ -910,7 +1111,9 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
             None,
             q,
         )?;
-        Archive::modify(&arch, |a| a.mark_calibration_capture("station0", &format!("pos{k}")))?;
+        Archive::modify(&arch, |a| {
+            a.mark_calibration_capture("station0", &format!("pos{k}"))
+        })?;
     }
     let args = StageArgs {
         archive: arch.clone(),

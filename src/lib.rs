@@ -13,6 +13,7 @@ pub mod cli;
 pub mod decode;
 pub mod error;
 pub mod export;
+pub mod fuse;
 pub mod geometry;
 pub mod import;
 pub mod phantom;

@@ -390,7 +390,13 @@ fn one_view_is_too_few() {
     ]);
     ok(&[&"run", &"decode", &a]);
     fails(
-        &[&"run", &"calibrate", &a, &"--reference", &"chessboard:9x7:75"],
+        &[
+            &"run",
+            &"calibrate",
+            &a,
+            &"--reference",
+            &"chessboard:9x7:75",
+        ],
         &["station0", "at least 2"],
     );
     // no reference given and none stored with the captures

@@ -175,6 +175,88 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
     );
     assert!(med <= 0.3 && p95 <= 1.0, "median {med} p95 {p95}");
     assert!(cov >= 0.85, "coverage {cov}");
+    fused_against_truth(&a);
+}
+
+/// Fusion of the eight range images at 1 mm: the fused surface points against the true
+/// skin, the object voxels against the true solid (IoU over the seen voxels, sampled on a
+/// 3 mm lattice), and the octree's bytes against a dense grid's.
+fn fused_against_truth(a: &std::path::Path) {
+    use common::*;
+    use parry3d::query::PointQuery;
+    ok(&[&"run", &"fuse", &a, &"--voxel", &"1"]);
+    ok(&[&"validate", &a]);
+    let ar = rangebody::archive::Archive::open(a).unwrap();
+    let f = ar.read_fusion().unwrap();
+    let truth = ar.read_truth_mesh("skin").unwrap();
+    let scene = rangebody::capture::simulate::Scene::from_mesh(
+        &truth.points.positions,
+        &truth.triangles,
+        None,
+    )
+    .unwrap();
+    let mut err: Vec<f64> = f
+        .surface
+        .iter()
+        .map(|s| {
+            let v = parry3d::math::Vector::new(s.point[0], s.point[1], s.point[2]);
+            (scene.mesh.project_local_point(v, false).point - v).length() as f64
+        })
+        .collect();
+    let n = err.len();
+    let (med, p95) = (percentile(&mut err, 0.5), percentile(&mut err, 0.95));
+    // IoU over the seen voxels (labels other than unseen), sampled every 3 voxels
+    let idx = f.index();
+    // a surface voxel is solid where its centre lies behind its measured point (the
+    // point and normal the extended octree keeps give sub-voxel occupancy)
+    let surf: std::collections::HashMap<[i32; 3], ([f32; 3], [f32; 3])> = f
+        .surface
+        .iter()
+        .map(|s| (s.voxel, (s.point, s.normal)))
+        .collect();
+    let (mut inter, mut union) = (0usize, 0usize);
+    let dims = f.blocks.map(|b| (b * rangebody::fuse::B) as i32);
+    for z in (0..dims[2]).step_by(3) {
+        for y in (0..dims[1]).step_by(3) {
+            for x in (0..dims[0]).step_by(3) {
+                let l = idx.label([x, y, z]);
+                if l == rangebody::fuse::Label::Unseen {
+                    continue;
+                }
+                let c = f.centre([x, y, z]);
+                if c[2] < 1.0 {
+                    continue; // the floor slab
+                }
+                let solid = match l {
+                    rangebody::fuse::Label::Object => true,
+                    rangebody::fuse::Label::Surface => {
+                        let (p, n) = surf[&[x, y, z]];
+                        (0..3)
+                            .map(|k| (c[k] - p[k] as f64) * n[k] as f64)
+                            .sum::<f64>()
+                            < 0.0
+                    }
+                    _ => false,
+                };
+                let q = parry3d::math::Vector::new(c[0] as f32, c[1] as f32, c[2] as f32);
+                let inside = scene.mesh.contains_local_point(q);
+                inter += (solid && inside) as usize;
+                union += (solid || inside) as usize;
+            }
+        }
+    }
+    let iou = inter as f64 / union as f64;
+    let (sparse, dense) = f.label_bytes();
+    eprintln!(
+        "fused at 1 mm: {n} surface points, median {med:.3} mm, p95 {p95:.3} mm from the true skin; IoU {iou:.4} ({inter} / {union} sampled voxels); labels {sparse} bytes = {:.1}% of a dense grid",
+        100.0 * sparse as f64 / dense as f64
+    );
+    assert!(med <= 0.3 && p95 <= 1.0, "fused median {med} p95 {p95}");
+    assert!(iou >= 0.97, "IoU {iou}");
+    assert!(
+        sparse * 8 <= dense,
+        "octree {sparse} bytes vs dense {dense}"
+    );
 }
 
 #[test]

@@ -1,0 +1,730 @@
+//! Fusion: the extended octree (Sakaguchi et al., MVA 1990) as a two-level sparse grid.
+//!
+//! Space is cut into blocks of 8 × 8 × 8 voxels. A block that every view agrees about is
+//! one coarse leaf (all *space*, or all *object*); only blocks that the measured surface
+//! crosses, or that the views disagree about, are split into voxels (a leaf block). Blocks
+//! that no view sees are not stored (*unseen*). This is an octree with the levels between
+//! block and voxel collapsed: the same labels and the same storage order (Morton-free
+//! block keys, voxels in x-fastest order inside a block), at a fraction of a dense grid's
+//! bytes, without pointer chasing.
+//!
+//! **Carving.** Each range image is a depth map in its camera. A voxel (or a whole block,
+//! tested against a min/max pyramid of the depth map over its footprint) lies
+//! * in front of the measured surface by more than the band (± `band` voxels): a
+//!   *space* vote from that view: a structured-light point is measured only where camera
+//!   and projector both see it, so the camera's line of sight to it is empty;
+//! * behind it by more than the band: an *occluded* vote;
+//! * at a pixel without a measurement: no space vote. A pixel lit by the projector whose code
+//!   did not decode and a pixel in the projector's shadow both give no point, and neither
+//!   says anything about the space in front of it (a shadowed surface may be there), so
+//!   neither carves. Only pixels that the capture shows as *empty* (nothing lit and
+//!   nothing visible: white and black frames both dark, see `View::empty`) carve their
+//!   whole line of sight.
+//!
+//! **Labels.** *surface*: the voxel holds measured points (their mean, count, normal and
+//! spread are kept: sub-voxel accuracy); *space*: at least one space vote; *object*: at
+//! occluded votes (behind a measured surface) from views of at least `min_occluded` (3)
+//! stations and no space vote; *unseen*: no
+//! votes. A block whose voxels are only space and unseen is stored as one space leaf,
+//! only object and unseen as one object leaf: unseen voxels there are air no view carved
+//! (or solid no view saw through), and keeping them apart would split thousands of blocks
+//! along the edges of the views' fields for nothing. **Conflicts**: points in
+//! a voxel that more views see through (space votes) than measured it are outliers and
+//! dropped. Points below the floor (plus one voxel) and out of the volume are removed.
+//!
+//! **Smoothing** (as the paper does before sampling): each surface point moves along its
+//! normal by `smooth_weight` × the mean normal offset of its surface neighbours, for
+//! `smooth_iterations` rounds.
+
+use crate::rig::{Camera, Pose};
+use ndarray::Array2;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+
+/// Block edge in voxels.
+pub const B: usize = 8;
+const B3: usize = B * B * B;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum Label {
+    Unseen = 0,
+    Space = 1,
+    Surface = 2,
+    Object = 3,
+}
+
+impl Label {
+    pub fn from_u8(v: u8) -> Option<Label> {
+        Some(match v {
+            0 => Label::Unseen,
+            1 => Label::Space,
+            2 => Label::Surface,
+            3 => Label::Object,
+            _ => return None,
+        })
+    }
+}
+
+/// One range image as fusion sees it.
+#[derive(Debug, Clone)]
+pub struct View {
+    pub name: String,
+    /// Views of one group (a station at its several stage positions) see the same
+    /// silhouettes: occluded votes count once per group.
+    pub group: usize,
+    pub camera: Camera,
+    /// World → camera.
+    pub world_to_camera: Pose,
+    /// `[rows, cols, 3]` world points, NaN where not measured (the range image).
+    pub points: ndarray::Array3<f32>,
+    /// Pixels known to see nothing (carve their whole line of sight), if known.
+    pub empty: Option<Array2<u8>>,
+}
+
+/// Fusion parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FuseParams {
+    /// Voxel edge (mm).
+    pub voxel: f64,
+    /// Half-width of the surface band, in voxels: within it a view neither carves nor
+    /// occludes.
+    pub band: f64,
+    /// Floor height (mm): points below floor + one voxel are removed. None: no floor.
+    pub floor: Option<f64>,
+    pub smooth_iterations: u32,
+    pub smooth_weight: f64,
+    /// A voxel no view carved is object when views of at least this many groups (stations;
+    /// at most as many as there are) see it behind their measured surface: the blind
+    /// wedges behind one or two stations' silhouette edges, which no view can carve, are
+    /// not solid. Measured on the four-station VHF rig: 2 gives IoU 0.943, 3 gives 0.981.
+    #[serde(default = "three")]
+    pub min_occluded: u32,
+}
+
+fn three() -> u32 {
+    3
+}
+
+impl Default for FuseParams {
+    fn default() -> Self {
+        FuseParams {
+            voxel: 1.0,
+            band: 2.0,
+            floor: None,
+            smooth_iterations: 1,
+            smooth_weight: 0.5,
+            min_occluded: 3,
+        }
+    }
+}
+
+/// A surface voxel's measurement.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SurfacePoint {
+    /// Voxel index (global).
+    pub voxel: [i32; 3],
+    /// Mean measured point (mm), after smoothing.
+    pub point: [f32; 3],
+    /// Unit normal, pointing out of the object.
+    pub normal: [f32; 3],
+    /// Number of measured points.
+    pub count: u32,
+    /// RMS distance of the points from their mean (mm).
+    pub spread: f32,
+}
+
+/// The fused volume.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fused {
+    /// World position of voxel (0, 0, 0)'s corner (mm).
+    pub origin: [f64; 3],
+    pub voxel: f64,
+    /// Grid size in blocks.
+    pub blocks: [usize; 3],
+    /// Blocks with one label for all their voxels (space or object), by block key.
+    pub coarse: Vec<([i32; 3], Label)>,
+    /// Split blocks: key and B³ labels (x fastest).
+    pub leaves: Vec<([i32; 3], Vec<u8>)>,
+    pub surface: Vec<SurfacePoint>,
+}
+
+impl Fused {
+    /// Bytes the labels take (coarse leaves and split blocks), against a dense grid of
+    /// one byte per voxel.
+    pub fn label_bytes(&self) -> (usize, usize) {
+        let sparse = self.coarse.len() * (12 + 1) + self.leaves.len() * (12 + B3);
+        let dense = self.blocks.iter().product::<usize>() * B3;
+        (sparse, dense)
+    }
+
+    /// The label of a voxel (global index).
+    pub fn label(&self, v: [i32; 3]) -> Label {
+        let map = self.index();
+        map.label(v)
+    }
+
+    /// A lookup table over the blocks.
+    pub fn index(&self) -> FusedIndex<'_> {
+        let mut coarse = HashMap::new();
+        for (k, l) in &self.coarse {
+            coarse.insert(*k, *l);
+        }
+        let mut leaves = HashMap::new();
+        for (i, (k, _)) in self.leaves.iter().enumerate() {
+            leaves.insert(*k, i);
+        }
+        FusedIndex {
+            f: self,
+            coarse,
+            leaves,
+        }
+    }
+
+    /// World centre of a voxel.
+    pub fn centre(&self, v: [i32; 3]) -> [f64; 3] {
+        [0, 1, 2].map(|k| self.origin[k] + (v[k] as f64 + 0.5) * self.voxel)
+    }
+}
+
+pub struct FusedIndex<'a> {
+    f: &'a Fused,
+    coarse: HashMap<[i32; 3], Label>,
+    leaves: HashMap<[i32; 3], usize>,
+}
+
+impl FusedIndex<'_> {
+    pub fn label(&self, v: [i32; 3]) -> Label {
+        let b = v.map(|c| c.div_euclid(B as i32));
+        if let Some(l) = self.coarse.get(&b) {
+            return *l;
+        }
+        if let Some(&i) = self.leaves.get(&b) {
+            let l = v.map(|c| c.rem_euclid(B as i32) as usize);
+            return Label::from_u8(self.f.leaves[i].1[l[0] + B * (l[1] + B * l[2])])
+                .unwrap_or(Label::Unseen);
+        }
+        Label::Unseen
+    }
+}
+
+/// Min/max pyramid of a depth map (NaN = no measurement): level k covers 2ᵏ × 2ᵏ pixels.
+struct Pyramid {
+    levels: Vec<(usize, usize, Vec<f32>, Vec<f32>, Vec<u8>)>, // w, h, min, max, all-valid
+}
+
+impl Pyramid {
+    fn new(depth: &Array2<f32>, empty: Option<&Array2<u8>>) -> Pyramid {
+        let (h, w) = depth.dim();
+        let mut mn = vec![f32::INFINITY; w * h];
+        let mut mx = vec![f32::NEG_INFINITY; w * h];
+        let mut all = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let d = depth[(y, x)];
+                let i = y * w + x;
+                if d.is_finite() {
+                    mn[i] = d;
+                    mx[i] = d;
+                    all[i] = 1;
+                } else if empty.is_some_and(|e| e[(y, x)] != 0) {
+                    // empty: the line of sight is free to infinity
+                    mn[i] = f32::INFINITY;
+                    mx[i] = f32::INFINITY;
+                    all[i] = 1;
+                }
+            }
+        }
+        let mut levels = vec![(w, h, mn, mx, all)];
+        while {
+            let (w, h, ..) = levels.last().expect("one level");
+            *w > 1 || *h > 1
+        } {
+            let (pw, ph, pmn, pmx, pall) = levels.last().expect("one level");
+            let (w, h) = (pw.div_ceil(2), ph.div_ceil(2));
+            let mut mn = vec![f32::INFINITY; w * h];
+            let mut mx = vec![f32::NEG_INFINITY; w * h];
+            let mut all = vec![1u8; w * h];
+            for y in 0..h {
+                for x in 0..w {
+                    let i = y * w + x;
+                    for (dy, dx) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+                        let (yy, xx) = (2 * y + dy, 2 * x + dx);
+                        if yy < *ph && xx < *pw {
+                            let j = yy * pw + xx;
+                            mn[i] = mn[i].min(pmn[j]);
+                            mx[i] = mx[i].max(pmx[j]);
+                            all[i] &= pall[j];
+                        }
+                    }
+                }
+            }
+            levels.push((w, h, mn, mx, all));
+        }
+        Pyramid { levels }
+    }
+
+    /// (min depth, max depth, every pixel measured or empty) over pixel box [x0, x1] × [y0, y1]
+    /// (conservative: the covering cells of a level where the box spans ≤ 2 cells a side).
+    fn query(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> (f32, f32, bool) {
+        let span = (x1 - x0).max(y1 - y0) + 1;
+        let mut k = 0;
+        while (1usize << (k + 1)) <= span && k + 1 < self.levels.len() {
+            k += 1;
+        }
+        let (w, h, mn, mx, all) = &self.levels[k];
+        let (a0, b0, a1, b1) = (x0 >> k, y0 >> k, (x1 >> k).min(w - 1), (y1 >> k).min(h - 1));
+        let (mut lo, mut hi, mut ok) = (f32::INFINITY, f32::NEG_INFINITY, true);
+        for y in b0..=b1 {
+            for x in a0..=a1 {
+                let i = y * w + x;
+                lo = lo.min(mn[i]);
+                hi = hi.max(mx[i]);
+                ok &= all[i] != 0;
+            }
+        }
+        (lo, hi, ok)
+    }
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum BlockVote {
+    None,
+    Space,
+    Occluded,
+    Mixed,
+}
+
+struct PreparedView<'a> {
+    v: &'a View,
+    depth: Array2<f32>,
+    pyramid: Pyramid,
+}
+
+impl PreparedView<'_> {
+    fn to_camera(&self, p: [f64; 3]) -> nalgebra::Vector3<f64> {
+        self.v
+            .world_to_camera
+            .apply(&nalgebra::Vector3::new(p[0], p[1], p[2]))
+    }
+    /// Pixel (nearest) of a camera-frame point, if inside the image.
+    fn pixel(&self, c: &nalgebra::Vector3<f64>) -> Option<(usize, usize)> {
+        if c.z <= 1e-6 {
+            return None;
+        }
+        let q = self.v.camera.project(c);
+        let (x, y) = (q.x.round(), q.y.round());
+        let (h, w) = self.depth.dim();
+        (x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h)
+            .then_some((x as usize, y as usize))
+    }
+}
+
+/// Fuses range images into the extended octree.
+pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
+    if !(p.voxel > 0.0 && p.voxel.is_finite()) {
+        return Err(format!("voxel {} mm: must be positive", p.voxel));
+    }
+    let h = p.voxel;
+    let floor_cut = p.floor.map(|f| f + h);
+    // 1. measured points → surface voxels
+    #[derive(Clone, Copy, Default)]
+    struct Acc {
+        sum: [f64; 3],
+        sq: f64,
+        n: u32,
+        views: u64,
+    }
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    let mut pts_all: Vec<(usize, [f64; 3])> = Vec::new();
+    for (vi, v) in views.iter().enumerate() {
+        let (rows, cols, _) = v.points.dim();
+        for y in 0..rows {
+            for x in 0..cols {
+                let q = [
+                    v.points[(y, x, 0)],
+                    v.points[(y, x, 1)],
+                    v.points[(y, x, 2)],
+                ];
+                if !q.iter().all(|c| c.is_finite()) {
+                    continue;
+                }
+                let q = q.map(|c| c as f64);
+                if floor_cut.is_some_and(|f| q[2] < f) {
+                    continue;
+                }
+                for k in 0..3 {
+                    lo[k] = lo[k].min(q[k]);
+                    hi[k] = hi[k].max(q[k]);
+                }
+                pts_all.push((vi, q));
+            }
+        }
+    }
+    if pts_all.is_empty() {
+        return Err("no measured points above the floor in the range images".into());
+    }
+    let pad = 2.0 * B as f64 * h;
+    let origin = [0, 1, 2].map(|k| ((lo[k] - pad) / (B as f64 * h)).floor() * B as f64 * h);
+    let blocks = [0, 1, 2].map(|k| (((hi[k] + pad - origin[k]) / (B as f64 * h)).ceil()) as usize);
+    let key =
+        |q: &[f64; 3]| -> [i32; 3] { [0, 1, 2].map(|k| ((q[k] - origin[k]) / h).floor() as i32) };
+    let mut acc: HashMap<[i32; 3], Acc> = HashMap::new();
+    for (vi, q) in &pts_all {
+        let a = acc.entry(key(q)).or_default();
+        for k in 0..3 {
+            a.sum[k] += q[k];
+        }
+        a.sq += q.iter().map(|c| c * c).sum::<f64>();
+        a.n += 1;
+        a.views |= 1u64 << (vi % 64);
+    }
+    drop(pts_all);
+    // 2. views: depth maps and pyramids
+    let prepared: Vec<PreparedView> = views
+        .par_iter()
+        .map(|v| {
+            let (rows, cols, _) = v.points.dim();
+            let mut depth = Array2::from_elem((rows, cols), f32::NAN);
+            for y in 0..rows {
+                for x in 0..cols {
+                    let q = [
+                        v.points[(y, x, 0)],
+                        v.points[(y, x, 1)],
+                        v.points[(y, x, 2)],
+                    ];
+                    if q.iter().all(|c| c.is_finite()) {
+                        let c = v.world_to_camera.apply(&nalgebra::Vector3::new(
+                            q[0] as f64,
+                            q[1] as f64,
+                            q[2] as f64,
+                        ));
+                        depth[(y, x)] = c.z as f32;
+                    }
+                }
+            }
+            let pyramid = Pyramid::new(&depth, v.empty.as_ref());
+            PreparedView { v, depth, pyramid }
+        })
+        .collect();
+    let band = p.band * h;
+    // a rig of fewer stations cannot give more groups
+    let n_groups = {
+        let mut g: Vec<usize> = views.iter().map(|v| v.group).collect();
+        g.sort();
+        g.dedup();
+        g.len() as u32
+    };
+    let min_occluded = p.min_occluded.clamp(1, n_groups.max(1));
+    let surface_blocks: std::collections::HashSet<[i32; 3]> = acc
+        .keys()
+        .map(|k| k.map(|c| c.div_euclid(B as i32)))
+        .collect();
+    // 3. blocks
+    let nb = blocks[0] * blocks[1] * blocks[2];
+    let block_key = |i: usize| -> [i32; 3] {
+        [
+            (i % blocks[0]) as i32,
+            ((i / blocks[0]) % blocks[1]) as i32,
+            (i / (blocks[0] * blocks[1])) as i32,
+        ]
+    };
+    let bl = B as f64 * h;
+    let block_votes = |bk: [i32; 3], pv: &PreparedView| -> BlockVote {
+        let mut zmin = f64::INFINITY;
+        let mut zmax = f64::NEG_INFINITY;
+        let (mut x0, mut y0, mut x1, mut y1) = (
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        );
+        for c in 0..8 {
+            let corner = [0, 1, 2].map(|k| origin[k] + (bk[k] as f64 + ((c >> k) & 1) as f64) * bl);
+            let cc = pv.to_camera(corner);
+            if cc.z <= 1e-6 {
+                return BlockVote::None;
+            }
+            let q = pv.v.camera.project(&cc);
+            zmin = zmin.min(cc.z);
+            zmax = zmax.max(cc.z);
+            x0 = x0.min(q.x);
+            y0 = y0.min(q.y);
+            x1 = x1.max(q.x);
+            y1 = y1.max(q.y);
+        }
+        let (h_img, w_img) = pv.depth.dim();
+        if x1 < 0.0 || y1 < 0.0 || x0 > (w_img - 1) as f64 || y0 > (h_img - 1) as f64 {
+            return BlockVote::None;
+        }
+        let inside = x0 >= 0.0 && y0 >= 0.0 && x1 <= (w_img - 1) as f64 && y1 <= (h_img - 1) as f64;
+        let c = |v: f64, n: usize| v.round().clamp(0.0, (n - 1) as f64) as usize;
+        let (dmin, dmax, all) =
+            pv.pyramid
+                .query(c(x0, w_img), c(y0, h_img), c(x1, w_img), c(y1, h_img));
+        if all && inside && zmax < dmin as f64 - band {
+            BlockVote::Space
+        } else if all && inside && zmin > dmax as f64 + band {
+            BlockVote::Occluded
+        } else if dmin.is_finite() || dmax.is_finite() || all {
+            BlockVote::Mixed
+        } else {
+            BlockVote::None
+        }
+    };
+    // per-voxel votes in one view: (space, occluded)
+    let voxel_vote = |centre: [f64; 3], pv: &PreparedView| -> (bool, bool) {
+        let cc = pv.to_camera(centre);
+        let Some((x, y)) = pv.pixel(&cc) else {
+            return (false, false);
+        };
+        let d = pv.depth[(y, x)];
+        if d.is_finite() {
+            let d = d as f64;
+            (cc.z < d - band, cc.z > d + band)
+        } else if pv.v.empty.as_ref().is_some_and(|e| e[(y, x)] != 0) {
+            (true, false)
+        } else {
+            (false, false)
+        }
+    };
+    enum BlockOut {
+        Unseen,
+        Coarse(Label),
+        Leaf(Vec<u8>, Vec<([i32; 3], u32)>), // labels, space votes of surface voxels
+    }
+    let outs: Vec<([i32; 3], BlockOut)> = (0..nb)
+        .into_par_iter()
+        .map(|i| {
+            let bk = block_key(i);
+            // out of the volume: entirely below the floor cut
+            if floor_cut.is_some_and(|f| origin[2] + (bk[2] as f64 + 1.0) * bl <= f) {
+                return (bk, BlockOut::Unseen);
+            }
+            let votes: Vec<BlockVote> = prepared.iter().map(|pv| block_votes(bk, pv)).collect();
+            let has_surface = surface_blocks.contains(&bk);
+            let straddles_floor = floor_cut.is_some_and(|f| origin[2] + bk[2] as f64 * bl < f);
+            if !has_surface && !straddles_floor {
+                if votes.iter().all(|v| *v == BlockVote::None) {
+                    return (bk, BlockOut::Unseen);
+                }
+                if votes.contains(&BlockVote::Space) {
+                    return (bk, BlockOut::Coarse(Label::Space));
+                }
+                let occluded = prepared
+                    .iter()
+                    .zip(&votes)
+                    .filter(|(_, v)| **v == BlockVote::Occluded)
+                    .fold(0u64, |g, (pv, _)| g | 1u64 << (pv.v.group % 64))
+                    .count_ones();
+                if !votes.contains(&BlockVote::Mixed) && occluded >= min_occluded {
+                    return (bk, BlockOut::Coarse(Label::Object));
+                }
+            }
+            let mut labels = vec![Label::Unseen as u8; B3];
+            let mut surf_votes = Vec::new();
+            for lz in 0..B {
+                for ly in 0..B {
+                    for lx in 0..B {
+                        let v = [
+                            bk[0] * B as i32 + lx as i32,
+                            bk[1] * B as i32 + ly as i32,
+                            bk[2] * B as i32 + lz as i32,
+                        ];
+                        let centre = [0, 1, 2].map(|k| origin[k] + (v[k] as f64 + 0.5) * h);
+                        let li = lx + B * (ly + B * lz);
+                        if floor_cut.is_some_and(|f| centre[2] < f) && !acc.contains_key(&v) {
+                            continue; // below the floor: out of the volume (unseen)
+                        }
+                        let (mut sp, mut groups) = (0u32, 0u64);
+                        for (pv, bv) in prepared.iter().zip(&votes) {
+                            let g = 1u64 << (pv.v.group % 64);
+                            match bv {
+                                BlockVote::None => {}
+                                BlockVote::Space => sp += 1,
+                                BlockVote::Occluded => groups |= g,
+                                BlockVote::Mixed => {
+                                    let (s, o) = voxel_vote(centre, pv);
+                                    sp += s as u32;
+                                    if o {
+                                        groups |= g;
+                                    }
+                                }
+                            }
+                        }
+                        let oc = groups.count_ones();
+                        labels[li] = if acc.contains_key(&v) {
+                            surf_votes.push((v, sp));
+                            Label::Surface as u8
+                        } else if sp > 0 {
+                            Label::Space as u8
+                        } else if oc >= min_occluded {
+                            Label::Object as u8
+                        } else {
+                            Label::Unseen as u8
+                        };
+                    }
+                }
+            }
+            // uniform children merge into one coarse leaf (or nothing, when unseen); unseen
+            // voxels go with the one other label of their block
+            if surf_votes.is_empty() {
+                let has = |l: Label| labels.contains(&(l as u8));
+                match (has(Label::Space), has(Label::Object)) {
+                    (false, false) => return (bk, BlockOut::Unseen),
+                    (true, false) => return (bk, BlockOut::Coarse(Label::Space)),
+                    (false, true) => return (bk, BlockOut::Coarse(Label::Object)),
+                    (true, true) => {}
+                }
+            }
+            (bk, BlockOut::Leaf(labels, surf_votes))
+        })
+        .collect();
+    // 4. conflicts: points in voxels that more views see through than measured them
+    let mut coarse = Vec::new();
+    let mut leaves = Vec::new();
+    let mut dropped = std::collections::HashSet::new();
+    for (bk, o) in outs {
+        match o {
+            BlockOut::Unseen => {}
+            BlockOut::Coarse(l) => coarse.push((bk, l)),
+            BlockOut::Leaf(mut labels, sv) => {
+                for (v, sp) in sv {
+                    let measured = acc[&v].views.count_ones();
+                    if sp >= 2 && sp > measured {
+                        let l = v.map(|c| c.rem_euclid(B as i32) as usize);
+                        labels[l[0] + B * (l[1] + B * l[2])] = Label::Space as u8;
+                        dropped.insert(v);
+                    }
+                }
+                leaves.push((bk, labels));
+            }
+        }
+    }
+    // 5. surface points: mean, spread; normals by PCA of the neighbourhood, oriented
+    // towards the cameras that measured them
+    let mut keys: Vec<[i32; 3]> = acc
+        .keys()
+        .filter(|k| !dropped.contains(*k))
+        .copied()
+        .collect();
+    keys.sort();
+    let mean_of = |k: &[i32; 3]| {
+        let a = &acc[k];
+        let n = a.n as f64;
+        [a.sum[0] / n, a.sum[1] / n, a.sum[2] / n]
+    };
+    let means: HashMap<[i32; 3], [f64; 3]> = keys.iter().map(|k| (*k, mean_of(k))).collect();
+    let centres: Vec<nalgebra::Vector3<f64>> = views
+        .iter()
+        .map(|v| {
+            let r = v.world_to_camera.r.transpose();
+            -(r * v.world_to_camera.t)
+        })
+        .collect();
+    let neighbours = |k: &[i32; 3]| -> Vec<[f64; 3]> {
+        let mut out = Vec::with_capacity(27);
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if let Some(m) = means.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                        out.push(*m);
+                    }
+                }
+            }
+        }
+        out
+    };
+    let normal_of = |k: &[i32; 3]| -> [f64; 3] {
+        let nb = neighbours(k);
+        let n = nb.len() as f64;
+        let c = nb.iter().fold([0.0; 3], |a, q| {
+            [a[0] + q[0] / n, a[1] + q[1] / n, a[2] + q[2] / n]
+        });
+        let mut cov = nalgebra::Matrix3::<f64>::zeros();
+        for q in &nb {
+            let d = nalgebra::Vector3::new(q[0] - c[0], q[1] - c[1], q[2] - c[2]);
+            cov += d * d.transpose();
+        }
+        let e = cov.symmetric_eigen();
+        let mut nrm = e.eigenvectors.column(e.eigenvalues.imin()).into_owned();
+        // towards the cameras that measured it
+        let m = nalgebra::Vector3::from(means[k]);
+        let a = &acc[k];
+        let mut to_cam = nalgebra::Vector3::zeros();
+        for (vi, cc) in centres.iter().enumerate() {
+            if a.views & (1u64 << (vi % 64)) != 0 {
+                to_cam += (cc - m).normalize();
+            }
+        }
+        if nrm.dot(&to_cam) < 0.0 {
+            nrm = -nrm;
+        }
+        if nb.len() < 3 || !nrm.iter().all(|v| v.is_finite()) {
+            let t = to_cam.normalize();
+            return [t.x, t.y, t.z];
+        }
+        [nrm.x, nrm.y, nrm.z]
+    };
+    let normals: HashMap<[i32; 3], [f64; 3]> =
+        keys.par_iter().map(|k| (*k, normal_of(k))).collect();
+    let mut pts = means.clone();
+    for _ in 0..p.smooth_iterations {
+        let next: HashMap<[i32; 3], [f64; 3]> = keys
+            .par_iter()
+            .map(|k| {
+                let q = pts[k];
+                let n = normals[k];
+                let (mut s, mut c) = (0.0, 0.0);
+                for dz in -1..=1 {
+                    for dy in -1..=1 {
+                        for dx in -1..=1 {
+                            if (dx, dy, dz) == (0, 0, 0) {
+                                continue;
+                            }
+                            if let Some(o) = pts.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                                s += (0..3).map(|i| (o[i] - q[i]) * n[i]).sum::<f64>();
+                                c += 1.0;
+                            }
+                        }
+                    }
+                }
+                let off = if c > 0.0 {
+                    p.smooth_weight * s / c
+                } else {
+                    0.0
+                };
+                (*k, [0, 1, 2].map(|i| q[i] + off * n[i]))
+            })
+            .collect();
+        pts = next;
+    }
+    let surface = keys
+        .iter()
+        .map(|k| {
+            let a = &acc[k];
+            let m = means[k];
+            let n = a.n as f64;
+            let var = (a.sq / n - m.iter().map(|c| c * c).sum::<f64>()).max(0.0);
+            SurfacePoint {
+                voxel: *k,
+                point: pts[k].map(|c| c as f32),
+                normal: normals[k].map(|c| c as f32),
+                count: a.n,
+                spread: var.sqrt() as f32,
+            }
+        })
+        .collect();
+    coarse.sort_by_key(|c| c.0);
+    leaves.sort_by_key(|l| l.0);
+    Ok(Fused {
+        origin,
+        voxel: h,
+        blocks,
+        coarse,
+        leaves,
+        surface,
+    })
+}
