@@ -156,6 +156,26 @@ pub enum ImportCmd {
         #[arg(long)]
         calibration: bool,
     },
+    /// A range image from another scanner (a range-grid PLY, e.g. the Stanford scans),
+    /// placed in the world by --conf (a Stanford .conf) or --pose, to /range/S/P.
+    Range {
+        archive: PathBuf,
+        file: PathBuf,
+        /// A Stanford .conf naming the file's pose (bmesh FILE tx ty tz qx qy qz qw).
+        #[arg(long)]
+        conf: Option<PathBuf>,
+        /// The pose instead: tx,ty,tz,qx,qy,qz,qw (world = R(q)ᵀ·v + t, file units).
+        #[arg(long)]
+        pose: Option<String>,
+        /// Millimetres per file unit (1000 for the Stanford scans, which are in metres).
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        #[arg(long, default_value = "imported")]
+        station: String,
+        /// Default: the file's stem.
+        #[arg(long)]
+        position: Option<String>,
+    },
     /// An OpenCV FileStorage calibration (XML or YAML) as written by procam-calibration.
     Calibration {
         archive: PathBuf,
@@ -259,6 +279,24 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 })?;
             }
         }
+        Command::Import(ImportCmd::Range {
+            archive,
+            file,
+            conf,
+            pose,
+            scale,
+            station,
+            position,
+        }) => import_range(
+            &archive,
+            &file,
+            conf.as_deref(),
+            pose.as_deref(),
+            scale,
+            &station,
+            position.as_deref(),
+            q,
+        )?,
         Command::Import(ImportCmd::Calibration {
             archive,
             file,
@@ -489,6 +527,100 @@ fn split_param(kv: &str) -> Result<(&str, &str)> {
         .ok_or_else(|| Error::Param(format!("--param '{kv}': expected KEY=VALUE")))
 }
 
+/// `rangebody import range`: a foreign range image into /range/S/P (no station: it
+/// fuses as points, without carving).
+#[allow(clippy::too_many_arguments)]
+pub fn import_range(
+    archive: &Path,
+    file: &Path,
+    conf: Option<&Path>,
+    pose: Option<&str>,
+    scale: f64,
+    station: &str,
+    position: Option<&str>,
+    q: bool,
+) -> Result<()> {
+    if !(scale > 0.0 && scale.is_finite()) {
+        return Err(Error::Param(format!("--scale {scale}: must be positive")));
+    }
+    let name = file
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let pose = match (conf, pose) {
+        (Some(c), None) => import::stanford_conf_pose(c, &name)?,
+        (None, Some(p)) => {
+            let v: Vec<f64> = p.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+            if v.len() != 7 || v.iter().any(|c| !c.is_finite()) {
+                return Err(Error::Param(format!(
+                    "--pose {p}: expected tx,ty,tz,qx,qy,qz,qw"
+                )));
+            }
+            let qq = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                v[6], v[3], v[4], v[5],
+            ));
+            crate::rig::Pose {
+                r: qq.to_rotation_matrix().matrix().transpose(),
+                t: nalgebra::Vector3::new(v[0], v[1], v[2]),
+            }
+        }
+        (None, None) => crate::rig::Pose::identity(),
+        (Some(_), Some(_)) => return Err(Error::Param("give --conf or --pose, not both".into())),
+    };
+    let g = import::read_range_grid_ply(file)?;
+    let mut points = ndarray::Array3::from_elem((g.rows, g.cols, 3), f32::NAN);
+    let mut valid = ndarray::Array2::<u8>::zeros((g.rows, g.cols));
+    for (i, c) in g.cells.iter().enumerate() {
+        if let Some(p) = c {
+            let w = pose.apply(&nalgebra::Vector3::new(p[0], p[1], p[2])) * scale;
+            let (r, col) = (i / g.cols, i % g.cols);
+            for k in 0..3 {
+                points[(r, col, k)] = w[k] as f32;
+            }
+            valid[(r, col)] = 1;
+        }
+    }
+    let n = valid.iter().filter(|&&v| v != 0).count();
+    let range = crate::range::RangeImage {
+        points,
+        valid,
+        normals: None,
+        axes_used: vec![],
+    };
+    let position = position.map(str::to_string).unwrap_or_else(|| {
+        file.file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    });
+    let sha = file_sha256(file)?;
+    Archive::modify(archive, |a| {
+        a.write_range(
+            station,
+            &position,
+            &range,
+            &crate::range::TriangulateParams::default(),
+        )?;
+        let gp = format!("range/{station}/{position}");
+        a.set_str(&gp, "input", &file.display().to_string())?;
+        a.record_provenance(
+            "import_range",
+            &gp,
+            serde_json::json!({"source": file.display().to_string(), "sha256": sha, "scale": scale, "pose": {"r": pose.r.as_slice(), "t": pose.t.as_slice()}}),
+            &[],
+        )
+    })?;
+    say(
+        q,
+        format!(
+            "imported {} ({} × {} grid, {n} points) to /range/{station}/{position}",
+            file.display(),
+            g.rows,
+            g.cols
+        ),
+    );
+    Ok(())
+}
+
 /// `rangebody run fuse`: every selected range image of the subject (not of calibration
 /// captures, unless those are all there is) into `/fusion`.
 pub fn run_fuse(args: &FuseArgs, q: bool) -> Result<()> {
@@ -550,9 +682,12 @@ pub fn run_fuse(args: &FuseArgs, q: bool) -> Result<()> {
     let mut stations_seen: Vec<String> = Vec::new();
     for (s, p) in &pairs {
         let r = a.read_range(s, p)?;
-        let st = a.read_station(s)?.at_position(&a.stage_position_of(s, p));
-        let w = st.station_to_world;
-        let rt = w.r.transpose();
+        // foreign range data has no station: its points fuse without carving
+        let st = if a.stations().contains(s) {
+            Some(a.read_station(s)?.at_position(&a.stage_position_of(s, p)))
+        } else {
+            None
+        };
         let empty = if empty_level > 0.0 && a.exists(&format!("captures/{s}/{p}")) {
             let cap = a.read_capture(s, p)?;
             let (wi, bi) = (cap.layout.white, cap.layout.black);
@@ -598,11 +733,17 @@ pub fn run_fuse(args: &FuseArgs, q: bool) -> Result<()> {
         views.push(crate::fuse::View {
             name: format!("/range/{s}/{p}"),
             group,
-            camera: st.camera.clone(),
-            world_to_camera: crate::rig::Pose {
-                r: rt,
-                t: -(rt * w.t),
-            },
+            camera: st.as_ref().map(|st| {
+                let w = st.station_to_world;
+                let rt = w.r.transpose();
+                (
+                    st.camera.clone(),
+                    crate::rig::Pose {
+                        r: rt,
+                        t: -(rt * w.t),
+                    },
+                )
+            }),
             points: r.points,
             empty,
         });

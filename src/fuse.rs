@@ -74,9 +74,9 @@ pub struct View {
     /// Views of one group (a station at its several stage positions) see the same
     /// silhouettes: occluded votes count once per group.
     pub group: usize,
-    pub camera: Camera,
-    /// World → camera.
-    pub world_to_camera: Pose,
+    /// The camera and its world → camera transform; None for foreign range data without a
+    /// camera model: its points fuse, but it carves nothing.
+    pub camera: Option<(Camera, Pose)>,
     /// `[rows, cols, 3]` world points, NaN where not measured (the range image).
     pub points: ndarray::Array3<f32>,
     /// Pixels known to see nothing (carve their whole line of sight), if known.
@@ -298,14 +298,15 @@ enum BlockVote {
 
 struct PreparedView<'a> {
     v: &'a View,
+    camera: &'a Camera,
+    world_to_camera: Pose,
     depth: Array2<f32>,
     pyramid: Pyramid,
 }
 
 impl PreparedView<'_> {
     fn to_camera(&self, p: [f64; 3]) -> nalgebra::Vector3<f64> {
-        self.v
-            .world_to_camera
+        self.world_to_camera
             .apply(&nalgebra::Vector3::new(p[0], p[1], p[2]))
     }
     /// Pixel (nearest) of a camera-frame point, if inside the image.
@@ -313,7 +314,7 @@ impl PreparedView<'_> {
         if c.z <= 1e-6 {
             return None;
         }
-        let q = self.v.camera.project(c);
+        let q = self.camera.project(c);
         let (x, y) = (q.x.round(), q.y.round());
         let (h, w) = self.depth.dim();
         (x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h)
@@ -385,7 +386,8 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
     // 2. views: depth maps and pyramids
     let prepared: Vec<PreparedView> = views
         .par_iter()
-        .map(|v| {
+        .filter_map(|v| v.camera.as_ref().map(|c| (v, c)))
+        .map(|(v, (camera, w2c))| {
             let (rows, cols, _) = v.points.dim();
             let mut depth = Array2::from_elem((rows, cols), f32::NAN);
             for y in 0..rows {
@@ -396,7 +398,7 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
                         v.points[(y, x, 2)],
                     ];
                     if q.iter().all(|c| c.is_finite()) {
-                        let c = v.world_to_camera.apply(&nalgebra::Vector3::new(
+                        let c = w2c.apply(&nalgebra::Vector3::new(
                             q[0] as f64,
                             q[1] as f64,
                             q[2] as f64,
@@ -406,13 +408,19 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
                 }
             }
             let pyramid = Pyramid::new(&depth, v.empty.as_ref());
-            PreparedView { v, depth, pyramid }
+            PreparedView {
+                v,
+                camera,
+                world_to_camera: *w2c,
+                depth,
+                pyramid,
+            }
         })
         .collect();
     let band = p.band * h;
     // a rig of fewer stations cannot give more groups
     let n_groups = {
-        let mut g: Vec<usize> = views.iter().map(|v| v.group).collect();
+        let mut g: Vec<usize> = prepared.iter().map(|p| p.v.group).collect();
         g.sort();
         g.dedup();
         g.len() as u32
@@ -447,7 +455,7 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
             if cc.z <= 1e-6 {
                 return BlockVote::None;
             }
-            let q = pv.v.camera.project(&cc);
+            let q = pv.camera.project(&cc);
             zmin = zmin.min(cc.z);
             zmax = zmax.max(cc.z);
             x0 = x0.min(q.x);
@@ -617,13 +625,22 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
         [a.sum[0] / n, a.sum[1] / n, a.sum[2] / n]
     };
     let means: HashMap<[i32; 3], [f64; 3]> = keys.iter().map(|k| (*k, mean_of(k))).collect();
-    let centres: Vec<nalgebra::Vector3<f64>> = views
+    let centres: Vec<Option<nalgebra::Vector3<f64>>> = views
         .iter()
         .map(|v| {
-            let r = v.world_to_camera.r.transpose();
-            -(r * v.world_to_camera.t)
+            v.camera.as_ref().map(|(_, w2c)| {
+                let r = w2c.r.transpose();
+                -(r * w2c.t)
+            })
         })
         .collect();
+    // without cameras, normals point away from the centroid of the surface
+    let centroid = {
+        let n = means.len().max(1) as f64;
+        means.values().fold(nalgebra::Vector3::zeros(), |a, m| {
+            a + nalgebra::Vector3::from(*m) / n
+        })
+    };
     let neighbours = |k: &[i32; 3]| -> Vec<[f64; 3]> {
         let mut out = Vec::with_capacity(27);
         for dz in -1..=1 {
@@ -655,9 +672,14 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
         let a = &acc[k];
         let mut to_cam = nalgebra::Vector3::zeros();
         for (vi, cc) in centres.iter().enumerate() {
-            if a.views & (1u64 << (vi % 64)) != 0 {
-                to_cam += (cc - m).normalize();
+            if let Some(cc) = cc {
+                if a.views & (1u64 << (vi % 64)) != 0 {
+                    to_cam += (cc - m).normalize();
+                }
             }
+        }
+        if to_cam.norm() < 1e-9 {
+            to_cam = m - centroid;
         }
         if nrm.dot(&to_cam) < 0.0 {
             nrm = -nrm;

@@ -466,3 +466,134 @@ pub fn read_mesh(path: &Path) -> Result<converters::TriMesh> {
     }
     Ok(m)
 }
+
+/// A range image from another scanner: its grid of points (the file's own frame and
+/// units) with the pose and scale that place it in the world.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ForeignRange {
+    pub rows: usize,
+    pub cols: usize,
+    /// `rows × cols` entries: the point of each grid cell, if measured.
+    pub cells: Vec<Option<[f64; 3]>>,
+}
+
+/// Reads a `range_grid` PLY (the Stanford 3D Scanning Repository's range images: ASCII,
+/// `obj_info num_cols / num_rows`, `element vertex` x y z, `element range_grid` with a
+/// list of 0 or 1 vertex indices per cell, row-major).
+pub fn read_range_grid_ply(path: &Path) -> Result<ForeignRange> {
+    let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+    let bad = |m: String| Error::bad_input(path, m);
+    let mut lines = text.lines();
+    if lines.next().map(str::trim) != Some("ply") {
+        return Err(bad("not a PLY file (no 'ply' magic)".into()));
+    }
+    let (mut cols, mut rows, mut nv, mut ng) = (None, None, None, None);
+    let mut ascii = false;
+    let mut in_vertex = false;
+    let mut vertex_props = 0usize;
+    for line in lines.by_ref() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        match w.as_slice() {
+            ["format", "ascii", ..] => ascii = true,
+            ["format", f, ..] => {
+                return Err(bad(format!(
+                    "format {f}: only ASCII range-grid PLYs are read"
+                )))
+            }
+            ["obj_info", "num_cols", v] => cols = v.parse::<usize>().ok(),
+            ["obj_info", "num_rows", v] => rows = v.parse::<usize>().ok(),
+            ["element", "vertex", n] => {
+                nv = n.parse::<usize>().ok();
+                in_vertex = true;
+            }
+            ["element", "range_grid", n] => {
+                ng = n.parse::<usize>().ok();
+                in_vertex = false;
+            }
+            ["element", ..] => in_vertex = false,
+            ["property", _, _] if in_vertex => vertex_props += 1,
+            ["end_header"] => break,
+            _ => {}
+        }
+    }
+    let (Some(cols), Some(rows), Some(nv), Some(ng)) = (cols, rows, nv, ng) else {
+        return Err(bad(
+            "not a range-grid PLY: needs obj_info num_cols and num_rows, element vertex and element range_grid".into(),
+        ));
+    };
+    if !ascii {
+        return Err(bad("no format line".into()));
+    }
+    if ng != rows * cols {
+        return Err(bad(format!(
+            "range_grid has {ng} cells, num_rows × num_cols = {}",
+            rows * cols
+        )));
+    }
+    if vertex_props < 3 {
+        return Err(bad("vertices need x y z".into()));
+    }
+    let mut verts = Vec::with_capacity(nv);
+    for k in 0..nv {
+        let line = lines
+            .next()
+            .ok_or_else(|| bad(format!("truncated: {k} of {nv} vertices")))?;
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .take(3)
+            .filter_map(|x| x.parse().ok())
+            .collect();
+        if v.len() < 3 || v.iter().any(|c| !c.is_finite()) {
+            return Err(bad(format!("vertex {k}: '{line}' is not three numbers")));
+        }
+        verts.push([v[0], v[1], v[2]]);
+    }
+    let mut cells = Vec::with_capacity(ng);
+    for k in 0..ng {
+        let line = lines
+            .next()
+            .ok_or_else(|| bad(format!("truncated: {k} of {ng} range_grid cells")))?;
+        let v: Vec<usize> = line
+            .split_whitespace()
+            .filter_map(|x| x.parse().ok())
+            .collect();
+        match v.as_slice() {
+            [0] => cells.push(None),
+            [n, i, ..] if *n >= 1 => {
+                let p = verts
+                    .get(*i)
+                    .ok_or_else(|| bad(format!("cell {k} names vertex {i} of {nv}")))?;
+                cells.push(Some(*p));
+            }
+            _ => return Err(bad(format!("range_grid cell {k}: '{line}'"))),
+        }
+    }
+    Ok(ForeignRange { rows, cols, cells })
+}
+
+/// The pose of `file` in a Stanford `.conf` (`bmesh FILE tx ty tz qx qy qz qw`): world =
+/// R(q)ᵀ·v + t (the quaternion's rotation inverted: measured to put every bunny scan on
+/// bun_zipper.ply, see ../shared/data/README.md).
+pub fn stanford_conf_pose(conf: &Path, file: &str) -> Result<crate::rig::Pose> {
+    let text = std::fs::read_to_string(conf).map_err(Error::io(conf))?;
+    for line in text.lines() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        if w.len() == 9 && w[0] == "bmesh" && w[1] == file {
+            let v: Vec<f64> = w[2..].iter().filter_map(|x| x.parse().ok()).collect();
+            if v.len() != 7 || v.iter().any(|c| !c.is_finite()) {
+                return Err(Error::bad_input(
+                    conf,
+                    format!("bmesh {file}: expected 7 numbers"),
+                ));
+            }
+            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                v[6], v[3], v[4], v[5],
+            ));
+            return Ok(crate::rig::Pose {
+                r: q.to_rotation_matrix().matrix().transpose(),
+                t: nalgebra::Vector3::new(v[0], v[1], v[2]),
+            });
+        }
+    }
+    Err(Error::bad_input(conf, format!("no 'bmesh {file} …' line")))
+}
