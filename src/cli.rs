@@ -1342,8 +1342,23 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         },
         q,
     )?;
+    run_fuse(
+        &FuseArgs {
+            stage: args.clone(),
+            voxel: 1.0,
+        },
+        q,
+    )?;
     check_valid(&ph)?;
     let a = Archive::open(&ph)?;
+    for (art, file) in [
+        ("fusion", "phantom_fused.ply"),
+        ("fusion", "phantom_fused.vtp"),
+        ("fusion/blocks", "phantom_fused_blocks.vti"),
+        ("fusion/labels", "phantom_fused_labels.vtkhdf"),
+    ] {
+        export::export(&a, art, &out.join(file), &ExportOptions::default())?;
+    }
     for ext in ["ply", "obj", "vtp"] {
         export::export(
             &a,

@@ -61,6 +61,48 @@ pub fn export(
         }
         return Ok(vec![out.to_path_buf()]);
     }
+    if art == "fusion" || art == "fusion/points" {
+        let f = a.read_fusion()?;
+        let cloud = fusion_cloud(&f);
+        match ext.as_str() {
+            "ply" => converters::ply::write(
+                out,
+                &cloud,
+                &[],
+                if opt.ascii {
+                    converters::ply::PlyEncoding::Ascii
+                } else {
+                    converters::ply::PlyEncoding::BinaryLittleEndian
+                },
+                &["rangebody fused surface points, world mm".into()],
+            )?,
+            "vtp" => converters::vtk_xml::write_vtp(out, &PolyData::from(&cloud))?,
+            "vtu" => converters::vtk_xml::write_vtu(out, &UnstructuredGrid::from(&PolyData::from(&cloud)))?,
+            "vtk" => converters::vtk_legacy::write_unstructured(out, &UnstructuredGrid::from(&PolyData::from(&cloud)))?,
+            _ => {
+                return Err(Error::Param(format!(
+                    "{}: fused surface points export to .ply, .vtp, .vtu or .vtk, not '.{ext}' (labels: fusion/labels or fusion/blocks to .vti or .vtkhdf)",
+                    out.display()
+                )))
+            }
+        }
+        return Ok(vec![out.to_path_buf()]);
+    }
+    if art == "fusion/labels" || art == "fusion/blocks" {
+        let f = a.read_fusion()?;
+        let grid = fusion_labels(&f, art == "fusion/blocks");
+        match ext.as_str() {
+            "vti" => converters::vtk_xml::write_vti(out, &grid)?,
+            "vtkhdf" | "hdf" => converters::vtkhdf::write_image(out, &grid)?,
+            _ => {
+                return Err(Error::Param(format!(
+                    "{}: fusion labels export to .vti or .vtkhdf ImageData, not '.{ext}'",
+                    out.display()
+                )))
+            }
+        }
+        return Ok(vec![out.to_path_buf()]);
+    }
     if let Some(name) = art.strip_prefix("truth/") {
         let m = a.read_truth_mesh(name)?;
         export_mesh(&m, out, &ext, opt)?;
@@ -93,6 +135,78 @@ pub fn export(
 }
 
 /// The valid points of a range image as a point cloud, with their pixel coordinates.
+/// The fused surface points with their normals, point counts and spread.
+pub fn fusion_cloud(f: &crate::fuse::Fused) -> PointCloud {
+    PointCloud {
+        positions: f.surface.iter().map(|s| s.point).collect(),
+        normals: Some(f.surface.iter().map(|s| s.normal).collect()),
+        colors: None,
+        scalars: vec![
+            Attribute::scalars(
+                "count",
+                Values::U32(f.surface.iter().map(|s| s.count).collect()),
+            ),
+            Attribute::scalars(
+                "spread",
+                Values::F32(f.surface.iter().map(|s| s.spread).collect()),
+            ),
+        ],
+    }
+}
+
+/// The labels as ImageData cell data (0 unseen, 1 space, 2 surface, 3 object): one cell
+/// per voxel, or per block (`blocks`: a split block shows as surface when it holds
+/// surface voxels, else as its most common label).
+pub fn fusion_labels(f: &crate::fuse::Fused, blocks: bool) -> converters::ImageGrid {
+    let b = crate::fuse::B;
+    let scale = if blocks { 1 } else { b };
+    let n = f.blocks.map(|k| k * scale);
+    let mut labels = vec![0u8; n[0] * n[1] * n[2]];
+    let at = |x: usize, y: usize, z: usize| x + n[0] * (y + n[1] * z);
+    for (k, l) in &f.coarse {
+        let k = k.map(|c| c as usize);
+        for z in 0..scale {
+            for y in 0..scale {
+                for x in 0..scale {
+                    labels[at(k[0] * scale + x, k[1] * scale + y, k[2] * scale + z)] = *l as u8;
+                }
+            }
+        }
+    }
+    for (k, ls) in &f.leaves {
+        let k = k.map(|c| c as usize);
+        if blocks {
+            let mut count = [0usize; 4];
+            for &l in ls {
+                count[(l as usize).min(3)] += 1;
+            }
+            let l = if count[2] > 0 {
+                2
+            } else {
+                (0..4).max_by_key(|&i| count[i]).unwrap_or(0) as u8
+            };
+            labels[at(k[0], k[1], k[2])] = l;
+        } else {
+            for z in 0..b {
+                for y in 0..b {
+                    for x in 0..b {
+                        labels[at(k[0] * b + x, k[1] * b + y, k[2] * b + z)] =
+                            ls[x + b * (y + b * z)];
+                    }
+                }
+            }
+        }
+    }
+    let h = f.voxel * (b / scale) as f64;
+    converters::ImageGrid {
+        dims: [n[0] + 1, n[1] + 1, n[2] + 1],
+        origin: f.origin,
+        spacing: [h; 3],
+        point_data: vec![],
+        cell_data: vec![Attribute::scalars("label", Values::U8(labels))],
+    }
+}
+
 pub fn range_cloud(r: &RangeImage) -> PointCloud {
     let (pts, px) = r.valid_points();
     // normals where every valid point has one; otherwise (holes) NaN-free zero vectors

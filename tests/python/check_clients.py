@@ -168,6 +168,15 @@ def phantom_exports():
     rig = pv.read(demo / "rig.vtp")
     assert rig.n_lines == npos * 6 + 4, (rig.n_lines, npos)
     assert pv.read(demo / "phantom_range_front_pos0.ply").n_points == nrange
+    with h5py.File(demo / "phantom.h5", "r") as f:
+        nsurf = f["fusion/surface_points"].shape[0]
+        grid = f["fusion/block_grid"][()]
+    assert pv.read(demo / "phantom_fused.ply").n_points == nsurf
+    assert pv.read(demo / "phantom_fused.vtp").n_points == nsurf
+    blocks = pv.read(demo / "phantom_fused_blocks.vti")
+    assert tuple(blocks.dimensions) == tuple(int(g) + 1 for g in grid), blocks.dimensions
+    labels = pv.read(demo / "phantom_fused_labels.vtkhdf")
+    assert int((np.asarray(labels.cell_data["label"]) == 2).sum()) == nsurf
 
 
 check("phantom skin, rig and range exports open in pyvista and meshio", phantom_exports)
