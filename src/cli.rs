@@ -1356,6 +1356,7 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         ("fusion", "phantom_fused.vtp"),
         ("fusion/blocks", "phantom_fused_blocks.vti"),
         ("fusion/labels", "phantom_fused_labels.vtkhdf"),
+        ("fusion/mesh", "phantom_fused_mesh.ply"),
     ] {
         export::export(&a, art, &out.join(file), &ExportOptions::default())?;
     }

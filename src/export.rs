@@ -88,6 +88,20 @@ pub fn export(
         }
         return Ok(vec![out.to_path_buf()]);
     }
+    if art == "fusion/mesh" {
+        let f = a.read_fusion()?;
+        let (v, t) = crate::fuse::surface_mesh(&f);
+        let m = converters::TriMesh {
+            points: PointCloud {
+                positions: v,
+                ..Default::default()
+            },
+            triangles: t,
+            cell_data: vec![],
+        };
+        export_mesh(&m, out, &ext, opt)?;
+        return Ok(vec![out.to_path_buf()]);
+    }
     if art == "fusion/labels" || art == "fusion/blocks" {
         let f = a.read_fusion()?;
         let grid = fusion_labels(&f, art == "fusion/blocks");

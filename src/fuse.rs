@@ -750,3 +750,72 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
         surface,
     })
 }
+
+/// The surface of the fused solid as a closed triangle mesh: marching tetrahedra over the
+/// voxel centres of a signed field. Within two voxels of a surface voxel the field is the
+/// signed distance from the nearest measured point's tangent plane (its point and normal:
+/// the mesh passes through the measured points, not the voxel faces); elsewhere −2 voxels
+/// in object voxels and +2 voxels in space and unseen ones. The largest component is kept:
+/// closed and manifold wherever the labels enclose the object.
+pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    let n = f.blocks.map(|b| b * B);
+    let h = f.voxel as f32;
+    let far = 2.0 * h;
+    let mut field = vec![far; n[0] * n[1] * n[2]];
+    let at = |x: usize, y: usize, z: usize| x + n[0] * (y + n[1] * z);
+    for (k, l) in &f.coarse {
+        if *l == Label::Object {
+            let k = k.map(|c| c as usize);
+            for z in 0..B {
+                for y in 0..B {
+                    for x in 0..B {
+                        field[at(k[0] * B + x, k[1] * B + y, k[2] * B + z)] = -far;
+                    }
+                }
+            }
+        }
+    }
+    for (k, ls) in &f.leaves {
+        let k = k.map(|c| c as usize);
+        for z in 0..B {
+            for y in 0..B {
+                for x in 0..B {
+                    if ls[x + B * (y + B * z)] == Label::Object as u8 {
+                        field[at(k[0] * B + x, k[1] * B + y, k[2] * B + z)] = -far;
+                    }
+                }
+            }
+        }
+    }
+    let mut best = vec![f32::INFINITY; field.len()];
+    for s in &f.surface {
+        for dz in -2..=2i32 {
+            for dy in -2..=2i32 {
+                for dx in -2..=2i32 {
+                    let v = [s.voxel[0] + dx, s.voxel[1] + dy, s.voxel[2] + dz];
+                    if (0..3).any(|k| v[k] < 0 || v[k] as usize >= n[k]) {
+                        continue;
+                    }
+                    let c = f.centre(v);
+                    let d: [f32; 3] = [0, 1, 2].map(|k| (c[k] - s.point[k] as f64) as f32);
+                    let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                    let i = at(v[0] as usize, v[1] as usize, v[2] as usize);
+                    if d2 < best[i] {
+                        best[i] = d2;
+                        let sd = d[0] * s.normal[0] + d[1] * s.normal[1] + d[2] * s.normal[2];
+                        let sd = sd.clamp(-far, far);
+                        field[i] = if sd == 0.0 { 1e-6 } else { sd };
+                    }
+                }
+            }
+        }
+    }
+    let grid = crate::geometry::Grid {
+        origin: [0, 1, 2].map(|k| f.origin[k] + 0.5 * f.voxel),
+        h: f.voxel,
+        dims: n,
+    };
+    let (v, t) = crate::geometry::iso_surface(&grid, &field);
+    // the outer skin: the level set also rings small pockets of unlabelled voxels
+    crate::geometry::largest_component(&v, &t)
+}

@@ -253,6 +253,23 @@ fn fused_against_truth(a: &std::path::Path) {
     );
     assert!(med <= 0.3 && p95 <= 1.0, "fused median {med} p95 {p95}");
     assert!(iou >= 0.97, "IoU {iou}");
+    // the fused surface as a mesh: closed, manifold, through the measured points
+    let (mv, mt) = rangebody::fuse::surface_mesh(&f);
+    assert!(
+        rangebody::geometry::is_closed_manifold(&mt),
+        "fused mesh not closed"
+    );
+    let mut merr: Vec<f64> = mv
+        .iter()
+        .step_by(5)
+        .map(|q| {
+            let v = parry3d::math::Vector::new(q[0], q[1], q[2]);
+            (scene.mesh.project_local_point(v, false).point - v).length() as f64
+        })
+        .collect();
+    let mmed = percentile(&mut merr, 0.5);
+    eprintln!("fused mesh: {} triangles, closed and manifold, vertices median {mmed:.3} mm from the true skin", mt.len());
+    assert!(mmed <= 0.3, "mesh median {mmed}");
     assert!(
         sparse * 8 <= dense,
         "octree {sparse} bytes vs dense {dense}"

@@ -175,6 +175,8 @@ def phantom_exports():
     assert pv.read(demo / "phantom_fused.vtp").n_points == nsurf
     blocks = pv.read(demo / "phantom_fused_blocks.vti")
     assert tuple(blocks.dimensions) == tuple(int(g) + 1 for g in grid), blocks.dimensions
+    mesh = pv.read(demo / "phantom_fused_mesh.ply")
+    assert mesh.n_cells > 100_000 and mesh.n_open_edges == 0, (mesh.n_cells, mesh.n_open_edges)
     labels = pv.read(demo / "phantom_fused_labels.vtkhdf")
     assert int((np.asarray(labels.cell_data["label"]) == 2).sum()) == nsurf
 
