@@ -556,13 +556,7 @@ pub fn import_range(
                     "--pose {p}: expected tx,ty,tz,qx,qy,qz,qw"
                 )));
             }
-            let qq = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-                v[6], v[3], v[4], v[5],
-            ));
-            crate::rig::Pose {
-                r: qq.to_rotation_matrix().matrix().transpose(),
-                t: nalgebra::Vector3::new(v[0], v[1], v[2]),
-            }
+            import::stanford_pose(&v)
         }
         (None, None) => crate::rig::Pose::identity(),
         (Some(_), Some(_)) => return Err(Error::Param("give --conf or --pose, not both".into())),

@@ -571,6 +571,17 @@ pub fn read_range_grid_ply(path: &Path) -> Result<ForeignRange> {
     Ok(ForeignRange { rows, cols, cells })
 }
 
+/// A Stanford pose `tx ty tz qx qy qz qw` as the transform to the world: R(q)ᵀ·v + t.
+pub fn stanford_pose(v: &[f64]) -> crate::rig::Pose {
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        v[6], v[3], v[4], v[5],
+    ));
+    crate::rig::Pose {
+        r: q.to_rotation_matrix().matrix().transpose(),
+        t: nalgebra::Vector3::new(v[0], v[1], v[2]),
+    }
+}
+
 /// The pose of `file` in a Stanford `.conf` (`bmesh FILE tx ty tz qx qy qz qw`): world =
 /// R(q)ᵀ·v + t (the quaternion's rotation inverted: measured to put every bunny scan on
 /// bun_zipper.ply, see ../shared/data/README.md).
@@ -586,13 +597,7 @@ pub fn stanford_conf_pose(conf: &Path, file: &str) -> Result<crate::rig::Pose> {
                     format!("bmesh {file}: expected 7 numbers"),
                 ));
             }
-            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-                v[6], v[3], v[4], v[5],
-            ));
-            return Ok(crate::rig::Pose {
-                r: q.to_rotation_matrix().matrix().transpose(),
-                t: nalgebra::Vector3::new(v[0], v[1], v[2]),
-            });
+            return Ok(stanford_pose(&v));
         }
     }
     Err(Error::bad_input(conf, format!("no 'bmesh {file} …' line")))

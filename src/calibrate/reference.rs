@@ -33,6 +33,17 @@ impl Board {
         let (a, b) = (i as f64 * self.square, j as f64 * self.square);
         [0, 1, 2].map(|k| self.origin[k] + a * self.x_axis[k] + b * self.y_axis[k])
     }
+    /// Board → object frame: the board's (x, y, x × y) axes and corner (0, 0).
+    pub fn to_object(&self) -> crate::rig::Pose {
+        let (x, y) = (
+            nalgebra::Vector3::from(self.x_axis),
+            nalgebra::Vector3::from(self.y_axis),
+        );
+        crate::rig::Pose {
+            r: nalgebra::Matrix3::from_columns(&[x, y, x.cross(&y)]),
+            t: nalgebra::Vector3::from(self.origin),
+        }
+    }
     /// All corners, row by row (j outer), as the detector orders them.
     pub fn corners(&self) -> Vec<[f64; 3]> {
         (0..self.rows)

@@ -154,16 +154,8 @@ pub fn calibrate_stage_station(
             .find(|(_, f)| f.board.is_some() && &positions[f.view] == p)
             .expect("listed");
         let b = &reference.boards[f.board.expect("object board")];
-        let board_to_world = Pose {
-            r: Matrix3::from_columns(&[
-                Vector3::from(b.x_axis),
-                Vector3::from(b.y_axis),
-                Vector3::from(b.x_axis).cross(&Vector3::from(b.y_axis)),
-            ]),
-            t: Vector3::from(b.origin),
-        };
         // camera → world = board → world ∘ camera → board
-        w_at.push(compose(&board_to_world, &inverse(&pc.poses[k])));
+        w_at.push(compose(&b.to_object(), &inverse(&pc.poses[k])));
     }
     // 3. stage axis from the relative motions M = W_p ∘ W_0⁻¹
     let w0 = w_at[0];
@@ -247,16 +239,7 @@ pub fn calibrate_stage_station(
                     let Some(pi) = pos_index[k] else { continue };
                     let a = if pi == 0 { 0.0 } else { p[34 + pi - 1] };
                     let w = turned(&w0, &d, &c, a);
-                    let bd = &reference.boards[b];
-                    let b2w = Pose {
-                        r: Matrix3::from_columns(&[
-                            Vector3::from(bd.x_axis),
-                            Vector3::from(bd.y_axis),
-                            Vector3::from(bd.x_axis).cross(&Vector3::from(bd.y_axis)),
-                        ]),
-                        t: Vector3::from(bd.origin),
-                    };
-                    compose(&inverse(&w), &b2w)
+                    compose(&inverse(&w), &reference.boards[b].to_object())
                 }
                 None => {
                     let o = 34 + na + 6 * hh;
