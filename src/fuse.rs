@@ -322,6 +322,12 @@ impl PreparedView<'_> {
     }
 }
 
+/// The measured point of a range-image pixel (world mm), if any.
+fn measured(points: &ndarray::Array3<f32>, y: usize, x: usize) -> Option<[f64; 3]> {
+    let q = [points[(y, x, 0)], points[(y, x, 1)], points[(y, x, 2)]];
+    q.iter().all(|c| c.is_finite()).then(|| q.map(|c| c as f64))
+}
+
 /// Fuses range images into the extended octree.
 pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
     if !(p.voxel > 0.0 && p.voxel.is_finite()) {
@@ -344,15 +350,9 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
         let (rows, cols, _) = v.points.dim();
         for y in 0..rows {
             for x in 0..cols {
-                let q = [
-                    v.points[(y, x, 0)],
-                    v.points[(y, x, 1)],
-                    v.points[(y, x, 2)],
-                ];
-                if !q.iter().all(|c| c.is_finite()) {
+                let Some(q) = measured(&v.points, y, x) else {
                     continue;
-                }
-                let q = q.map(|c| c as f64);
+                };
                 if floor_cut.is_some_and(|f| q[2] < f) {
                     continue;
                 }
@@ -392,17 +392,8 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
             let mut depth = Array2::from_elem((rows, cols), f32::NAN);
             for y in 0..rows {
                 for x in 0..cols {
-                    let q = [
-                        v.points[(y, x, 0)],
-                        v.points[(y, x, 1)],
-                        v.points[(y, x, 2)],
-                    ];
-                    if q.iter().all(|c| c.is_finite()) {
-                        let c = w2c.apply(&nalgebra::Vector3::new(
-                            q[0] as f64,
-                            q[1] as f64,
-                            q[2] as f64,
-                        ));
+                    if let Some(q) = measured(&v.points, y, x) {
+                        let c = w2c.apply(&nalgebra::Vector3::from(q));
                         depth[(y, x)] = c.z as f32;
                     }
                 }

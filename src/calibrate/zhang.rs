@@ -349,6 +349,20 @@ mod tests {
             .collect()
     }
 
+    /// The board as `lens` sees it at `pose` (rotation vector, translation).
+    fn seen(lens: &Lens, pose: &[f64]) -> PlanarView {
+        let pose = pose_from(pose);
+        let object = board();
+        let image = object
+            .iter()
+            .map(|o| {
+                let q = project(lens, &pose.apply(&Vector3::new(o[0], o[1], 0.0)));
+                [q.x, q.y]
+            })
+            .collect();
+        PlanarView { object, image }
+    }
+
     #[test]
     fn recovers_a_known_camera_from_synthetic_views() {
         let truth: Lens = [
@@ -360,21 +374,7 @@ mod tests {
             [0.1, 0.4, 0.2, -150.0, -60.0, 850.0],
             [-0.35, -0.25, 0.0, -90.0, -100.0, 950.0],
         ];
-        let views: Vec<PlanarView> = poses
-            .iter()
-            .map(|p| {
-                let pose = pose_from(p);
-                let object = board();
-                let image = object
-                    .iter()
-                    .map(|o| {
-                        let q = project(&truth, &pose.apply(&Vector3::new(o[0], o[1], 0.0)));
-                        [q.x, q.y]
-                    })
-                    .collect();
-                PlanarView { object, image }
-            })
-            .collect();
+        let views: Vec<PlanarView> = poses.iter().map(|p| seen(&truth, p)).collect();
         let c = calibrate_camera(&views, DistortionTerms::K1K2P1P2).unwrap();
         assert!(c.rms < 1e-6, "rms {}", c.rms);
         for k in 0..4 {
@@ -386,16 +386,10 @@ mod tests {
         // shifted copies of one pose do not constrain K
         let flat: Vec<PlanarView> = (0..3)
             .map(|k| {
-                let pose = pose_from(&[0.0, 0.0, 0.0, -100.0 + 10.0 * k as f64, -80.0, 900.0]);
-                let object = board();
-                let image = object
-                    .iter()
-                    .map(|o| {
-                        let q = project(&truth, &pose.apply(&Vector3::new(o[0], o[1], 0.0)));
-                        [q.x, q.y]
-                    })
-                    .collect();
-                PlanarView { object, image }
+                seen(
+                    &truth,
+                    &[0.0, 0.0, 0.0, -100.0 + 10.0 * k as f64, -80.0, 900.0],
+                )
             })
             .collect();
         let e = calibrate_camera(&flat, DistortionTerms::K1K2P1P2).unwrap_err();
