@@ -670,11 +670,69 @@ pub fn run_fuse(args: &FuseArgs, q: bool) -> Result<()> {
         )));
     }
     let pb = crate::progress::bar(pairs.len() as u64 + 1, "fuse", q);
+    let (views, inputs, mut zs) = fuse_views(&a, &pairs, empty_level, &pb)?;
+    params.floor = match floor.as_str() {
+        "none" => None,
+        "auto" => detect_floor(&mut zs),
+        z => Some(
+            z.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| {
+                    Error::Param(format!("floor={z}: expected auto, none or a height in mm"))
+                })?,
+        ),
+    };
+    drop(zs);
+    let fused = crate::fuse::fuse(&views, &params).map_err(Error::Param)?;
+    pb.finish_and_clear();
+    let ds: Vec<String> = pairs
+        .iter()
+        .flat_map(|(s, p)| a.datasets_of(&format!("range/{s}/{p}")))
+        .collect();
+    drop(a);
+    drop(views);
+    Archive::modify(&args.stage.archive, |a| {
+        a.write_fusion(&fused, &params, &inputs)?;
+        a.record_provenance(
+            "fuse",
+            "fusion",
+            serde_json::to_value(params).expect("json"),
+            &ds,
+        )
+    })?;
+    let (sparse, dense) = fused.label_bytes();
+    say(
+        q,
+        format!(
+            "fused {} range images at {} mm: {} surface points, {} split and {} coarse blocks ({:.1}% of a dense grid's bytes){}",
+            inputs.len(),
+            params.voxel,
+            fused.surface.len(),
+            fused.leaves.len(),
+            fused.coarse.len(),
+            100.0 * sparse as f64 / dense as f64,
+            params.floor.map_or(String::new(), |f| format!(", floor at z = {f:.1} mm removed"))
+        ),
+    );
+    Ok(())
+}
+
+/// The range images `pairs` of an archive as fusion views: their points, their stations
+/// posed at the captures' stage positions (none for foreign range data), the pixels whose
+/// white and black frames both lie below `empty_level` (DN; 0: none), and the heights of
+/// all points (for the floor). Returns the views, their archive paths and the heights.
+pub fn fuse_views(
+    a: &Archive,
+    pairs: &[(String, String)],
+    empty_level: f64,
+    pb: &indicatif::ProgressBar,
+) -> Result<(Vec<crate::fuse::View>, Vec<String>, Vec<f32>)> {
     let mut views = Vec::new();
     let mut inputs = Vec::new();
     let mut zs: Vec<f32> = Vec::new();
     let mut stations_seen: Vec<String> = Vec::new();
-    for (s, p) in &pairs {
+    for (s, p) in pairs {
         let r = a.read_range(s, p)?;
         // foreign range data has no station: its points fuse without carving
         let st = if a.stations().contains(s) {
@@ -744,51 +802,7 @@ pub fn run_fuse(args: &FuseArgs, q: bool) -> Result<()> {
         inputs.push(format!("/range/{s}/{p}"));
         pb.inc(1);
     }
-    params.floor = match floor.as_str() {
-        "none" => None,
-        "auto" => detect_floor(&mut zs),
-        z => Some(
-            z.parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| {
-                    Error::Param(format!("floor={z}: expected auto, none or a height in mm"))
-                })?,
-        ),
-    };
-    drop(zs);
-    let fused = crate::fuse::fuse(&views, &params).map_err(Error::Param)?;
-    pb.finish_and_clear();
-    let ds: Vec<String> = pairs
-        .iter()
-        .flat_map(|(s, p)| a.datasets_of(&format!("range/{s}/{p}")))
-        .collect();
-    drop(a);
-    drop(views);
-    Archive::modify(&args.stage.archive, |a| {
-        a.write_fusion(&fused, &params, &inputs)?;
-        a.record_provenance(
-            "fuse",
-            "fusion",
-            serde_json::to_value(params).expect("json"),
-            &ds,
-        )
-    })?;
-    let (sparse, dense) = fused.label_bytes();
-    say(
-        q,
-        format!(
-            "fused {} range images at {} mm: {} surface points, {} split and {} coarse blocks ({:.1}% of a dense grid's bytes){}",
-            inputs.len(),
-            params.voxel,
-            fused.surface.len(),
-            fused.leaves.len(),
-            fused.coarse.len(),
-            100.0 * sparse as f64 / dense as f64,
-            params.floor.map_or(String::new(), |f| format!(", floor at z = {f:.1} mm removed"))
-        ),
-    );
-    Ok(())
+    Ok((views, inputs, zs))
 }
 
 /// A floor under the subject: the 1 mm slice among the lowest tenth of the points' heights
@@ -1350,6 +1364,7 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         ("fusion", "phantom_fused.vtp"),
         ("fusion/blocks", "phantom_fused_blocks.vti"),
         ("fusion/labels", "phantom_fused_labels.vtkhdf"),
+        ("fusion/labels", "phantom_fused_voxels.vtu"),
         ("fusion/mesh", "phantom_fused_mesh.ply"),
     ] {
         export::export(&a, art, &out.join(file), &ExportOptions::default())?;
@@ -1424,11 +1439,47 @@ pub fn write_phantom_picture(a: &Archive, out: &Path) -> Result<()> {
         ..StationDesign::default()
     };
     let st = Station::designed("view", eye, target, &design);
-    let img = crate::capture::simulate::shaded_view(&scene, &st);
-    image::GrayImage::from_raw(720, 960, img)
-        .expect("size")
-        .save_with_format(out, image::ImageFormat::Png)
-        .map_err(|e| Error::bad_input(out, format!("cannot write PNG: {e}")))
+    let save = |img: Vec<u8>, (w, h): (u32, u32), out: &Path| {
+        image::GrayImage::from_raw(w, h, img)
+            .expect("size")
+            .save_with_format(out, image::ImageFormat::Png)
+            .map_err(|e| Error::bad_input(out, format!("cannot write PNG: {e}")))
+    };
+    save(
+        crate::capture::simulate::shaded_view(&scene, &st),
+        (720, 960),
+        out,
+    )?;
+    // a close-up of the toes, when the subject has them
+    let tips: Vec<[f64; 3]> = a
+        .read_truth_landmarks()?
+        .into_iter()
+        .filter(|l| l.0.starts_with("toe"))
+        .map(|l| l.1)
+        .collect();
+    if !tips.is_empty() {
+        let c = [0, 1, 2].map(|k| tips.iter().map(|t| t[k]).sum::<f64>() / tips.len() as f64);
+        let l = c[0].hypot(c[1]).max(1e-9);
+        let d = [c[0] / l, c[1] / l];
+        let target = nalgebra::Vector3::new(c[0] - 20.0 * d[0], c[1] - 20.0 * d[1], 12.0);
+        let eye = nalgebra::Vector3::new(c[0] + 110.0 * d[0], c[1] + 110.0 * d[1], 60.0);
+        let design = StationDesign {
+            camera_size: (800, 600),
+            camera_focal: 900.0,
+            ..StationDesign::default()
+        };
+        let st = Station::designed("toes", eye, target, &design);
+        let toes = out.with_file_name(format!(
+            "{}_toes.png",
+            out.file_stem().unwrap_or_default().to_string_lossy()
+        ));
+        save(
+            crate::capture::simulate::shaded_view(&scene, &st),
+            (800, 600),
+            &toes,
+        )?;
+    }
+    Ok(())
 }
 
 /// `rangebody simulate`: a subject mesh in a ring of stations, rendered.
@@ -1597,6 +1648,7 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
                 a.write_truth_mesh(&part.name, &part.mesh, &ph.source, &ph.attribution)?;
             }
             a.write_truth_joints(&ph.joints)?;
+            a.write_truth_landmarks(&ph.landmarks)?;
             a.set_str("/", "attribution", &ph.attribution)?;
         }
         for (si, st) in stations.iter().enumerate() {

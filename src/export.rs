@@ -10,6 +10,7 @@ use crate::decode::Decoded;
 use crate::error::{Error, Result};
 use crate::range::RangeImage;
 use converters::{Attribute, ImageGrid, PointCloud, PolyData, UnstructuredGrid, Values};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -104,13 +105,15 @@ pub fn export(
     }
     if art == "fusion/labels" || art == "fusion/blocks" {
         let f = a.read_fusion()?;
-        let grid = fusion_labels(&f, art == "fusion/blocks");
+        let blocks = art == "fusion/blocks";
         match ext.as_str() {
-            "vti" => converters::vtk_xml::write_vti(out, &grid)?,
-            "vtkhdf" | "hdf" => converters::vtkhdf::write_image(out, &grid)?,
+            "vti" => converters::vtk_xml::write_vti(out, &fusion_labels(&f, blocks))?,
+            "vtkhdf" | "hdf" => converters::vtkhdf::write_image(out, &fusion_labels(&f, blocks))?,
+            "vtu" => converters::vtk_xml::write_vtu(out, &fusion_hexahedra(&f, blocks))?,
+            "vtk" => converters::vtk_legacy::write_unstructured(out, &fusion_hexahedra(&f, blocks))?,
             _ => {
                 return Err(Error::Param(format!(
-                    "{}: fusion labels export to .vti or .vtkhdf ImageData, not '.{ext}'",
+                    "{}: fusion labels export to .vti or .vtkhdf ImageData, or to .vtu or .vtk hexahedra, not '.{ext}'",
                     out.display()
                 )))
             }
@@ -218,6 +221,105 @@ pub fn fusion_labels(f: &crate::fuse::Fused, blocks: bool) -> converters::ImageG
         spacing: [h; 3],
         point_data: vec![],
         cell_data: vec![Attribute::scalars("label", Values::U8(labels))],
+    }
+}
+
+/// The surface and object voxels as hexahedra, each octree leaf as one cell: a block
+/// with one label is one 8³ cell, and inside a split block every homogeneous octant
+/// (4³, 2³) is one cell, down to single voxels (`blocks`: one cell per block that is
+/// object or holds surface). Cell data: `label` (2 surface, 3 object), `size` (edge, mm)
+/// and `level` (log₂ of the edge in voxels). Corners are shared; faces between leaves of
+/// different size are not conforming (hanging corners), as in any octree.
+pub fn fusion_hexahedra(f: &crate::fuse::Fused, blocks: bool) -> UnstructuredGrid {
+    use crate::fuse::{Label, B};
+    let mut points: Vec<[f32; 3]> = Vec::new();
+    let mut ids: HashMap<[i32; 3], i64> = HashMap::new();
+    let mut cells = converters::CellArray::new();
+    let (mut label, mut size, mut level) = (Vec::new(), Vec::new(), Vec::new());
+    let mut hex = |corner: [i32; 3], n: i32, l: u8| {
+        const ORDER: [[i32; 3]; 8] = [
+            [0, 0, 0],
+            [1, 0, 0],
+            [1, 1, 0],
+            [0, 1, 0],
+            [0, 0, 1],
+            [1, 0, 1],
+            [1, 1, 1],
+            [0, 1, 1],
+        ];
+        let c: Vec<i64> = ORDER
+            .iter()
+            .map(|o| {
+                let v = [0, 1, 2].map(|a| corner[a] + o[a] * n);
+                *ids.entry(v).or_insert_with(|| {
+                    points.push([0, 1, 2].map(|a| (f.origin[a] + v[a] as f64 * f.voxel) as f32));
+                    points.len() as i64 - 1
+                })
+            })
+            .collect();
+        cells.push(c);
+        label.push(l);
+        size.push((n as f64 * f.voxel) as f32);
+        level.push(n.trailing_zeros() as u8);
+    };
+    let solid = |l: u8| l == Label::Surface as u8 || l == Label::Object as u8;
+    let b = B as i32;
+    for (k, l) in &f.coarse {
+        if solid(*l as u8) {
+            hex(k.map(|c| c * b), b, *l as u8);
+        }
+    }
+    for (k, ls) in &f.leaves {
+        let base = k.map(|c| c * b);
+        if blocks {
+            let l = if ls.contains(&(Label::Surface as u8)) {
+                Label::Surface as u8
+            } else if ls.iter().filter(|&&l| l == Label::Object as u8).count() * 2 > ls.len() {
+                Label::Object as u8
+            } else {
+                continue;
+            };
+            hex(base, b, l);
+            continue;
+        }
+        // octree inside the block: emit homogeneous solid octants, split the others
+        let mut stack = vec![([0i32; 3], b)];
+        while let Some((o, n)) = stack.pop() {
+            let at = |v: [i32; 3]| ls[(v[0] + b * (v[1] + b * v[2])) as usize];
+            let first = at(o);
+            let uniform = (0..n).all(|z| {
+                (0..n).all(|y| (0..n).all(|x| at([o[0] + x, o[1] + y, o[2] + z]) == first))
+            });
+            if uniform {
+                if solid(first) {
+                    hex([0, 1, 2].map(|a| base[a] + o[a]), n, first);
+                }
+            } else {
+                let h = n / 2;
+                for q in (0..8).rev() {
+                    stack.push((
+                        [
+                            o[0] + (q & 1) * h,
+                            o[1] + ((q >> 1) & 1) * h,
+                            o[2] + ((q >> 2) & 1) * h,
+                        ],
+                        h,
+                    ));
+                }
+            }
+        }
+    }
+    let n = cells.len();
+    UnstructuredGrid {
+        points,
+        cells,
+        types: vec![converters::cell_type::HEXAHEDRON; n],
+        point_data: vec![],
+        cell_data: vec![
+            Attribute::scalars("label", Values::U8(label)),
+            Attribute::scalars("size", Values::F32(size)),
+            Attribute::scalars("level", Values::U8(level)),
+        ],
     }
 }
 

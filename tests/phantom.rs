@@ -46,7 +46,129 @@ fn vhf_skin_is_closed_manifold_and_encloses_the_anatomy() {
             .iter()
             .map(|j| j.name.as_str())
             .collect::<Vec<_>>(),
-        ["knee", "ankle"]
+        ["knee", "ankle", "mtp1", "mtp2", "mtp3", "mtp4", "mtp5"]
+    );
+    mtp_joints_sit_in_the_metatarsal_heads(&ph);
+    toes_are_separated(&ph);
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// Each MTP centre lies inside the bone, in its metatarsal head: in medio-lateral order
+/// along the ankle axis, 8–25 mm apart, 20–80 mm behind its toe's tip, with a
+/// horizontal axis perpendicular to its ray.
+fn mtp_joints_sit_in_the_metatarsal_heads(ph: &rangebody::phantom::Phantom) {
+    let joint = |n: &str| ph.joints.iter().find(|j| j.name == n).unwrap();
+    let bone = &ph
+        .parts
+        .iter()
+        .find(|p| p.name == "bone_phalanges")
+        .unwrap()
+        .mesh;
+    let scene = rangebody::capture::simulate::Scene::from_mesh(
+        &bone.points.positions,
+        &bone.triangles,
+        None,
+    )
+    .unwrap();
+    let ankle = joint("ankle");
+    let mut last = f64::MIN;
+    for k in 1..=5 {
+        let j = joint(&format!("mtp{k}"));
+        let tip = ph
+            .landmarks
+            .iter()
+            .find(|l| l.0 == format!("toe{k}"))
+            .unwrap()
+            .1;
+        let q =
+            parry3d::math::Vector::new(j.centre[0] as f32, j.centre[1] as f32, j.centre[2] as f32);
+        let proj = scene.mesh.project_local_point(q, true);
+        let depth = (proj.point - q).length();
+        let ml = dot(sub(j.centre, ankle.centre), ankle.axis);
+        let toe = dot(sub(tip, j.centre), sub(tip, j.centre)).sqrt();
+        let ray = sub(tip, j.centre);
+        let perp = dot(ray, j.axis) / toe;
+        eprintln!(
+            "mtp{k}: {:.1?} depth in bone {depth:.1} mm, medio-lateral {ml:.1} mm, toe {toe:.1} mm, axis·z {:.3}, axis·toe {perp:.2}",
+            j.centre, j.axis[2]
+        );
+        assert!(proj.is_inside && depth > 3.0, "mtp{k} not inside its head");
+        if k > 1 {
+            assert!(
+                ml - last > 8.0 && ml - last < 25.0,
+                "mtp{k} spacing {}",
+                ml - last
+            );
+        }
+        last = ml;
+        assert!(toe > 20.0 && toe < 80.0, "toe{k} {toe} mm long");
+        assert!(j.axis[2].abs() < 1e-9 && perp.abs() < 0.5);
+    }
+}
+
+/// Neighbouring toes have a cleft between them: along each toe (from 50 to 90 % of the
+/// way from its MTP centre to its tip), the segment to the same point of the next toe
+/// leaves the skin. Asserts at least 60 % of the positions for every pair and 85 % on
+/// average.
+fn toes_are_separated(ph: &rangebody::phantom::Phantom) {
+    let skin = &ph.skin;
+    let scene = rangebody::capture::simulate::Scene::from_mesh(
+        &skin.points.positions,
+        &skin.triangles,
+        None,
+    )
+    .unwrap();
+    let along = |k: usize, t: f64| {
+        let j = ph
+            .joints
+            .iter()
+            .find(|j| j.name == format!("mtp{k}"))
+            .unwrap()
+            .centre;
+        let tip = ph
+            .landmarks
+            .iter()
+            .find(|l| l.0 == format!("toe{k}"))
+            .unwrap()
+            .1;
+        [0, 1, 2].map(|a| j[a] + t * (tip[a] - j[a]))
+    };
+    let mut total = 0.0;
+    for k in 1..5 {
+        let ts: Vec<f64> = (0..=20).map(|i| 0.5 + 0.4 * i as f64 / 20.0).collect();
+        let open = ts
+            .iter()
+            .filter(|&&t| {
+                let (a, b) = (along(k, t), along(k + 1, t));
+                (1..100).any(|s| {
+                    let u = s as f64 / 100.0;
+                    let q = [0, 1, 2].map(|c| (a[c] + u * (b[c] - a[c])) as f32);
+                    !scene
+                        .mesh
+                        .project_local_point(parry3d::math::Vector::new(q[0], q[1], q[2]), true)
+                        .is_inside
+                })
+            })
+            .count() as f64
+            / ts.len() as f64;
+        eprintln!(
+            "toes {k}–{}: cleft at {:.0} % of the positions",
+            k + 1,
+            100.0 * open
+        );
+        assert!(open >= 0.6, "toes {k} and {} joined", k + 1);
+        total += open / 4.0;
+    }
+    assert!(
+        total >= 0.85,
+        "toes separated at {:.0} % only",
+        100.0 * total
     );
 }
 

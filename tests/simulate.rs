@@ -274,6 +274,34 @@ fn fused_against_truth(a: &std::path::Path) {
         sparse * 8 <= dense,
         "octree {sparse} bytes vs dense {dense}"
     );
+    // the solid as octree hexahedra: the same voxels as the dense labels, each an
+    // axis-aligned cube of its stated size
+    let hexes = rangebody::export::fusion_hexahedra(&f, false);
+    let dense_labels = rangebody::export::fusion_labels(&f, false);
+    let converters::Values::U8(dl) = &dense_labels.cell_data[0].values else {
+        panic!("u8 labels")
+    };
+    let solid = dl.iter().filter(|&&l| l == 2 || l == 3).count();
+    let converters::Values::F32(sizes) = &hexes.cell_data[1].values else {
+        panic!("f32 sizes")
+    };
+    let voxels: f64 = sizes.iter().map(|&s| (s as f64 / f.voxel).powi(3)).sum();
+    eprintln!(
+        "hexahedra: {} cells for {solid} solid voxels ({:.1} voxels per cell)",
+        hexes.cells.len(),
+        solid as f64 / hexes.cells.len() as f64
+    );
+    assert!((voxels - solid as f64).abs() < 0.5, "{voxels} vs {solid}");
+    for i in (0..hexes.cells.len()).step_by(97) {
+        let c = hexes.cells.cell(i);
+        let (p0, p6) = (hexes.points[c[0] as usize], hexes.points[c[6] as usize]);
+        for a in 0..3 {
+            assert!(
+                (p6[a] - p0[a] - sizes[i]).abs() < 1e-3,
+                "cell {i} not a cube"
+            );
+        }
+    }
 }
 
 #[test]

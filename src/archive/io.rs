@@ -972,6 +972,39 @@ impl Archive {
         self.set_str(g, "names", &serde_json::to_string(&names).expect("json"))
     }
 
+    /// Writes ground-truth landmarks (named points) under `/truth/landmarks`.
+    pub fn write_truth_landmarks(&self, landmarks: &[(String, [f64; 3])]) -> Result<()> {
+        let g = "truth/landmarks";
+        self.fresh_group(g, "landmarks")?;
+        let c = Array2::from_shape_fn((landmarks.len(), 3), |(i, j)| landmarks[i].1[j]);
+        self.write_array(g, "positions", c.view(), "mm", None)?;
+        let names: Vec<&str> = landmarks.iter().map(|l| l.0.as_str()).collect();
+        self.set_str(g, "names", &serde_json::to_string(&names).expect("json"))
+    }
+
+    /// Reads `/truth/landmarks` (empty when the subject has none).
+    pub fn read_truth_landmarks(&self) -> Result<Vec<(String, [f64; 3])>> {
+        let g = "truth/landmarks";
+        if !self.exists(g) {
+            return Ok(Vec::new());
+        }
+        let mut sy = BTreeMap::new();
+        let c: Array2<f64> = self.read_checked(g, "landmarks", "positions", &mut sy)?;
+        let names: Vec<String> = serde_json::from_str(&self.get_str(g, "names")?)
+            .map_err(|e| self.err(format!("/{g}"), format!("names: not a JSON list: {e}")))?;
+        if names.len() != c.nrows() {
+            return Err(self.err(
+                format!("/{g}/positions"),
+                format!("{} rows for {} names", c.nrows(), names.len()),
+            ));
+        }
+        Ok(names
+            .into_iter()
+            .zip(c.outer_iter())
+            .map(|(n, r)| (n, [r[0], r[1], r[2]]))
+            .collect())
+    }
+
     pub fn read_truth_mesh(&self, name: &str) -> Result<converters::TriMesh> {
         let g = format!("truth/{name}");
         if !self.exists(&g) {

@@ -154,7 +154,10 @@ def phantom_exports():
         nt = f["truth/skin/triangles"].shape[0]
         assert "Andreassen" in as_str(f.attrs["attribution"])
         names = json.loads(as_str(f["truth/joints"].attrs["names"]))
-        assert names == ["knee", "ankle"], names
+        assert names == ["knee", "ankle", "mtp1", "mtp2", "mtp3", "mtp4", "mtp5"], names
+        lm = json.loads(as_str(f["truth/landmarks"].attrs["names"]))
+        assert lm == [f"toe{k}" for k in range(1, 6)], lm
+        assert f["truth/landmarks/positions"].shape == (5, 3)
         nrange = int(f["range/front/pos0/valid"][()].astype(bool).sum())
     for ext in ("ply", "obj", "vtp"):
         m = pv.read(demo / f"phantom_skin.{ext}")
@@ -178,7 +181,18 @@ def phantom_exports():
     mesh = pv.read(demo / "phantom_fused_mesh.ply")
     assert mesh.n_cells > 100_000 and mesh.n_open_edges == 0, (mesh.n_cells, mesh.n_open_edges)
     labels = pv.read(demo / "phantom_fused_labels.vtkhdf")
-    assert int((np.asarray(labels.cell_data["label"]) == 2).sum()) == nsurf
+    lab = np.asarray(labels.cell_data["label"])
+    assert int((lab == 2).sum()) == nsurf
+    # the octree hexahedra: surface and object voxels only, the same solid volume
+    hexes = pv.read(demo / "phantom_fused_voxels.vtu")
+    hl = np.asarray(hexes.cell_data["label"])
+    assert set(np.unique(hl)) <= {2, 3}, np.unique(hl)
+    assert int((hl == 2).sum()) <= nsurf
+    vol = float(hexes.compute_cell_sizes(length=False, area=False)["Volume"].sum())
+    h = float(labels.spacing[0])
+    want = float(((lab == 2) | (lab == 3)).sum()) * h**3
+    assert abs(vol - want) <= 1e-4 * want, (vol, want)
+    assert hexes.n_cells < ((lab == 2) | (lab == 3)).sum(), hexes.n_cells
 
 
 check("phantom skin, rig and range exports open in pyvista and meshio", phantom_exports)

@@ -9,6 +9,8 @@
 //! Euclidean distance transforms of the voxelised solids; the level set is meshed by
 //! marching tetrahedra, so the skin is closed, manifold and free of self-intersections.
 
+pub mod rays;
+
 use crate::error::{Error, Result};
 use crate::geometry::{
     distance_transform, iso_surface, voxelize_into, GeneralizedCylinder, Grid, Section, Spline,
@@ -40,6 +42,9 @@ pub struct Phantom {
     pub skin: TriMesh,
     pub parts: Vec<Part>,
     pub joints: Vec<Joint>,
+    /// Named anatomical points (world mm): `toe1`…`toe5`, the distal end of each toe's
+    /// bones (big toe first).
+    pub landmarks: Vec<(String, [f64; 3])>,
     pub attribution: String,
     pub source: String,
     /// Turn applied to the foot bones about the ankle axis to stand the foot (radians).
@@ -60,6 +65,12 @@ pub struct PhantomParams {
     pub min_thickness: f64,
     /// Radius of the morphological closing of the anatomy (mm).
     pub closing: f64,
+    /// Half-width of the clefts between the toes (mm); 0: the toes stay joined.
+    pub toe_cleft: f64,
+    /// The clefts begin this far distal of the two metatarsal heads' centres (mm).
+    pub toe_web: f64,
+    /// Tissue never thinner than this over the toe bones beside a cleft (mm).
+    pub toe_tissue: f64,
 }
 
 impl Default for PhantomParams {
@@ -70,6 +81,9 @@ impl Default for PhantomParams {
             smooth: 3.0,
             min_thickness: 4.0,
             closing: 12.0,
+            toe_cleft: 1.5,
+            toe_web: 15.0,
+            toe_tissue: 2.0,
         }
     }
 }
@@ -135,6 +149,7 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
         ));
     }
     let dorsiflexion = stand_foot(&mut parts)?;
+    let rays = toe_rays(&parts)?;
     let meshes: Vec<&TriMesh> = parts.iter().map(|x| &x.mesh).collect();
     let (lo, hi) = bounds(&meshes);
     let grid = Grid::covering(lo, hi, p.voxel, 24.0 + p.closing);
@@ -260,8 +275,16 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
     // centres is a staircase that would print on the skin where the floor is active)
     let mut nearest = nearest;
     crate::geometry::gaussian_blur(&grid, &mut nearest, 1.5 * p.voxel);
-    for (f, d) in field.iter_mut().zip(&nearest) {
-        *f = f.min(*d - p.min_thickness as f32);
+    // the clefts between the toes, and under them a thinner floor
+    let clefts = toe_clefts(&grid, &rays, p, &mut field);
+    for ((f, d), &(b, toe)) in field.iter_mut().zip(&nearest).zip(&clefts) {
+        let general = *d - p.min_thickness as f32;
+        let cap = if b > 0.0 {
+            (1.0 - b) * general + b * (toe - p.toe_tissue as f32)
+        } else {
+            general
+        };
+        *f = f.min(cap);
         if *f == 0.0 {
             *f = 1e-6;
         }
@@ -293,7 +316,19 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
     for part in parts.iter_mut() {
         mv(&mut part.mesh);
     }
-    let joints = joints(&parts)?;
+    let mut joints = joints(&parts)?;
+    joints.extend(rays.mtp_joints([0.0, 0.0, 1.0]).into_iter().map(|mut j| {
+        j.centre = [0, 1, 2].map(|k| j.centre[k] + shift[k]);
+        j
+    }));
+    let landmarks = (0..5)
+        .map(|k| {
+            (
+                format!("toe{}", k + 1),
+                [0, 1, 2].map(|a| rays.tips[k][a] + shift[a]),
+            )
+        })
+        .collect();
     // the calf muscle: gastrocnemius (both heads) and soleus, as three closed shells
     let mut calf = TriMesh::default();
     for n in [
@@ -319,9 +354,158 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
         skin,
         parts,
         joints,
+        landmarks,
         attribution: VHF_ATTRIBUTION.into(),
         source: data.display().to_string(),
     })
+}
+
+/// The five rays of the (stood) foot, from the `Phalanges` surface.
+fn toe_rays(parts: &[Part]) -> Result<rays::Rays> {
+    let centroid = |n: &str| -> Result<[f64; 3]> {
+        let m = parts
+            .iter()
+            .find(|x| x.name == n)
+            .ok_or_else(|| Error::Param(format!("phantom: no {n} STL")))?;
+        let v = &m.mesh.points.positions;
+        Ok(v.iter()
+            .fold([0.0; 3], |a, p| {
+                [a[0] + p[0] as f64, a[1] + p[1] as f64, a[2] + p[2] as f64]
+            })
+            .map(|s| s / v.len().max(1) as f64))
+    };
+    let (heel, toes) = (centroid("bone_calcaneus")?, centroid("bone_phalanges")?);
+    let ankle = joints(parts)?
+        .into_iter()
+        .find(|j| j.name == "ankle")
+        .expect("ankle");
+    let phalanges = &parts
+        .iter()
+        .find(|x| x.name == "bone_phalanges")
+        .expect("found above")
+        .mesh;
+    rays::segment(phalanges, [0, 1, 2].map(|k| toes[k] - heel[k]), ankle.axis)
+}
+
+/// Carves a cleft between each pair of neighbouring toes into the envelope `field`: a
+/// slot of half-width `toe_cleft` along the surface equidistant from the two rays' bones,
+/// from `toe_web` mm distal of their metatarsal heads (with a rounded end) to the tips,
+/// smoothed (σ = 1 mm) and blended in by a smooth maximum. Returns, per grid point, how
+/// much the tissue floor beside a cleft is lowered (0 elsewhere, 1 at the cleft) and the
+/// distance to the toe bones there (from 0.75 mm distance fields, finer than the
+/// envelope's), so the floor can be `toe_tissue` over them.
+fn toe_clefts(
+    grid: &Grid,
+    rays: &rays::Rays,
+    p: &PhantomParams,
+    field: &mut [f32],
+) -> Vec<(f32, f32)> {
+    let mut out = vec![(0f32, f32::INFINITY); grid.len()];
+    if p.toe_cleft <= 0.0 {
+        return out;
+    }
+    // per-ray distance fields on a 0.75 mm grid around the rays
+    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+    let rg = &rays.grid;
+    let [rx, ry, _] = rg.dims;
+    for (i, &l) in rays.labels.iter().enumerate() {
+        if l != 0 {
+            let q = rg.point(i % rx, (i / rx) % ry, i / (rx * ry));
+            for a in 0..3 {
+                lo[a] = lo[a].min(q[a]);
+                hi[a] = hi[a].max(q[a]);
+            }
+        }
+    }
+    let dg = Grid::covering(lo, hi, 0.75, 12.0);
+    let [dx, dy, _] = dg.dims;
+    let sites: Vec<Vec<bool>> = (0..5u8)
+        .map(|k| {
+            (0..dg.len())
+                .map(|i| rays.label_at(dg.point(i % dx, (i / dx) % dy, i / (dx * dy))) == k + 1)
+                .collect()
+        })
+        .collect();
+    let dist: Vec<Vec<f32>> = sites
+        .par_iter()
+        .map(|s| distance_transform(&dg, s))
+        .collect();
+    // trilinear sample of a distance field (None outside its grid)
+    let sample = |f: &[f32], q: [f64; 3]| -> Option<f64> {
+        let mut base = [0usize; 3];
+        let mut w = [0f64; 3];
+        for a in 0..3 {
+            let t = (q[a] - dg.origin[a]) / dg.h;
+            if t < 0.0 || t >= (dg.dims[a] - 1) as f64 {
+                return None;
+            }
+            base[a] = t.floor() as usize;
+            w[a] = t - t.floor();
+        }
+        let mut v = 0.0;
+        for c in 0..8 {
+            let o = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
+            let wt: f64 = (0..3)
+                .map(|a| if o[a] == 1 { w[a] } else { 1.0 - w[a] })
+                .product();
+            let idx = (base[0] + o[0]) + dx * ((base[1] + o[1]) + dy * (base[2] + o[2]));
+            v += wt * f[idx] as f64;
+        }
+        Some(v)
+    };
+    let s_of = |q: [f64; 3]| {
+        (0..3)
+            .map(|a| (q[a] - rays.origin[a]) * rays.axial[a])
+            .sum::<f64>()
+    };
+    let web: Vec<f64> = (0..4)
+        .map(|k| s_of(rays.heads[k]).max(s_of(rays.heads[k + 1])) + p.toe_web)
+        .collect();
+    let w = p.toe_cleft;
+    let low = -3.0 * w;
+    let [nx, ny, _] = grid.dims;
+    let mut slot = vec![low as f32; grid.len()];
+    slot.par_iter_mut()
+        .zip(out.par_iter_mut())
+        .enumerate()
+        .for_each(|(i, (sl, o))| {
+            let q = grid.point(i % nx, (i / nx) % ny, i / (nx * ny));
+            let mut d = [0f64; 5];
+            for k in 0..5 {
+                match sample(&dist[k], q) {
+                    Some(v) => d[k] = v,
+                    None => return,
+                }
+            }
+            let mut order = [0usize, 1, 2, 3, 4];
+            order.sort_by(|&a, &b| d[a].total_cmp(&d[b]));
+            o.1 = d[order[0]] as f32;
+            let (k1, k2) = (order[0], order[1]);
+            if k1.abs_diff(k2) != 1 {
+                return;
+            }
+            let pair = k1.min(k2);
+            let half = 0.5 * (d[k2] - d[k1]);
+            let behind = (web[pair] - s_of(q)).max(0.0);
+            *sl = (w - (half * half + behind * behind).sqrt()).max(low) as f32;
+        });
+    crate::geometry::gaussian_blur(grid, &mut slot, 1.0);
+    let kb = 0.5f64;
+    field
+        .par_iter_mut()
+        .zip(out.par_iter_mut())
+        .zip(&slot)
+        .for_each(|((f, o), &sl)| {
+            let (a, b) = (*f as f64, sl as f64);
+            if b <= low + 1e-3 {
+                return;
+            }
+            // smooth maximum of the envelope and the slot
+            let m = a.max(b);
+            *f = (m + kb * (1.0 + (-(a - b).abs() / kb).exp()).ln()) as f32;
+            o.0 = ((b + 2.0 * w) / (2.0 * w)).clamp(0.0, 1.0) as f32;
+        });
+    out
 }
 
 /// The foot bones (everything but the tibia, fibula, patella and the muscles), turned
@@ -561,6 +745,7 @@ pub fn analytic(voxel: f64) -> Phantom {
             axis: [1.0, 0.0, 0.0],
         },
     ];
+    let mut landmarks = Vec::new();
     for (i, &x) in RAY_X.iter().enumerate() {
         let base = [x * 0.6, 60.0, 36.0];
         let head = [x, 138.0, 20.0];
@@ -588,6 +773,7 @@ pub fn analytic(voxel: f64) -> Phantom {
             centre: head,
             axis: [1.0, 0.0, 0.0],
         });
+        landmarks.push((format!("toe{}", i + 1), [x * 1.05, 140.0 + len, 15.0]));
     }
     let calf = gc(
         &[
@@ -661,6 +847,7 @@ pub fn analytic(voxel: f64) -> Phantom {
         joints,
         attribution: "analytic phantom (rangebody)".into(),
         source: "analytic".into(),
+        landmarks,
         dorsiflexion: 0.0,
     }
 }
