@@ -58,3 +58,26 @@ if sim:
     print("|---|---|---|---|---|")
     for r in sim:
         print(f"| {r['stacks']} | {r['frames_per_stack']} | {r['skin_triangles']} | {r['phantom_seconds']} | {r['render_seconds']} |")
+
+fz = [r for r in rows if r["bench"] == "fuse" and r["impl"] != "rangebody"]
+if fz:
+    print("\n## Fuse\n")
+    print("The VHF phantom's eight range images (simulated at 1280×1024, decoded and triangulated with the")
+    print("true rig), fused at the same voxel size, 2 threads. `rangebody` is `fuse::fuse` (carving, labels,")
+    print("surface points with normals, smoothing: everything `run fuse` stores). The peer is Open3D 0.20's")
+    print("TSDF `VoxelBlockGrid` (CPU, block resolution 16, truncation 4 voxels) on pinhole depth maps of the")
+    print("same points, its surface then extracted with `extract_point_cloud(weight_threshold=0.5)`. Both sets of")
+    print("points are scored by the same code against the true skin: accuracy = distance of each point to the")
+    print("true surface, completeness = distance of each true-skin vertex some view saw (above the floor) to the")
+    print("nearest point, Chamfer = the mean of the two means.\n")
+    print("| voxel mm | implementation | ms per image | extraction s | total s | points | accuracy mean / median mm | completeness mm | Chamfer mm | total ÷ rangebody |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    ours = {r["voxel"]: r for r in fz if r["impl"] == "rangebody-scored"}
+    for r in sorted(fz, key=lambda r: (-float(r["voxel"]), r["impl"])):
+        total = r["seconds"] + r.get("extract_seconds", 0.0)
+        base = ours.get(r["voxel"])
+        ratio = total / base["seconds"] if base else float("nan")
+        name = "rangebody" if r["impl"] == "rangebody-scored" else r["impl"]
+        ext = r.get("extract_seconds", "—")
+        print(f"| {r['voxel']} | {name} | {r['ms_per_image']} | {ext} | {total:.3f} | {r['points']} | "
+              f"{r['accuracy_mean_mm']} / {r['accuracy_median_mm']} | {r['completeness_mean_mm']} | {r['chamfer_mm']} | {ratio:.2f} |")

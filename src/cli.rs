@@ -807,7 +807,7 @@ pub fn fuse_views(
 
 /// A floor under the subject: the 1 mm slice among the lowest tenth of the points' heights
 /// that holds the most points, if it holds at least 5 % of all.
-fn detect_floor(zs: &mut [f32]) -> Option<f64> {
+pub fn detect_floor(zs: &mut [f32]) -> Option<f64> {
     if zs.len() < 100 {
         return None;
     }

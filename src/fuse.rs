@@ -39,8 +39,8 @@
 use crate::rig::{Camera, Pose};
 use ndarray::Array2;
 use rayon::prelude::*;
+use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
 
 /// Block edge in voxels.
 pub const B: usize = 8;
@@ -167,11 +167,11 @@ impl Fused {
 
     /// A lookup table over the blocks.
     pub fn index(&self) -> FusedIndex<'_> {
-        let mut coarse = HashMap::new();
+        let mut coarse = HashMap::default();
         for (k, l) in &self.coarse {
             coarse.insert(*k, *l);
         }
-        let mut leaves = HashMap::new();
+        let mut leaves = HashMap::default();
         for (i, (k, _)) in self.leaves.iter().enumerate() {
             leaves.insert(*k, i);
         }
@@ -345,26 +345,35 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
     }
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
-    let mut pts_all: Vec<(usize, [f64; 3])> = Vec::new();
-    for (vi, v) in views.iter().enumerate() {
-        let (rows, cols, _) = v.points.dim();
-        for y in 0..rows {
-            for x in 0..cols {
-                let Some(q) = measured(&v.points, y, x) else {
-                    continue;
-                };
-                if floor_cut.is_some_and(|f| q[2] < f) {
-                    continue;
+    let per_view: Vec<Vec<[f64; 3]>> = views
+        .par_iter()
+        .map(|v| {
+            let cells: Vec<[f64; 3]> = match v.points.as_slice() {
+                Some(flat) => flat
+                    .chunks_exact(3)
+                    .filter(|q| q.iter().all(|c| c.is_finite()))
+                    .map(|q| [q[0] as f64, q[1] as f64, q[2] as f64])
+                    .collect(),
+                None => {
+                    let (rows, cols, _) = v.points.dim();
+                    (0..rows)
+                        .flat_map(|y| (0..cols).filter_map(move |x| measured(&v.points, y, x)))
+                        .collect()
                 }
-                for k in 0..3 {
-                    lo[k] = lo[k].min(q[k]);
-                    hi[k] = hi[k].max(q[k]);
-                }
-                pts_all.push((vi, q));
-            }
+            };
+            cells
+                .into_iter()
+                .filter(|q| !floor_cut.is_some_and(|f| q[2] < f))
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    for q in per_view.iter().flatten() {
+        for k in 0..3 {
+            lo[k] = lo[k].min(q[k]);
+            hi[k] = hi[k].max(q[k]);
         }
     }
-    if pts_all.is_empty() {
+    if per_view.iter().all(|v| v.is_empty()) {
         return Err("no measured points above the floor in the range images".into());
     }
     let pad = 2.0 * B as f64 * h;
@@ -372,8 +381,12 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
     let blocks = [0, 1, 2].map(|k| (((hi[k] + pad - origin[k]) / (B as f64 * h)).ceil()) as usize);
     let key =
         |q: &[f64; 3]| -> [i32; 3] { [0, 1, 2].map(|k| ((q[k] - origin[k]) / h).floor() as i32) };
-    let mut acc: HashMap<[i32; 3], Acc> = HashMap::new();
-    for (vi, q) in &pts_all {
+    let mut acc: HashMap<[i32; 3], Acc> = HashMap::default();
+    for (vi, q) in per_view
+        .iter()
+        .enumerate()
+        .flat_map(|(vi, v)| v.iter().map(move |q| (vi, q)))
+    {
         let a = acc.entry(key(q)).or_default();
         for k in 0..3 {
             a.sum[k] += q[k];
@@ -382,7 +395,7 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
         a.n += 1;
         a.views |= 1u64 << (vi % 64);
     }
-    drop(pts_all);
+    drop(per_view);
     // 2. views: depth maps and pyramids
     let prepared: Vec<PreparedView> = views
         .par_iter()
@@ -417,10 +430,15 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
         g.len() as u32
     };
     let min_occluded = p.min_occluded.clamp(1, n_groups.max(1));
-    let surface_blocks: std::collections::HashSet<[i32; 3]> = acc
-        .keys()
-        .map(|k| k.map(|c| c.div_euclid(B as i32)))
-        .collect();
+    // per block holding measured points: a bit per voxel that holds some
+    let mut surface_bits: HashMap<[i32; 3], [u64; B3 / 64]> = HashMap::default();
+    for k in acc.keys() {
+        let l = k.map(|c| c.rem_euclid(B as i32) as usize);
+        let li = l[0] + B * (l[1] + B * l[2]);
+        surface_bits
+            .entry(k.map(|c| c.div_euclid(B as i32)))
+            .or_insert([0; B3 / 64])[li / 64] |= 1u64 << (li % 64);
+    }
     // 3. blocks
     let nb = blocks[0] * blocks[1] * blocks[2];
     let block_key = |i: usize| -> [i32; 3] {
@@ -431,7 +449,10 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
         ]
     };
     let bl = B as f64 * h;
-    let block_votes = |bk: [i32; 3], pv: &PreparedView| -> BlockVote {
+    // the vote of one view on a cube (`corner`, edge `size` mm); the pixel box grows by
+    // `grow` pixels (sub-cubes: so that every voxel centre's pixel lies inside it despite
+    // the lens distortion bending the cube's edges)
+    let cube_votes = |corner: [f64; 3], size: f64, grow: f64, pv: &PreparedView| -> BlockVote {
         let mut zmin = f64::INFINITY;
         let mut zmax = f64::NEG_INFINITY;
         let (mut x0, mut y0, mut x1, mut y1) = (
@@ -441,7 +462,7 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
             f64::NEG_INFINITY,
         );
         for c in 0..8 {
-            let corner = [0, 1, 2].map(|k| origin[k] + (bk[k] as f64 + ((c >> k) & 1) as f64) * bl);
+            let corner = [0, 1, 2].map(|k| corner[k] + ((c >> k) & 1) as f64 * size);
             let cc = pv.to_camera(corner);
             if cc.z <= 1e-6 {
                 return BlockVote::None;
@@ -454,6 +475,7 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
             x1 = x1.max(q.x);
             y1 = y1.max(q.y);
         }
+        let (x0, y0, x1, y1) = (x0 - grow, y0 - grow, x1 + grow, y1 + grow);
         let (h_img, w_img) = pv.depth.dim();
         if x1 < 0.0 || y1 < 0.0 || x0 > (w_img - 1) as f64 || y0 > (h_img - 1) as f64 {
             return BlockVote::None;
@@ -472,6 +494,10 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
         } else {
             BlockVote::None
         }
+    };
+    let block_votes = |bk: [i32; 3], pv: &PreparedView| -> BlockVote {
+        let corner = [0, 1, 2].map(|k| origin[k] + bk[k] as f64 * bl);
+        cube_votes(corner, bl, 0.0, pv)
     };
     // per-voxel votes in one view: (space, occluded)
     let voxel_vote = |centre: [f64; 3], pv: &PreparedView| -> (bool, bool) {
@@ -503,7 +529,9 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
                 return (bk, BlockOut::Unseen);
             }
             let votes: Vec<BlockVote> = prepared.iter().map(|pv| block_votes(bk, pv)).collect();
-            let has_surface = surface_blocks.contains(&bk);
+            let bits = surface_bits.get(&bk);
+            let has_surface = bits.is_some();
+            let is_surface = |li: usize| bits.is_some_and(|b| b[li / 64] >> (li % 64) & 1 != 0);
             let straddles_floor = floor_cut.is_some_and(|f| origin[2] + bk[2] as f64 * bl < f);
             if !has_surface && !straddles_floor {
                 if votes.iter().all(|v| *v == BlockVote::None) {
@@ -524,46 +552,77 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
             }
             let mut labels = vec![Label::Unseen as u8; B3];
             let mut surf_votes = Vec::new();
-            for lz in 0..B {
-                for ly in 0..B {
-                    for lx in 0..B {
-                        let v = [
-                            bk[0] * B as i32 + lx as i32,
-                            bk[1] * B as i32 + ly as i32,
-                            bk[2] * B as i32 + lz as i32,
-                        ];
-                        let centre = [0, 1, 2].map(|k| origin[k] + (v[k] as f64 + 0.5) * h);
-                        let li = lx + B * (ly + B * lz);
-                        if floor_cut.is_some_and(|f| centre[2] < f) && !acc.contains_key(&v) {
-                            continue; // below the floor: out of the volume (unseen)
-                        }
-                        let (mut sp, mut groups) = (0u32, 0u64);
-                        for (pv, bv) in prepared.iter().zip(&votes) {
-                            let g = 1u64 << (pv.v.group % 64);
-                            match bv {
-                                BlockVote::None => {}
-                                BlockVote::Space => sp += 1,
-                                BlockVote::Occluded => groups |= g,
-                                BlockVote::Mixed => {
-                                    let (s, o) = voxel_vote(centre, pv);
-                                    sp += s as u32;
-                                    if o {
-                                        groups |= g;
+            // octants of 4³ voxels: a view mixed over the block may be all space or all
+            // occluded over an octant (the answer its voxels would each give)
+            const O: usize = B / 2;
+            for oct in 0..8 {
+                let o = [oct & 1, (oct >> 1) & 1, (oct >> 2) & 1].map(|c| c * O);
+                let corner =
+                    [0, 1, 2].map(|k| origin[k] + (bk[k] as f64 * B as f64 + o[k] as f64) * h);
+                let ovotes: Vec<BlockVote> = prepared
+                    .iter()
+                    .zip(&votes)
+                    .map(|(pv, bv)| match bv {
+                        BlockVote::Mixed => match cube_votes(corner, O as f64 * h, 1.0, pv) {
+                            BlockVote::Space => BlockVote::Space,
+                            BlockVote::Occluded => BlockVote::Occluded,
+                            _ => BlockVote::Mixed,
+                        },
+                        other => *other,
+                    })
+                    .collect();
+                // a view that sees all of the octant as space decides its voxels without
+                // measured points; elsewhere the first space vote does
+                let oct_space = ovotes.contains(&BlockVote::Space);
+                for lz in o[2]..o[2] + O {
+                    for ly in o[1]..o[1] + O {
+                        for lx in o[0]..o[0] + O {
+                            let v = [
+                                bk[0] * B as i32 + lx as i32,
+                                bk[1] * B as i32 + ly as i32,
+                                bk[2] * B as i32 + lz as i32,
+                            ];
+                            let centre = [0, 1, 2].map(|k| origin[k] + (v[k] as f64 + 0.5) * h);
+                            let li = lx + B * (ly + B * lz);
+                            if floor_cut.is_some_and(|f| centre[2] < f) && !is_surface(li) {
+                                continue; // below the floor: out of the volume (unseen)
+                            }
+                            let surface = is_surface(li);
+                            if !surface && oct_space {
+                                labels[li] = Label::Space as u8;
+                                continue;
+                            }
+                            let (mut sp, mut groups) = (0u32, 0u64);
+                            for (pv, bv) in prepared.iter().zip(&ovotes) {
+                                let g = 1u64 << (pv.v.group % 64);
+                                match bv {
+                                    BlockVote::None => {}
+                                    BlockVote::Space => sp += 1,
+                                    BlockVote::Occluded => groups |= g,
+                                    BlockVote::Mixed => {
+                                        let (s, o) = voxel_vote(centre, pv);
+                                        sp += s as u32;
+                                        if o {
+                                            groups |= g;
+                                        }
                                     }
                                 }
+                                if sp > 0 && !surface {
+                                    break; // space whatever the other views say
+                                }
                             }
+                            let oc = groups.count_ones();
+                            labels[li] = if surface {
+                                surf_votes.push((v, sp));
+                                Label::Surface as u8
+                            } else if sp > 0 {
+                                Label::Space as u8
+                            } else if oc >= min_occluded {
+                                Label::Object as u8
+                            } else {
+                                Label::Unseen as u8
+                            };
                         }
-                        let oc = groups.count_ones();
-                        labels[li] = if acc.contains_key(&v) {
-                            surf_votes.push((v, sp));
-                            Label::Surface as u8
-                        } else if sp > 0 {
-                            Label::Space as u8
-                        } else if oc >= min_occluded {
-                            Label::Object as u8
-                        } else {
-                            Label::Unseen as u8
-                        };
                     }
                 }
             }
@@ -584,7 +643,7 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
     // 4. conflicts: points in voxels that more views see through than measured them
     let mut coarse = Vec::new();
     let mut leaves = Vec::new();
-    let mut dropped = std::collections::HashSet::new();
+    let mut dropped = HashSet::default();
     for (bk, o) in outs {
         match o {
             BlockOut::Unseen => {}
@@ -603,19 +662,45 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
         }
     }
     // 5. surface points: mean, spread; normals by PCA of the neighbourhood, oriented
-    // towards the cameras that measured them
+    // towards the cameras that measured them. Arrays over the sorted surface voxels, with
+    // each voxel's 27-neighbourhood (itself included) as indices.
     let mut keys: Vec<[i32; 3]> = acc
         .keys()
         .filter(|k| !dropped.contains(*k))
         .copied()
         .collect();
-    keys.sort();
-    let mean_of = |k: &[i32; 3]| {
-        let a = &acc[k];
-        let n = a.n as f64;
-        [a.sum[0] / n, a.sum[1] / n, a.sum[2] / n]
-    };
-    let means: HashMap<[i32; 3], [f64; 3]> = keys.iter().map(|k| (*k, mean_of(k))).collect();
+    keys.par_sort_unstable();
+    let index: HashMap<[i32; 3], u32> = keys
+        .iter()
+        .enumerate()
+        .map(|(i, k)| (*k, i as u32))
+        .collect();
+    let accs: Vec<Acc> = keys.iter().map(|k| acc[k]).collect();
+    drop(acc);
+    let nbrs: Vec<Vec<u32>> = keys
+        .par_iter()
+        .map(|k| {
+            let mut out = Vec::with_capacity(27);
+            for dz in -1..=1 {
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        if let Some(&j) = index.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                            out.push(j);
+                        }
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    drop(index);
+    let means: Vec<[f64; 3]> = accs
+        .iter()
+        .map(|a| {
+            let n = a.n as f64;
+            [a.sum[0] / n, a.sum[1] / n, a.sum[2] / n]
+        })
+        .collect();
     let centres: Vec<Option<nalgebra::Vector3<f64>>> = views
         .iter()
         .map(|v| {
@@ -628,39 +713,28 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
     // without cameras, normals point away from the centroid of the surface
     let centroid = {
         let n = means.len().max(1) as f64;
-        means.values().fold(nalgebra::Vector3::zeros(), |a, m| {
+        means.iter().fold(nalgebra::Vector3::zeros(), |a, m| {
             a + nalgebra::Vector3::from(*m) / n
         })
     };
-    let neighbours = |k: &[i32; 3]| -> Vec<[f64; 3]> {
-        let mut out = Vec::with_capacity(27);
-        for dz in -1..=1 {
-            for dy in -1..=1 {
-                for dx in -1..=1 {
-                    if let Some(m) = means.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
-                        out.push(*m);
-                    }
-                }
-            }
-        }
-        out
-    };
-    let normal_of = |k: &[i32; 3]| -> [f64; 3] {
-        let nb = neighbours(k);
+    let normal_of = |i: usize| -> [f64; 3] {
+        let nb = &nbrs[i];
         let n = nb.len() as f64;
-        let c = nb.iter().fold([0.0; 3], |a, q| {
+        let c = nb.iter().fold([0.0; 3], |a, &j| {
+            let q = means[j as usize];
             [a[0] + q[0] / n, a[1] + q[1] / n, a[2] + q[2] / n]
         });
         let mut cov = nalgebra::Matrix3::<f64>::zeros();
-        for q in &nb {
+        for &j in nb {
+            let q = means[j as usize];
             let d = nalgebra::Vector3::new(q[0] - c[0], q[1] - c[1], q[2] - c[2]);
             cov += d * d.transpose();
         }
         let e = cov.symmetric_eigen();
         let mut nrm = e.eigenvectors.column(e.eigenvalues.imin()).into_owned();
         // towards the cameras that measured it
-        let m = nalgebra::Vector3::from(means[k]);
-        let a = &acc[k];
+        let m = nalgebra::Vector3::from(means[i]);
+        let a = &accs[i];
         let mut to_cam = nalgebra::Vector3::zeros();
         for (vi, cc) in centres.iter().enumerate() {
             if let Some(cc) = cc {
@@ -681,50 +755,42 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
         }
         [nrm.x, nrm.y, nrm.z]
     };
-    let normals: HashMap<[i32; 3], [f64; 3]> =
-        keys.par_iter().map(|k| (*k, normal_of(k))).collect();
+    let normals: Vec<[f64; 3]> = (0..keys.len()).into_par_iter().map(normal_of).collect();
     let mut pts = means.clone();
     for _ in 0..p.smooth_iterations {
-        let next: HashMap<[i32; 3], [f64; 3]> = keys
-            .par_iter()
-            .map(|k| {
-                let q = pts[k];
-                let n = normals[k];
+        pts = (0..keys.len())
+            .into_par_iter()
+            .map(|i| {
+                let q = pts[i];
+                let n = normals[i];
                 let (mut s, mut c) = (0.0, 0.0);
-                for dz in -1..=1 {
-                    for dy in -1..=1 {
-                        for dx in -1..=1 {
-                            if (dx, dy, dz) == (0, 0, 0) {
-                                continue;
-                            }
-                            if let Some(o) = pts.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
-                                s += (0..3).map(|i| (o[i] - q[i]) * n[i]).sum::<f64>();
-                                c += 1.0;
-                            }
-                        }
+                for &j in &nbrs[i] {
+                    if j as usize == i {
+                        continue;
                     }
+                    let o = pts[j as usize];
+                    s += (0..3).map(|k| (o[k] - q[k]) * n[k]).sum::<f64>();
+                    c += 1.0;
                 }
                 let off = if c > 0.0 {
                     p.smooth_weight * s / c
                 } else {
                     0.0
                 };
-                (*k, [0, 1, 2].map(|i| q[i] + off * n[i]))
+                [0, 1, 2].map(|k| q[k] + off * n[k])
             })
             .collect();
-        pts = next;
     }
-    let surface = keys
-        .iter()
-        .map(|k| {
-            let a = &acc[k];
-            let m = means[k];
+    let surface = (0..keys.len())
+        .map(|i| {
+            let a = &accs[i];
+            let m = means[i];
             let n = a.n as f64;
             let var = (a.sq / n - m.iter().map(|c| c * c).sum::<f64>()).max(0.0);
             SurfacePoint {
-                voxel: *k,
-                point: pts[k].map(|c| c as f32),
-                normal: normals[k].map(|c| c as f32),
+                voxel: keys[i],
+                point: pts[i].map(|c| c as f32),
+                normal: normals[i].map(|c| c as f32),
                 count: a.n,
                 spread: var.sqrt() as f32,
             }
