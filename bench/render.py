@@ -72,12 +72,12 @@ if fz:
     print("nearest point, Chamfer = the mean of the two means.\n")
     print("| voxel mm | implementation | ms per image | extraction s | total s | points | accuracy mean / median mm | completeness mm | Chamfer mm | total ÷ rangebody |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    ours = {r["voxel"]: r for r in fz if r["impl"] == "rangebody-scored"}
+    ours = {float(r["voxel"]): r for r in fz if r["impl"] == "rangebody-scored"}
     for r in sorted(fz, key=lambda r: (-float(r["voxel"]), r["impl"])):
         total = r["seconds"] + r.get("extract_seconds", 0.0)
-        base = ours.get(r["voxel"])
+        base = ours.get(float(r["voxel"]))
         ratio = total / base["seconds"] if base else float("nan")
         name = "rangebody" if r["impl"] == "rangebody-scored" else r["impl"]
         ext = r.get("extract_seconds", "—")
-        print(f"| {r['voxel']} | {name} | {r['ms_per_image']} | {ext} | {total:.3f} | {r['points']} | "
+        print(f"| {float(r['voxel']):g} | {name} | {r['ms_per_image']} | {ext} | {total:.3f} | {r['points']} | "
               f"{r['accuracy_mean_mm']} / {r['accuracy_median_mm']} | {r['completeness_mean_mm']} | {r['chamfer_mm']} | {ratio:.2f} |")
