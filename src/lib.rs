@@ -21,5 +21,6 @@ pub mod progress;
 pub mod range;
 pub mod rig;
 pub mod schema;
+pub mod solver;
 
 pub use error::{Error, Result};
