@@ -21,6 +21,7 @@ pub mod progress;
 pub mod range;
 pub mod rig;
 pub mod schema;
+pub mod skin;
 pub mod solver;
 
 pub use error::{Error, Result};

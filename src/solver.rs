@@ -408,6 +408,7 @@ impl SpringSystem {
         let mut gv = pack(&g);
         let mut it = 0;
         let mut g_new = vec![[0.0; 3]; n];
+        let mut stalls = 0;
         while res > p.tol && it < p.max_iterations {
             // two-loop recursion
             let mut q = gv.clone();
@@ -470,13 +471,19 @@ impl SpringSystem {
                     hist.pop_front();
                 }
             }
+            // stalled: the energy no longer decreases at this precision
+            if e - e_new <= 1e-15 * e.abs().max(1e-300) {
+                stalls += 1;
+            } else {
+                stalls = 0;
+            }
             x = x_new;
             e = e_new;
             std::mem::swap(&mut g, &mut g_new);
             gv = gv_new;
             res = Self::max_force(&g) / scale;
             it += 1;
-            if t < 1e-10 {
+            if t < 1e-10 || stalls >= 20 {
                 break; // no progress possible at this precision
             }
         }

@@ -1,0 +1,498 @@
+//! The skin: a spring net sampled from the fused surface (the paper's "elastic net"), and
+//! its upgrade, the "elastic cloth".
+//!
+//! **Sampling.** The fused surface ([`crate::fuse::surface_mesh`]: closed, through the
+//! measured points) is clustered on a grid of `spacing` mm aligned with the fusion's
+//! voxels: every cell the surface passes through is a node, placed at the mean of the
+//! measured (smoothed) surface points in the cell (sub-voxel accuracy; the mean of the
+//! surface's vertices where a cell holds no measured point). **Faces**: the surface's
+//! triangles whose corners fall in three different cells, each kept once (vertex
+//! clustering, Rossignac & Borrel 1993), then the largest edge-connected component; where
+//! a cell holds two sheets of surface the clustering can pinch it, so a few edges may be
+//! shared by more than two faces (counted in the report). **Springs**: each node to the
+//! nodes of its 26 neighbouring cells whose normals agree with its own (n·n' > 0, so the
+//! two sides of a cleft are not tied together), rest length the initial distance.
+//!
+//! **Elastic net**: those springs (force: the paper's equation 1). **Elastic cloth**: a
+//! node whose neighbours in the faces form one closed ring gets, instead of its springs,
+//! springs to points sampled every `cloth_step` mm on a circle around it in its tangent
+//! plane (radius 0.8 × its distance to the ring polygon); each sample is interpolated
+//! from the ring: the barycentric combination of the node and the two ring nodes of the
+//! sector holding it, fixed at rest. The springs thus integrate along a path through the
+//! neighbours (the paper's line integral), evenly in direction, so the response no longer
+//! depends on how the neighbours happen to lie. Each sample's constant is
+//! `k · 4A / (ρ² · count)` (A a third of the ring's triangle area, ρ the radius): under a
+//! uniform strain a node stores the energy of an isotropic sheet over its area. (A closed
+//! Catmull–Rom spline through the ring nodes themselves, tried first, keeps the ring's
+//! shape and reduced the layout dependence only 1.4×.) Nodes without a single ring keep
+//! their net springs.
+
+use crate::fuse::Fused;
+use crate::solver::SpringSystem;
+use rustc_hash::FxHashMap as HashMap;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Model {
+    Net,
+    Cloth,
+}
+
+impl std::str::FromStr for Model {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "net" => Ok(Model::Net),
+            "cloth" => Ok(Model::Cloth),
+            _ => Err(format!("model '{s}': expected net or cloth")),
+        }
+    }
+}
+
+/// Skin parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SkinParams {
+    /// Sampling size (mm): one node per cell of this size the surface passes through.
+    pub spacing: f64,
+    pub model: Model,
+    /// Sample step along a cloth ring (mm).
+    pub cloth_step: f64,
+    /// Spring constant (N/mm, a scale: equilibria do not depend on it).
+    pub k: f64,
+}
+
+impl Default for SkinParams {
+    fn default() -> Self {
+        SkinParams {
+            spacing: 2.0,
+            model: Model::Cloth,
+            cloth_step: 0.5,
+            k: 1.0,
+        }
+    }
+}
+
+/// A sampled skin.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SkinNet {
+    pub nodes: Vec<[f64; 3]>,
+    pub normals: Vec<[f32; 3]>,
+    /// Node pairs (i < j), sorted.
+    pub springs: Vec<[u32; 2]>,
+    pub rest: Vec<f64>,
+    pub faces: Vec<[u32; 3]>,
+    pub spacing: f64,
+}
+
+impl SkinNet {
+    /// Springs per node.
+    pub fn degrees(&self) -> Vec<u32> {
+        let mut d = vec![0u32; self.nodes.len()];
+        for s in &self.springs {
+            d[s[0] as usize] += 1;
+            d[s[1] as usize] += 1;
+        }
+        d
+    }
+}
+
+/// Samples the fused surface into a skin net (see the module docs).
+pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
+    if !(spacing.is_finite() && spacing > 0.0) {
+        return Err(format!("spacing {spacing} mm: must be positive"));
+    }
+    if f.surface.is_empty() {
+        return Err("the fusion holds no surface points".into());
+    }
+    let (verts, tris) = crate::fuse::surface_mesh(f);
+    let cell = |p: [f64; 3]| -> [i32; 3] {
+        [0, 1, 2].map(|k| ((p[k] - f.origin[k]) / spacing).floor() as i32)
+    };
+    // measured points per cell
+    let mut measured: HashMap<[i32; 3], ([f64; 3], [f64; 3], u32)> = HashMap::default();
+    for s in &f.surface {
+        let p = s.point.map(|c| c as f64);
+        let e = measured.entry(cell(p)).or_insert(([0.0; 3], [0.0; 3], 0));
+        for k in 0..3 {
+            e.0[k] += p[k];
+            e.1[k] += s.normal[k] as f64;
+        }
+        e.2 += 1;
+    }
+    // cells of the surface's vertices, numbered in order of first appearance in a sorted
+    // cell list (deterministic)
+    let vcell: Vec<[i32; 3]> = verts.iter().map(|v| cell(v.map(|c| c as f64))).collect();
+    let mut cells: Vec<[i32; 3]> = vcell.clone();
+    cells.sort_unstable();
+    cells.dedup();
+    let id: HashMap<[i32; 3], u32> = cells
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (*c, i as u32))
+        .collect();
+    let mut mesh_mean = vec![([0.0f64; 3], 0u32); cells.len()];
+    for (v, c) in verts.iter().zip(&vcell) {
+        let m = &mut mesh_mean[id[c] as usize];
+        for k in 0..3 {
+            m.0[k] += v[k] as f64;
+        }
+        m.1 += 1;
+    }
+    // faces by clustering, each once, oriented as the surface
+    let mut seen: HashMap<[u32; 3], ()> = HashMap::default();
+    let mut faces = Vec::new();
+    for t in &tris {
+        let c = t.map(|v| id[&vcell[v as usize]]);
+        if c[0] == c[1] || c[1] == c[2] || c[0] == c[2] {
+            continue;
+        }
+        let mut key = c;
+        key.sort_unstable();
+        if seen.insert(key, ()).is_none() {
+            faces.push(c);
+        }
+    }
+    // largest edge-connected component of the faces
+    let faces = largest_face_component(&faces);
+    let mut used = vec![u32::MAX; cells.len()];
+    let mut order: Vec<u32> = faces.iter().flatten().copied().collect();
+    order.sort_unstable();
+    order.dedup();
+    for (i, &c) in order.iter().enumerate() {
+        used[c as usize] = i as u32;
+    }
+    let faces: Vec<[u32; 3]> = faces.iter().map(|t| t.map(|c| used[c as usize])).collect();
+    let mut nodes = Vec::with_capacity(order.len());
+    let mut normals = Vec::with_capacity(order.len());
+    for &c in &order {
+        let key = cells[c as usize];
+        match measured.get(&key) {
+            Some((s, nsum, n)) => {
+                nodes.push(s.map(|v| v / *n as f64));
+                let l = (nsum.iter().map(|v| v * v).sum::<f64>()).sqrt().max(1e-12);
+                normals.push(nsum.map(|v| (v / l) as f32));
+            }
+            None => {
+                let (s, n) = mesh_mean[c as usize];
+                nodes.push(s.map(|v| v / n.max(1) as f64));
+                normals.push([0.0; 3]);
+            }
+        }
+    }
+    // normals of unmeasured nodes from their faces
+    let mut fnorm = vec![[0.0f64; 3]; nodes.len()];
+    for t in &faces {
+        let [a, b, c] = t.map(|i| nodes[i as usize]);
+        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+        let n = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        for &i in t {
+            for k in 0..3 {
+                fnorm[i as usize][k] += n[k];
+            }
+        }
+    }
+    for (n, f) in normals.iter_mut().zip(&fnorm) {
+        if *n == [0.0; 3] {
+            let l = (f.iter().map(|v| v * v).sum::<f64>()).sqrt().max(1e-12);
+            *n = f.map(|v| (v / l) as f32);
+        }
+    }
+    // springs: 26-neighbour cells with agreeing normals
+    let node_of: HashMap<[i32; 3], u32> = order
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| (cells[c as usize], i as u32))
+        .collect();
+    let mut springs = Vec::new();
+    for (i, &c) in order.iter().enumerate() {
+        let k = cells[c as usize];
+        for t in 0..27 {
+            if t == 13 {
+                continue;
+            }
+            let d = [t % 3, (t / 3) % 3, t / 9].map(|v| v as i32 - 1);
+            if let Some(&j) = node_of.get(&[k[0] + d[0], k[1] + d[1], k[2] + d[2]]) {
+                let (ni, nj) = (normals[i], normals[j as usize]);
+                let agree = ni[0] * nj[0] + ni[1] * nj[1] + ni[2] * nj[2] > 0.0;
+                if (i as u32) < j && agree {
+                    springs.push([i as u32, j]);
+                }
+            }
+        }
+    }
+    // face edges always carry a spring (a face across a cleft keeps its edges)
+    for t in &faces {
+        for e in 0..3 {
+            let (a, b) = (t[e], t[(e + 1) % 3]);
+            springs.push([a.min(b), a.max(b)]);
+        }
+    }
+    springs.sort_unstable();
+    springs.dedup();
+    let rest = springs
+        .iter()
+        .map(|s| dist(nodes[s[0] as usize], nodes[s[1] as usize]))
+        .collect();
+    Ok(SkinNet {
+        nodes,
+        normals,
+        springs,
+        rest,
+        faces,
+        spacing,
+    })
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// The largest set of faces connected through shared edges.
+fn largest_face_component(faces: &[[u32; 3]]) -> Vec<[u32; 3]> {
+    let mut by_edge: HashMap<[u32; 2], Vec<u32>> = HashMap::default();
+    for (i, t) in faces.iter().enumerate() {
+        for e in 0..3 {
+            let (a, b) = (t[e], t[(e + 1) % 3]);
+            by_edge
+                .entry([a.min(b), a.max(b)])
+                .or_default()
+                .push(i as u32);
+        }
+    }
+    let mut comp = vec![u32::MAX; faces.len()];
+    let mut best = (0usize, 0u32);
+    let mut next = 0u32;
+    for s in 0..faces.len() {
+        if comp[s] != u32::MAX {
+            continue;
+        }
+        let mut stack = vec![s as u32];
+        comp[s] = next;
+        let mut n = 0;
+        while let Some(f) = stack.pop() {
+            n += 1;
+            let t = faces[f as usize];
+            for e in 0..3 {
+                let (a, b) = (t[e], t[(e + 1) % 3]);
+                for &g in &by_edge[&[a.min(b), a.max(b)]] {
+                    if comp[g as usize] == u32::MAX {
+                        comp[g as usize] = next;
+                        stack.push(g);
+                    }
+                }
+            }
+        }
+        if n > best.0 {
+            best = (n, next);
+        }
+        next += 1;
+    }
+    faces
+        .iter()
+        .zip(&comp)
+        .filter(|(_, &c)| c == best.1)
+        .map(|(t, _)| *t)
+        .collect()
+}
+
+/// Edge counts of a face set: (edges shared by exactly two faces, all edges).
+pub fn edge_manifoldness(faces: &[[u32; 3]]) -> (usize, usize) {
+    let mut count: HashMap<[u32; 2], u32> = HashMap::default();
+    for t in faces {
+        for e in 0..3 {
+            let (a, b) = (t[e], t[(e + 1) % 3]);
+            *count.entry([a.min(b), a.max(b)]).or_default() += 1;
+        }
+    }
+    (count.values().filter(|&&c| c == 2).count(), count.len())
+}
+
+/// The cyclically ordered ring of neighbours of every node in `faces` (None where the
+/// neighbours do not form one closed ring: boundary or pinched nodes).
+pub fn rings(n: usize, faces: &[[u32; 3]]) -> Vec<Option<Vec<u32>>> {
+    // per node: the (next, prev) pairs of its faces, oriented
+    let mut fan: Vec<Vec<(u32, u32)>> = vec![Vec::new(); n];
+    for t in faces {
+        for e in 0..3 {
+            fan[t[e] as usize].push((t[(e + 1) % 3], t[(e + 2) % 3]));
+        }
+    }
+    fan.into_iter()
+        .map(|pairs| {
+            if pairs.len() < 3 {
+                return None;
+            }
+            let next: HashMap<u32, u32> = pairs.iter().copied().collect();
+            if next.len() != pairs.len() {
+                return None;
+            }
+            let start = pairs.iter().map(|p| p.0).min()?;
+            let mut ring = vec![start];
+            let mut cur = start;
+            loop {
+                let nx = *next.get(&cur)?;
+                if nx == start {
+                    break;
+                }
+                if ring.len() > pairs.len() {
+                    return None;
+                }
+                ring.push(nx);
+                cur = nx;
+            }
+            (ring.len() == pairs.len()).then_some(ring)
+        })
+        .collect()
+}
+
+/// The spring system of a skin: plain springs (`Model::Net`) or the elastic cloth, all of
+/// constant `k`. No node is fixed; the caller fixes or prescribes nodes.
+pub fn spring_system(
+    nodes: &[[f64; 3]],
+    springs: &[[u32; 2]],
+    faces: &[[u32; 3]],
+    model: Model,
+    k: f64,
+    cloth_step: f64,
+) -> SpringSystem {
+    let mut s = SpringSystem {
+        positions: nodes.to_vec(),
+        fixed: vec![false; nodes.len()],
+        ..Default::default()
+    };
+    let ring = match model {
+        Model::Net => vec![None; nodes.len()],
+        Model::Cloth => rings(nodes.len(), faces),
+    };
+    // plain springs where neither end has a cloth ring; a node with a ring gets its
+    // springs from its ring instead
+    for sp in springs {
+        let (a, b) = (sp[0] as usize, sp[1] as usize);
+        match (ring[a].is_some(), ring[b].is_some()) {
+            (false, false) => s.link(sp[0], sp[1], k),
+            (true, false) => s.link(sp[1], sp[0], k), // b keeps its spring to a
+            (false, true) => s.link(sp[0], sp[1], k),
+            (true, true) => {}
+        }
+    }
+    let step = cloth_step.max(1e-3);
+    let mut degree_of = vec![0usize; nodes.len()];
+    for sp in springs {
+        degree_of[sp[0] as usize] += 1;
+        degree_of[sp[1] as usize] += 1;
+    }
+    for (p, r) in ring.iter().enumerate() {
+        let Some(r) = r else { continue };
+        let m = r.len();
+        let pp = nodes[p];
+        let rel: Vec<[f64; 3]> = r
+            .iter()
+            .map(|&q| {
+                let v = nodes[q as usize];
+                [v[0] - pp[0], v[1] - pp[1], v[2] - pp[2]]
+            })
+            .collect();
+        // tangent frame: the ring's area-weighted normal
+        let mut nrm = [0.0; 3];
+        for i in 0..m {
+            let (u, v) = (rel[i], rel[(i + 1) % m]);
+            nrm[0] += u[1] * v[2] - u[2] * v[1];
+            nrm[1] += u[2] * v[0] - u[0] * v[2];
+            nrm[2] += u[0] * v[1] - u[1] * v[0];
+        }
+        let ln = (nrm.iter().map(|v| v * v).sum::<f64>()).sqrt();
+        if ln < 1e-12 {
+            continue;
+        }
+        let nrm = nrm.map(|v| v / ln);
+        let e1 = {
+            let u = rel[0];
+            let d = u[0] * nrm[0] + u[1] * nrm[1] + u[2] * nrm[2];
+            let t = [u[0] - d * nrm[0], u[1] - d * nrm[1], u[2] - d * nrm[2]];
+            let l = (t.iter().map(|v| v * v).sum::<f64>()).sqrt().max(1e-12);
+            t.map(|v| v / l)
+        };
+        let e2 = [
+            nrm[1] * e1[2] - nrm[2] * e1[1],
+            nrm[2] * e1[0] - nrm[0] * e1[2],
+            nrm[0] * e1[1] - nrm[1] * e1[0],
+        ];
+        let flat: Vec<[f64; 2]> = rel
+            .iter()
+            .map(|u| {
+                [
+                    u[0] * e1[0] + u[1] * e1[1] + u[2] * e1[2],
+                    u[0] * e2[0] + u[1] * e2[1] + u[2] * e2[2],
+                ]
+            })
+            .collect();
+        // the circle: radius 0.8 × the distance from the node to its ring polygon
+        let mut inr = f64::INFINITY;
+        for i in 0..m {
+            let (a, b) = (flat[i], flat[(i + 1) % m]);
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let l = (dx * dx + dy * dy).sqrt().max(1e-12);
+            inr = inr.min((a[0] * dy - a[1] * dx).abs() / l);
+        }
+        let rho = 0.8 * inr;
+        if !(rho > 0.0) {
+            continue;
+        }
+        let count = ((2.0 * std::f64::consts::PI * rho / step).ceil() as usize).max(8);
+        // the node's area (a third of its ring's triangles): each sample's constant is
+        // k · 4 A / (ρ² · count), so under a uniform strain the node stores the energy of
+        // an isotropic sheet over its area, whatever ρ and the ring's shape
+        let area = ln / 6.0;
+        let angle = |v: [f64; 2]| v[1].atan2(v[0]);
+        for c in 0..count {
+            let th = 2.0 * std::f64::consts::PI * (c as f64 + 0.5) / count as f64;
+            let th = if th > std::f64::consts::PI {
+                th - 2.0 * std::f64::consts::PI
+            } else {
+                th
+            };
+            let q = [rho * th.cos(), rho * th.sin()];
+            // the ring sector (node, r_i, r_{i+1}) holding the direction
+            let mut found = None;
+            for i in 0..m {
+                let (a, b) = (flat[i], flat[(i + 1) % m]);
+                let (ta, tb) = (angle(a), angle(b));
+                let span = (tb - ta).rem_euclid(2.0 * std::f64::consts::PI);
+                let off = (th - ta).rem_euclid(2.0 * std::f64::consts::PI);
+                if span < std::f64::consts::PI && off <= span {
+                    found = Some(i);
+                    break;
+                }
+            }
+            let Some(i) = found else { continue };
+            let (a, b) = (flat[i], flat[(i + 1) % m]);
+            let det = a[0] * b[1] - a[1] * b[0];
+            if det.abs() < 1e-12 {
+                continue;
+            }
+            let wa = (q[0] * b[1] - q[1] * b[0]) / det;
+            let wb = (a[0] * q[1] - a[1] * q[0]) / det;
+            let terms = [(p as u32, 1.0 - wa - wb), (r[i], wa), (r[(i + 1) % m], wb)];
+            let at = [0, 1, 2].map(|k| {
+                terms
+                    .iter()
+                    .map(|&(n, w)| w * nodes[n as usize][k])
+                    .sum::<f64>()
+            });
+            let rest = dist(pp, at);
+            s.add_spring(
+                p as u32,
+                &terms,
+                k * 4.0 * area / (rho * rho * count as f64),
+                rest,
+            );
+        }
+    }
+    s
+}
