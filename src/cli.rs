@@ -215,6 +215,8 @@ pub enum RunCmd {
     Triangulate(StageArgs),
     /// Fuse range images into the extended octree (/fusion).
     Fuse(FuseArgs),
+    /// Sample the fused surface into the skin's spring net (/skin/net).
+    Skin(SkinArgs),
     /// Calibrate stations (camera, projector, world frame) from their decoded
     /// calibration captures of a reference object; writes /rig/stations/*.
     Calibrate(CalibrateArgs),
@@ -227,6 +229,18 @@ pub struct FuseArgs {
     /// Voxel edge (mm).
     #[arg(long, default_value_t = 1.0)]
     pub voxel: f64,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct SkinArgs {
+    #[command(flatten)]
+    pub stage: StageArgs,
+    /// Sampling size (mm): one node per cell of this size the fused surface crosses.
+    #[arg(long, default_value_t = 2.0)]
+    pub spacing: f64,
+    /// Spring model: net (the paper's elastic net) or cloth (its elastic cloth).
+    #[arg(long, default_value = "cloth")]
+    pub model: String,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -319,6 +333,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Run(RunCmd::Triangulate(a)) => run_triangulate(&a, q)?,
         Command::Run(RunCmd::Calibrate(a)) => run_calibrate(&a, q)?,
         Command::Run(RunCmd::Fuse(a)) => run_fuse(&a, q)?,
+        Command::Run(RunCmd::Skin(a)) => run_skin(&a, q)?,
         Command::Export {
             archive,
             artifact,
@@ -803,6 +818,71 @@ pub fn fuse_views(
         pb.inc(1);
     }
     Ok((views, inputs, zs))
+}
+
+/// `rangebody run skin`: the fused surface sampled into the skin net.
+pub fn run_skin(args: &SkinArgs, q: bool) -> Result<()> {
+    let model: crate::skin::Model = args.model.parse().map_err(Error::Param)?;
+    let mut params = crate::skin::SkinParams {
+        spacing: args.spacing,
+        model,
+        ..Default::default()
+    };
+    for kv in &args.stage.params {
+        let (k, v) = split_param(kv)?;
+        let num = v
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite() && *x > 0.0)
+            .ok_or_else(|| {
+                Error::Param(format!("skin parameter {k}={v}: expected a number > 0"))
+            })?;
+        match k {
+            "cloth_step" => params.cloth_step = num,
+            "k" => params.k = num,
+            _ => {
+                return Err(Error::Param(format!(
+                    "unknown skin parameter '{k}' (expected cloth_step, k)"
+                )))
+            }
+        }
+    }
+    if !(params.spacing.is_finite() && params.spacing > 0.0) {
+        return Err(Error::Param(format!(
+            "--spacing {}: must be a positive size in mm",
+            params.spacing
+        )));
+    }
+    let a = Archive::open(&args.stage.archive)?;
+    let fused = a.read_fusion()?;
+    let inputs = a.datasets_of("fusion");
+    drop(a);
+    let pb = crate::progress::bar(1, "skin", q);
+    let net = crate::skin::net_from_fusion(&fused, params.spacing).map_err(Error::Param)?;
+    pb.finish_and_clear();
+    let (two, edges) = crate::skin::edge_manifoldness(&net.faces);
+    Archive::modify(&args.stage.archive, |a| {
+        a.write_skin(&net, &params, "/fusion")?;
+        a.record_provenance(
+            "skin",
+            "skin/net",
+            serde_json::to_value(params).expect("json"),
+            &inputs,
+        )
+    })?;
+    say(
+        q,
+        format!(
+            "skin ({:?}) at {} mm: {} nodes, {} springs, {} faces ({:.2}% of edges shared by two faces)",
+            params.model,
+            params.spacing,
+            net.nodes.len(),
+            net.springs.len(),
+            net.faces.len(),
+            100.0 * two as f64 / edges.max(1) as f64
+        ),
+    );
+    Ok(())
 }
 
 /// A floor under the subject: the 1 mm slice among the lowest tenth of the points' heights
@@ -1357,6 +1437,14 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         },
         q,
     )?;
+    run_skin(
+        &SkinArgs {
+            stage: args.clone(),
+            spacing: 2.0,
+            model: "cloth".into(),
+        },
+        q,
+    )?;
     check_valid(&ph)?;
     let a = Archive::open(&ph)?;
     for (art, file) in [
@@ -1366,6 +1454,9 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         ("fusion/labels", "phantom_fused_labels.vtkhdf"),
         ("fusion/labels", "phantom_fused_voxels.vtu"),
         ("fusion/mesh", "phantom_fused_mesh.ply"),
+        ("skin", "phantom_skin_net.ply"),
+        ("skin", "phantom_skin_net.vtp"),
+        ("skin/springs", "phantom_skin_springs.vtp"),
     ] {
         export::export(&a, art, &out.join(file), &ExportOptions::default())?;
     }

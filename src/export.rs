@@ -120,6 +120,26 @@ pub fn export(
         }
         return Ok(vec![out.to_path_buf()]);
     }
+    if art == "skin" || art == "skin/net" || art == "skin/springs" {
+        let (net, _) = a.read_skin()?;
+        if art == "skin/springs" {
+            let lines = skin_springs(&net);
+            match ext.as_str() {
+                "vtp" => converters::vtk_xml::write_vtp(out, &lines)?,
+                "vtk" => converters::vtk_legacy::write_polydata(out, &lines)?,
+                "vtkhdf" | "hdf" => converters::vtkhdf::write_polydata(out, &lines)?,
+                _ => {
+                    return Err(Error::Param(format!(
+                        "{}: skin springs export to .vtp, .vtk or .vtkhdf lines, not '.{ext}'",
+                        out.display()
+                    )))
+                }
+            }
+        } else {
+            export_mesh(&skin_mesh(&net), out, &ext, opt)?;
+        }
+        return Ok(vec![out.to_path_buf()]);
+    }
     if let Some(name) = art.strip_prefix("truth/") {
         let m = a.read_truth_mesh(name)?;
         export_mesh(&m, out, &ext, opt)?;
@@ -320,6 +340,38 @@ pub fn fusion_hexahedra(f: &crate::fuse::Fused, blocks: bool) -> UnstructuredGri
             Attribute::scalars("size", Values::F32(size)),
             Attribute::scalars("level", Values::U8(level)),
         ],
+    }
+}
+
+/// The skin's surface: its nodes and faces, with the node's normal and `degree`.
+pub fn skin_mesh(net: &crate::skin::SkinNet) -> converters::TriMesh {
+    converters::TriMesh {
+        points: PointCloud {
+            positions: net.nodes.iter().map(|p| p.map(|c| c as f32)).collect(),
+            normals: Some(net.normals.clone()),
+            colors: None,
+            scalars: vec![Attribute::scalars("degree", Values::U32(net.degrees()))],
+        },
+        triangles: net.faces.clone(),
+        cell_data: vec![],
+    }
+}
+
+/// The skin's springs as lines, with their rest length (cell data `rest`, mm).
+pub fn skin_springs(net: &crate::skin::SkinNet) -> PolyData {
+    let mut lines = converters::CellArray::new();
+    for s in &net.springs {
+        lines.push([s[0] as i64, s[1] as i64]);
+    }
+    PolyData {
+        points: net.nodes.iter().map(|p| p.map(|c| c as f32)).collect(),
+        lines,
+        point_data: vec![Attribute::scalars("degree", Values::U32(net.degrees()))],
+        cell_data: vec![Attribute::scalars(
+            "rest",
+            Values::F32(net.rest.iter().map(|&r| r as f32).collect()),
+        )],
+        ..Default::default()
     }
 }
 

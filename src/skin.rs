@@ -99,31 +99,132 @@ impl SkinNet {
 
 /// Samples the fused surface into a skin net (see the module docs).
 pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
+    use crate::fuse::Label;
+    use rayon::prelude::*;
     if !(spacing.is_finite() && spacing > 0.0) {
         return Err(format!("spacing {spacing} mm: must be positive"));
     }
     if f.surface.is_empty() {
         return Err("the fusion holds no surface points".into());
     }
-    let (verts, tris) = crate::fuse::surface_mesh(f);
-    let cell = |p: [f64; 3]| -> [i32; 3] {
-        [0, 1, 2].map(|k| ((p[k] - f.origin[k]) / spacing).floor() as i32)
-    };
-    // measured points per cell
-    let mut measured: HashMap<[i32; 3], ([f64; 3], [f64; 3], u32)> = HashMap::default();
-    for s in &f.surface {
-        let p = s.point.map(|c| c as f64);
-        let e = measured.entry(cell(p)).or_insert(([0.0; 3], [0.0; 3], 0));
-        for k in 0..3 {
-            e.0[k] += p[k];
-            e.1[k] += s.normal[k] as f64;
+    let index = f.index();
+    let surf: HashMap<[i32; 3], usize> = f
+        .surface
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.voxel, i))
+        .collect();
+    let h = f.voxel;
+    // inside the fused solid: object voxels, and surface voxels behind their point's
+    // tangent plane
+    let inside = |q: [f64; 3]| -> bool {
+        let v = [0, 1, 2].map(|k| ((q[k] - f.origin[k]) / h).floor() as i32);
+        match index.label(v) {
+            Label::Object => true,
+            Label::Surface => surf.get(&v).is_some_and(|&i| {
+                let s = &f.surface[i];
+                (0..3)
+                    .map(|k| (q[k] - s.point[k] as f64) * s.normal[k] as f64)
+                    .sum::<f64>()
+                    < 0.0
+            }),
+            _ => false,
         }
-        e.2 += 1;
+    };
+    // corner grid over the fusion's extent
+    let n = [0, 1, 2]
+        .map(|k| ((f.blocks[k] * crate::fuse::B) as f64 * h / spacing).ceil() as usize + 2);
+    let corner = |i: usize, j: usize, k: usize| {
+        [
+            f.origin[0] + i as f64 * spacing,
+            f.origin[1] + j as f64 * spacing,
+            f.origin[2] + k as f64 * spacing,
+        ]
+    };
+    let mut occ: Vec<bool> = (0..n[0] * n[1] * n[2])
+        .into_par_iter()
+        .map(|c| inside(corner(c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1]))))
+        .collect();
+    // no checkerboard squares (two diagonal corners inside, the other two outside): a
+    // mesh edge would be shared by four faces there. Fill them, until none is left.
+    let strides = [1usize, n[0], n[0] * n[1]];
+    for _ in 0..100 {
+        let fill: Vec<usize> = (0..occ.len())
+            .into_par_iter()
+            .flat_map_iter(|c| {
+                let xyz = [c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1])];
+                let occ = &occ;
+                (0..3)
+                    .filter_map(move |plane| {
+                        let (u, w) = (plane, (plane + 1) % 3);
+                        if xyz[u] + 1 >= n[u] || xyz[w] + 1 >= n[w] {
+                            return None;
+                        }
+                        let (a, b, d, e) = (
+                            c,
+                            c + strides[u],
+                            c + strides[w],
+                            c + strides[u] + strides[w],
+                        );
+                        let (oa, ob, od, oe) = (occ[a], occ[b], occ[d], occ[e]);
+                        if oa == oe && ob == od && oa != ob {
+                            Some(if oa { [b, d] } else { [a, e] })
+                        } else {
+                            None
+                        }
+                    })
+                    .flatten()
+            })
+            .collect();
+        if fill.is_empty() {
+            break;
+        }
+        for c in fill {
+            occ[c] = true;
+        }
     }
-    // cells of the surface's vertices, numbered in order of first appearance in a sorted
-    // cell list (deterministic)
-    let vcell: Vec<[i32; 3]> = verts.iter().map(|v| cell(v.map(|c| c as f64))).collect();
-    let mut cells: Vec<[i32; 3]> = vcell.clone();
+    let at = |i: usize, j: usize, k: usize| occ[i + n[0] * (j + n[1] * k)];
+    // quads: every grid edge whose ends differ joins the four cells around it
+    let mut quads: Vec<[[i32; 3]; 4]> = Vec::new();
+    for k in 1..n[2] - 1 {
+        for j in 1..n[1] - 1 {
+            for i in 1..n[0] - 1 {
+                let a = at(i, j, k);
+                for axis in 0..3 {
+                    let (ii, jj, kk) = match axis {
+                        0 => (i + 1, j, k),
+                        1 => (i, j + 1, k),
+                        _ => (i, j, k + 1),
+                    };
+                    if ii >= n[0] || jj >= n[1] || kk >= n[2] {
+                        continue;
+                    }
+                    let b = at(ii, jj, kk);
+                    if a == b {
+                        continue;
+                    }
+                    // the four cells (by their lower corner) sharing the edge
+                    let c = [i as i32, j as i32, k as i32];
+                    let (u, w) = ((axis + 1) % 3, (axis + 2) % 3);
+                    let cell = |du: i32, dw: i32| {
+                        let mut q = c;
+                        q[u] += du;
+                        q[w] += dw;
+                        q
+                    };
+                    let mut quad = [cell(-1, -1), cell(0, -1), cell(0, 0), cell(-1, 0)];
+                    if !a {
+                        quad.reverse(); // outward: from inside to outside
+                    }
+                    quads.push(quad);
+                }
+            }
+        }
+    }
+    if quads.is_empty() {
+        return Err("the fused solid has no surface at this spacing".into());
+    }
+    let mut cells: Vec<[i32; 3]> = quads.iter().flatten().copied().collect();
     cells.sort_unstable();
     cells.dedup();
     let id: HashMap<[i32; 3], u32> = cells
@@ -131,30 +232,42 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
         .enumerate()
         .map(|(i, c)| (*c, i as u32))
         .collect();
-    let mut mesh_mean = vec![([0.0f64; 3], 0u32); cells.len()];
-    for (v, c) in verts.iter().zip(&vcell) {
-        let m = &mut mesh_mean[id[c] as usize];
-        for k in 0..3 {
-            m.0[k] += v[k] as f64;
-        }
-        m.1 += 1;
-    }
-    // faces by clustering, each once, oriented as the surface
-    let mut seen: HashMap<[u32; 3], ()> = HashMap::default();
-    let mut faces = Vec::new();
-    for t in &tris {
-        let c = t.map(|v| id[&vcell[v as usize]]);
-        if c[0] == c[1] || c[1] == c[2] || c[0] == c[2] {
-            continue;
-        }
-        let mut key = c;
-        key.sort_unstable();
-        if seen.insert(key, ()).is_none() {
-            faces.push(c);
+    // node positions: the mean of the measured points in the cell, else the cell centre
+    let mut sums = vec![([0.0f64; 3], [0.0f64; 3], 0u32); cells.len()];
+    for s in &f.surface {
+        let p = s.point.map(|c| c as f64);
+        let c = [0, 1, 2].map(|k| ((p[k] - f.origin[k]) / spacing).floor() as i32);
+        if let Some(&i) = id.get(&c) {
+            let e = &mut sums[i as usize];
+            for k in 0..3 {
+                e.0[k] += p[k];
+                e.1[k] += s.normal[k] as f64;
+            }
+            e.2 += 1;
         }
     }
-    // largest edge-connected component of the faces
-    let faces = largest_face_component(&faces);
+    let mut nodes_all = Vec::with_capacity(cells.len());
+    for (c, (sum, _, cnt)) in cells.iter().zip(&sums) {
+        nodes_all.push(if *cnt > 0 {
+            sum.map(|v| v / *cnt as f64)
+        } else {
+            [0, 1, 2].map(|k| f.origin[k] + (c[k] as f64 + 0.5) * spacing)
+        });
+    }
+    // triangles: each quad split along its shorter diagonal
+    let mut faces_all = Vec::with_capacity(2 * quads.len());
+    for q in &quads {
+        let v = q.map(|c| id[&c]);
+        let p = v.map(|i| nodes_all[i as usize]);
+        if dist(p[0], p[2]) <= dist(p[1], p[3]) {
+            faces_all.push([v[0], v[1], v[2]]);
+            faces_all.push([v[0], v[2], v[3]]);
+        } else {
+            faces_all.push([v[0], v[1], v[3]]);
+            faces_all.push([v[1], v[2], v[3]]);
+        }
+    }
+    let faces = largest_face_component(&faces_all);
     let mut used = vec![u32::MAX; cells.len()];
     let mut order: Vec<u32> = faces.iter().flatten().copied().collect();
     order.sort_unstable();
@@ -163,47 +276,35 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
         used[c as usize] = i as u32;
     }
     let faces: Vec<[u32; 3]> = faces.iter().map(|t| t.map(|c| used[c as usize])).collect();
-    let mut nodes = Vec::with_capacity(order.len());
-    let mut normals = Vec::with_capacity(order.len());
-    for &c in &order {
-        let key = cells[c as usize];
-        match measured.get(&key) {
-            Some((s, nsum, n)) => {
-                nodes.push(s.map(|v| v / *n as f64));
-                let l = (nsum.iter().map(|v| v * v).sum::<f64>()).sqrt().max(1e-12);
-                normals.push(nsum.map(|v| (v / l) as f32));
-            }
-            None => {
-                let (s, n) = mesh_mean[c as usize];
-                nodes.push(s.map(|v| v / n.max(1) as f64));
-                normals.push([0.0; 3]);
-            }
-        }
-    }
-    // normals of unmeasured nodes from their faces
+    let nodes: Vec<[f64; 3]> = order.iter().map(|&c| nodes_all[c as usize]).collect();
+    // normals: the measured ones, else from the faces
     let mut fnorm = vec![[0.0f64; 3]; nodes.len()];
     for t in &faces {
         let [a, b, c] = t.map(|i| nodes[i as usize]);
         let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
         let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-        let n = [
+        let nn = [
             u[1] * v[2] - u[2] * v[1],
             u[2] * v[0] - u[0] * v[2],
             u[0] * v[1] - u[1] * v[0],
         ];
         for &i in t {
             for k in 0..3 {
-                fnorm[i as usize][k] += n[k];
+                fnorm[i as usize][k] += nn[k];
             }
         }
     }
-    for (n, f) in normals.iter_mut().zip(&fnorm) {
-        if *n == [0.0; 3] {
-            let l = (f.iter().map(|v| v * v).sum::<f64>()).sqrt().max(1e-12);
-            *n = f.map(|v| (v / l) as f32);
-        }
-    }
-    // springs: 26-neighbour cells with agreeing normals
+    let normals: Vec<[f32; 3]> = order
+        .iter()
+        .zip(&fnorm)
+        .map(|(&c, fv)| {
+            let (_, ns, cnt) = sums[c as usize];
+            let v = if cnt > 0 { ns } else { *fv };
+            let l = (v.iter().map(|x| x * x).sum::<f64>()).sqrt().max(1e-12);
+            v.map(|x| (x / l) as f32)
+        })
+        .collect();
+    // springs: 26-neighbour cells with agreeing normals, and every face edge
     let node_of: HashMap<[i32; 3], u32> = order
         .iter()
         .enumerate()
@@ -219,14 +320,12 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
             let d = [t % 3, (t / 3) % 3, t / 9].map(|v| v as i32 - 1);
             if let Some(&j) = node_of.get(&[k[0] + d[0], k[1] + d[1], k[2] + d[2]]) {
                 let (ni, nj) = (normals[i], normals[j as usize]);
-                let agree = ni[0] * nj[0] + ni[1] * nj[1] + ni[2] * nj[2] > 0.0;
-                if (i as u32) < j && agree {
+                if (i as u32) < j && ni[0] * nj[0] + ni[1] * nj[1] + ni[2] * nj[2] > 0.0 {
                     springs.push([i as u32, j]);
                 }
             }
         }
     }
-    // face edges always carry a spring (a face across a cleft keeps its edges)
     for t in &faces {
         for e in 0..3 {
             let (a, b) = (t[e], t[(e + 1) % 3]);

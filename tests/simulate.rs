@@ -274,6 +274,32 @@ fn fused_against_truth(a: &std::path::Path) {
         sparse * 8 <= dense,
         "octree {sparse} bytes vs dense {dense}"
     );
+    // the skin net sampled at 2 mm: on the true skin, 3 to 26 springs per node, a
+    // manifold triangulation
+    let net = rangebody::skin::net_from_fusion(&f, 2.0).unwrap();
+    let mut nerr: Vec<f64> = net
+        .nodes
+        .iter()
+        .map(|q| {
+            let v = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
+            (scene.mesh.project_local_point(v, false).point - v).length() as f64
+        })
+        .collect();
+    let nmed = percentile(&mut nerr, 0.5);
+    let deg = net.degrees();
+    let (two, edges) = rangebody::skin::edge_manifoldness(&net.faces);
+    eprintln!(
+        "skin net at 2 mm: {} nodes, {} springs, {} faces; nodes median {nmed:.3} mm from the true skin; degree {}..{}; {:.3}% of edges shared by two faces",
+        net.nodes.len(),
+        net.springs.len(),
+        net.faces.len(),
+        deg.iter().min().unwrap(),
+        deg.iter().max().unwrap(),
+        100.0 * two as f64 / edges as f64
+    );
+    assert!(nmed <= 0.3, "skin nodes median {nmed} mm");
+    assert!(deg.iter().all(|&d| (3..=26).contains(&d)));
+    assert!(two as f64 >= 0.995 * edges as f64);
     // the solid as octree hexahedra: the same voxels as the dense labels, each an
     // axis-aligned cube of its stated size
     let hexes = rangebody::export::fusion_hexahedra(&f, false);

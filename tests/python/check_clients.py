@@ -193,6 +193,19 @@ def phantom_exports():
     want = float(((lab == 2) | (lab == 3)).sum()) * h**3
     assert abs(vol - want) <= 1e-4 * want, (vol, want)
     assert hexes.n_cells < ((lab == 2) | (lab == 3)).sum(), hexes.n_cells
+    # the skin net: its surface and its springs
+    with h5py.File(demo / "phantom.h5", "r") as f:
+        nn = f["skin/net/nodes"].shape[0]
+        ns = f["skin/net/springs"].shape[0]
+        nf = f["skin/net/faces"].shape[0]
+        assert f["skin/net/nodes"].attrs["units"] in (b"mm", "mm")
+    for ext in ("ply", "vtp"):
+        m = pv.read(demo / f"phantom_skin_net.{ext}")
+        assert m.n_points == nn and m.n_cells == nf, (ext, m.n_points, m.n_cells)
+        assert m.n_open_edges == 0, m.n_open_edges
+    sp = pv.read(demo / "phantom_skin_springs.vtp")
+    assert sp.n_points == nn and sp.n_lines == ns, (sp.n_points, sp.n_lines)
+    assert float(np.asarray(sp.cell_data["rest"]).min()) > 0
 
 
 check("phantom skin, rig and range exports open in pyvista and meshio", phantom_exports)
