@@ -154,24 +154,45 @@ impl SpringSystem {
         for g in grad.iter_mut() {
             *g = [0.0; 3];
         }
+        // springs in fixed chunks, each into its own gradient, summed in chunk order: the
+        // same sums for any thread count
+        const CHUNK: usize = 1 << 16;
+        let n = x.len();
+        let parts: Vec<(f64, Vec<[f64; 3]>)> = self
+            .springs
+            .par_chunks(CHUNK)
+            .map(|chunk| {
+                let mut gr = vec![[0.0; 3]; n];
+                let mut e = 0.0;
+                for s in chunk {
+                    let pa = x[s.a as usize];
+                    let pb = self.far_end(s, x);
+                    let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
+                    let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                    e += 0.5 * s.k * (l - s.rest).powi(2);
+                    if l < 1e-12 {
+                        continue;
+                    }
+                    let f = s.k * (l - s.rest) / l;
+                    let g = d.map(|c| f * c);
+                    for k in 0..3 {
+                        gr[s.a as usize][k] -= g[k];
+                    }
+                    for &(m, w) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
+                        for k in 0..3 {
+                            gr[m as usize][k] += w * g[k];
+                        }
+                    }
+                }
+                (e, gr)
+            })
+            .collect();
         let mut e = 0.0;
-        for s in &self.springs {
-            let pa = x[s.a as usize];
-            let pb = self.far_end(s, x);
-            let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
-            let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-            e += 0.5 * s.k * (l - s.rest).powi(2);
-            if l < 1e-12 {
-                continue;
-            }
-            let f = s.k * (l - s.rest) / l;
-            let g = d.map(|c| f * c);
-            for k in 0..3 {
-                grad[s.a as usize][k] -= g[k];
-            }
-            for &(m, w) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
+        for (pe, pg) in &parts {
+            e += pe;
+            for (g, p) in grad.iter_mut().zip(pg) {
                 for k in 0..3 {
-                    grad[m as usize][k] += w * g[k];
+                    g[k] += p[k];
                 }
             }
         }
@@ -299,23 +320,51 @@ impl SpringSystem {
     /// The rest stiffness matrix over the free nodes (index map `free`), lower triangle.
     fn stiffness(&self, free: &[u32]) -> Result<SparseColMat<u32, f64>, String> {
         let nf = free.iter().filter(|&&f| f != u32::MAX).count();
-        let mut trip: Vec<Triplet<u32, u32, f64>> = Vec::new();
+        // springs grouped by their node `a`: each group's entries are summed locally (a
+        // cloth node's many samples touch the same few nodes), in parallel
+        let n = self.positions.len();
+        let mut start = vec![0u32; n + 1];
+        for s in &self.springs {
+            start[s.a as usize + 1] += 1;
+        }
+        for i in 0..n {
+            start[i + 1] += start[i];
+        }
+        let mut fill = start.clone();
+        let mut by_a = vec![0u32; self.springs.len()];
+        for (i, s) in self.springs.iter().enumerate() {
+            by_a[fill[s.a as usize] as usize] = i as u32;
+            fill[s.a as usize] += 1;
+        }
+        let mut trip: Vec<Triplet<u32, u32, f64>> = (0..n)
+            .into_par_iter()
+            .flat_map_iter(|a| {
+                let mut local: rustc_hash::FxHashMap<(u32, u32), f64> = Default::default();
+                for &si in &by_a[start[a] as usize..start[a + 1] as usize] {
+                    let s = &self.springs[si as usize];
+                    // A row: −1 at a, +w at the far end's nodes
+                    let mut row: Vec<(u32, f64)> = vec![(s.a, -1.0)];
+                    row.extend_from_slice(&self.terms[s.b.0 as usize..s.b.1 as usize]);
+                    for &(i, wi) in &row {
+                        for &(j, wj) in &row {
+                            let (fi, fj) = (free[i as usize], free[j as usize]);
+                            if fi != u32::MAX && fj != u32::MAX && fi >= fj {
+                                *local.entry((fi, fj)).or_default() += s.k * wi * wj;
+                            }
+                        }
+                    }
+                }
+                let mut v: Vec<_> = local.into_iter().collect();
+                v.sort_unstable_by_key(|e| e.0);
+                v.into_iter().map(|((i, j), x)| Triplet::new(i, j, x))
+            })
+            .collect();
         let mut push = |i: u32, j: u32, v: f64| {
             let (fi, fj) = (free[i as usize], free[j as usize]);
             if fi != u32::MAX && fj != u32::MAX && fi >= fj {
                 trip.push(Triplet::new(fi, fj, v));
             }
         };
-        for s in &self.springs {
-            // A row: −1 at a, +w at the far end's nodes
-            let mut row: Vec<(u32, f64)> = vec![(s.a, -1.0)];
-            row.extend_from_slice(&self.terms[s.b.0 as usize..s.b.1 as usize]);
-            for &(i, wi) in &row {
-                for &(j, wj) in &row {
-                    push(i, j, s.k * wi * wj);
-                }
-            }
-        }
         if let Some(b) = &self.bending {
             for i in 0..self.positions.len() {
                 let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];

@@ -194,3 +194,19 @@ fn a_stretched_spring_pulls_and_fixed_nodes_stay() {
         );
     }
 }
+
+#[test]
+fn the_same_equilibrium_bit_for_bit_with_one_or_two_threads() {
+    let s = sheet(31, 1.0);
+    let solve = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| s.solve(&SolveParams::default()).unwrap())
+    };
+    let (a, ra) = solve(1);
+    let (b, rb) = solve(2);
+    assert_eq!(ra, rb);
+    assert_eq!(a, b);
+}
