@@ -1,17 +1,17 @@
 //! The skin: a spring net sampled from the fused surface (the paper's "elastic net"), and
 //! its upgrade, the "elastic cloth".
 //!
-//! **Sampling.** The fused surface ([`crate::fuse::surface_mesh`]: closed, through the
-//! measured points) is clustered on a grid of `spacing` mm aligned with the fusion's
-//! voxels: every cell the surface passes through is a node, placed at the mean of the
-//! measured (smoothed) surface points in the cell (sub-voxel accuracy; the mean of the
-//! surface's vertices where a cell holds no measured point). **Faces**: the surface's
-//! triangles whose corners fall in three different cells, each kept once (vertex
-//! clustering, Rossignac & Borrel 1993), then the largest edge-connected component; where
-//! a cell holds two sheets of surface the clustering can pinch it, so a few edges may be
-//! shared by more than two faces (counted in the report). **Springs**: each node to the
-//! nodes of its 26 neighbouring cells whose normals agree with its own (n·n' > 0, so the
-//! two sides of a cleft are not tied together), rest length the initial distance.
+//! **Sampling** (surface nets). The corners of a grid of `spacing` mm aligned with the
+//! fusion are inside or outside the fused solid (object voxels, and surface voxels behind
+//! their measured point's tangent plane); checkerboard squares (two diagonal corners
+//! inside, two outside) are filled until none is left, since a mesh edge would be shared
+//! by four faces there. Every grid edge whose ends differ gives a quad of the four cells
+//! around it (two triangles, split along the shorter diagonal); the cells are the nodes,
+//! each at the mean of the measured (smoothed) surface points in it (sub-voxel accuracy),
+//! else at the mean of its crossing edges' midpoints; the largest edge-connected component
+//! is kept. **Springs**: each node to the nodes of its 26 neighbouring cells whose normals
+//! agree with its own (n·n' > 0, so the two sides of a cleft are not tied together), and
+//! every face edge; rest length the initial distance.
 //!
 //! **Elastic net**: those springs (force: the paper's equation 1). **Elastic cloth**: a
 //! node whose neighbours in the faces form one closed ring gets, instead of its springs,
@@ -186,6 +186,7 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
     let at = |i: usize, j: usize, k: usize| occ[i + n[0] * (j + n[1] * k)];
     // quads: every grid edge whose ends differ joins the four cells around it
     let mut quads: Vec<[[i32; 3]; 4]> = Vec::new();
+    let mut mids: Vec<[f64; 3]> = Vec::new();
     for k in 1..n[2] - 1 {
         for j in 1..n[1] - 1 {
             for i in 1..n[0] - 1 {
@@ -217,6 +218,9 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
                         quad.reverse(); // outward: from inside to outside
                     }
                     quads.push(quad);
+                    let mut mid = corner(i, j, k);
+                    mid[axis] += 0.5 * spacing;
+                    mids.push(mid);
                 }
             }
         }
@@ -232,7 +236,7 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
         .enumerate()
         .map(|(i, c)| (*c, i as u32))
         .collect();
-    // node positions: the mean of the measured points in the cell, else the cell centre
+    // node positions: the mean of the measured points in the cell
     let mut sums = vec![([0.0f64; 3], [0.0f64; 3], 0u32); cells.len()];
     for s in &f.surface {
         let p = s.point.map(|c| c as f64);
@@ -246,12 +250,23 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
             e.2 += 1;
         }
     }
+    // unmeasured cells: the mean of their crossing edges' midpoints (naive surface nets)
+    let mut mass = vec![([0.0f64; 3], 0u32); cells.len()];
+    for (q, m) in quads.iter().zip(&mids) {
+        for c in q {
+            let e = &mut mass[id[c] as usize];
+            for k in 0..3 {
+                e.0[k] += m[k];
+            }
+            e.1 += 1;
+        }
+    }
     let mut nodes_all = Vec::with_capacity(cells.len());
-    for (c, (sum, _, cnt)) in cells.iter().zip(&sums) {
+    for ((sum, _, cnt), (ms, mc)) in sums.iter().zip(&mass) {
         nodes_all.push(if *cnt > 0 {
             sum.map(|v| v / *cnt as f64)
         } else {
-            [0, 1, 2].map(|k| f.origin[k] + (c[k] as f64 + 0.5) * spacing)
+            ms.map(|v| v / (*mc).max(1) as f64)
         });
     }
     // triangles: each quad split along its shorter diagonal
