@@ -70,12 +70,7 @@ fn mtp_joints_sit_in_the_metatarsal_heads(ph: &rangebody::phantom::Phantom) {
         .find(|p| p.name == "bone_phalanges")
         .unwrap()
         .mesh;
-    let scene = rangebody::capture::simulate::Scene::from_mesh(
-        &bone.points.positions,
-        &bone.triangles,
-        None,
-    )
-    .unwrap();
+    let scene = scene_of(bone);
     let ankle = joint("ankle");
     let mut last = f64::MIN;
     for k in 1..=5 {
@@ -118,12 +113,7 @@ fn mtp_joints_sit_in_the_metatarsal_heads(ph: &rangebody::phantom::Phantom) {
 /// average.
 fn toes_are_separated(ph: &rangebody::phantom::Phantom) {
     let skin = &ph.skin;
-    let scene = rangebody::capture::simulate::Scene::from_mesh(
-        &skin.points.positions,
-        &skin.triangles,
-        None,
-    )
-    .unwrap();
+    let scene = scene_of(skin);
     let along = |k: usize, t: f64| {
         let j = ph
             .joints
@@ -260,12 +250,7 @@ fn vhf_foot_stands_on_heel_and_forefoot() {
 /// The thinnest tissue (mm) over any part vertex; panics if a vertex is outside the skin.
 fn thinnest_tissue(ph: &rangebody::phantom::Phantom) -> f64 {
     let skin = &ph.skin;
-    let scene = rangebody::capture::simulate::Scene::from_mesh(
-        &skin.points.positions,
-        &skin.triangles,
-        None,
-    )
-    .unwrap();
+    let scene = scene_of(skin);
     let mut min_depth = f64::MAX;
     let mut outside = Vec::new();
     for part in &ph.parts {
@@ -291,4 +276,9 @@ fn thinnest_tissue(ph: &rangebody::phantom::Phantom) -> f64 {
         outside.len()
     );
     min_depth
+}
+
+/// A point-query scene of a mesh (inside tests and distances).
+fn scene_of(m: &converters::TriMesh) -> rangebody::capture::simulate::Scene {
+    rangebody::capture::simulate::Scene::from_mesh(&m.points.positions, &m.triangles, None).unwrap()
 }
