@@ -860,7 +860,8 @@ pub fn run_skin(args: &SkinArgs, q: bool) -> Result<()> {
     let pb = crate::progress::bar(1, "skin", q);
     let net = crate::skin::net_from_fusion(&fused, params.spacing).map_err(Error::Param)?;
     pb.finish_and_clear();
-    let (two, edges) = crate::skin::edge_manifoldness(&net.faces);
+    let (two, other) = crate::geometry::edge_sharing(&net.faces);
+    let edges = two + other;
     Archive::modify(&args.stage.archive, |a| {
         a.write_skin(&net, &params, "/fusion")?;
         a.record_provenance(

@@ -415,18 +415,6 @@ fn largest_face_component(faces: &[[u32; 3]]) -> Vec<[u32; 3]> {
         .collect()
 }
 
-/// Edge counts of a face set: (edges shared by exactly two faces, all edges).
-pub fn edge_manifoldness(faces: &[[u32; 3]]) -> (usize, usize) {
-    let mut count: HashMap<[u32; 2], u32> = HashMap::default();
-    for t in faces {
-        for e in 0..3 {
-            let (a, b) = (t[e], t[(e + 1) % 3]);
-            *count.entry([a.min(b), a.max(b)]).or_default() += 1;
-        }
-    }
-    (count.values().filter(|&&c| c == 2).count(), count.len())
-}
-
 /// The cyclically ordered ring of neighbours of every node in `faces` (None where the
 /// neighbours do not form one closed ring: boundary or pinched nodes).
 pub fn rings(n: usize, faces: &[[u32; 3]]) -> Vec<Option<Vec<u32>>> {

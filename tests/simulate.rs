@@ -287,7 +287,8 @@ fn fused_against_truth(a: &std::path::Path) {
         .collect();
     let nmed = percentile(&mut nerr, 0.5);
     let deg = net.degrees();
-    let (two, edges) = rangebody::skin::edge_manifoldness(&net.faces);
+    let (two, other) = rangebody::geometry::edge_sharing(&net.faces);
+    let edges = two + other;
     eprintln!(
         "skin net at 2 mm: {} nodes, {} springs, {} faces; nodes median {nmed:.3} mm from the true skin; degree {}..{}; {:.3}% of edges shared by two faces",
         net.nodes.len(),
