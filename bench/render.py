@@ -81,3 +81,37 @@ if fz:
         ext = r.get("extract_seconds", "—")
         print(f"| {float(r['voxel']):g} | {name} | {r['ms_per_image']} | {ext} | {total:.3f} | {r['points']} | "
               f"{r['accuracy_mean_mm']} / {r['accuracy_median_mm']} | {r['completeness_mean_mm']} | {r['chamfer_mm']} | {ratio:.2f} |")
+
+sv = [r for r in rows if r["bench"] == "solver"]
+if sv:
+    print("\n## Solver\n")
+    first = sv[0]
+    print(f"The VHF phantom's skin net (fused at 1 mm, sampled at 3.5 mm: {first['nodes']} nodes), its knee rows and")
+    print(f"sole fixed, the {first['pushed']} nodes within 10 mm of the back of the calf pushed 20 mm towards the toes;")
+    print("Laplacian regularisation weight `solver::DEFAULT_REGULARISATION` (1 k); every method stops when the")
+    print("largest node force ≤ 10⁻³ k̄ h̄ (bench/solver.rs, bench/peers_solver.py). The peers read the same net")
+    print("from the archive with h5py and minimise the same energy: scipy's L-BFGS-B, and Newton's method with a")
+    print("definiteness fix (compressed springs keep their axial stiffness only; a shift grown tenfold on failure),")
+    print("factored by CHOLMOD (scikit-sparse 0.4, Debian's SuiteSparse with OpenBLAS). `apart` is the distance")
+    print("from our equilibrium at a tolerance of 10⁻⁶. Target: the fast solver ≤ 0.2 s, ≥ 20× faster than scipy's")
+    print("L-BFGS.\n")
+    print("| model | implementation | threads | springs | iterations | s | energy | apart max / median mm | s ÷ ours (net L-BFGS) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    ours = next((r for r in sv if r["impl"] == "rangebody" and r["model"] == "net" and r["method"] == "lbfgs"), None)
+    for r in sv:
+        name = f"rangebody {r['method']}" if r["impl"] == "rangebody" else r["impl"]
+        ratio = r["seconds"] / ours["seconds"] if ours else float("nan")
+        amax = r.get("apart_from_reference_max_mm", "—")
+        amed = r.get("apart_from_reference_median_mm", "—")
+        print(f"| {r['model']} | {name} | {r['threads']} | {r['springs']} | {r['iterations']} | {r['seconds']:.3f} | "
+              f"{r['energy']:.4f} | {amax} / {amed} | {ratio:.1f}× |")
+sw = [r for r in rows if r["bench"] == "solver_weight"]
+if sw:
+    print("\nThe regularisation weight (net, same case): iterations to 10⁻³; two starts (the pushed net, and it")
+    print("jittered by up to 0.5 mm) solved to 10⁻⁶ and how far apart they end (the equilibrium's uniqueness); how")
+    print("far the equilibrium is from the weakest weight's (how much the regularisation changes the shape).\n")
+    print("| weight (× k) | iterations to 10⁻³ | iterations to 10⁻⁶ (two starts) | apart max mm | from w = 0.1: max / p95 mm |")
+    print("|---|---|---|---|---|")
+    for r in sw:
+        print(f"| {r['weight']} | {r['iterations_at_tol']} | {r['iterations'][0]}, {r['iterations'][1]} | {r['apart_max_mm']} | "
+              f"{r['from_weakest_max_mm']} / {r['from_weakest_p95_mm']} |")

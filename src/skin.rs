@@ -32,7 +32,7 @@ use crate::solver::SpringSystem;
 use rustc_hash::FxHashMap as HashMap;
 use serde::{Deserialize, Serialize};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Model {
     Net,
@@ -413,6 +413,31 @@ fn largest_face_component(faces: &[[u32; 3]]) -> Vec<[u32; 3]> {
         .filter(|(_, &c)| c == best.1)
         .map(|(t, _)| *t)
         .collect()
+}
+
+/// Each node's spring neighbours as CSR (offsets, neighbours), ascending: the
+/// neighbourhoods of the solver's Laplacian regularisation.
+pub fn adjacency(n: usize, springs: &[[u32; 2]]) -> (Vec<u32>, Vec<u32>) {
+    let mut off = vec![0u32; n + 1];
+    for s in springs {
+        off[s[0] as usize + 1] += 1;
+        off[s[1] as usize + 1] += 1;
+    }
+    for i in 0..n {
+        off[i + 1] += off[i];
+    }
+    let mut fill = off.clone();
+    let mut nb = vec![0u32; off[n] as usize];
+    for s in springs {
+        for (a, b) in [(s[0], s[1]), (s[1], s[0])] {
+            nb[fill[a as usize] as usize] = b;
+            fill[a as usize] += 1;
+        }
+    }
+    for i in 0..n {
+        nb[off[i] as usize..off[i + 1] as usize].sort_unstable();
+    }
+    (off, nb)
 }
 
 /// The cyclically ordered ring of neighbours of every node in `faces` (None where the

@@ -21,8 +21,7 @@
 //! Both stop when the largest force on a free node is below `tol · k̄ · h̄` (mean spring
 //! constant times mean rest length), and report iterations and that residual.
 
-use faer::linalg::solvers::Solve;
-use faer::sparse::{SparseColMat, Triplet};
+use faer::sparse::SparseColMat;
 use faer::Side;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -56,6 +55,12 @@ pub struct SpringSystem {
     pub terms: Vec<(u32, f64)>,
     pub bending: Option<Bending>,
 }
+
+/// The default weight of the Laplacian regularisation, relative to the mean spring
+/// constant: chosen on the phantom skin, where it makes the equilibrium of a 20 mm push
+/// unique to 0.01 mm from different starts and L-BFGS four times faster than 0.1
+/// (docs/pipeline.md).
+pub const DEFAULT_REGULARISATION: f64 = 1.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -151,76 +156,155 @@ impl SpringSystem {
 
     /// Energy and its gradient at `x` (gradient zero on fixed nodes).
     pub fn energy_gradient(&self, x: &[[f64; 3]], grad: &mut [[f64; 3]]) -> f64 {
-        for g in grad.iter_mut() {
-            *g = [0.0; 3];
+        let plan = self.plan();
+        let mut work = Work::default();
+        self.eval(&plan, x, grad, &mut work)
+    }
+
+    /// The incidence lists the gradient gathers over (see [`Plan`]).
+    fn plan(&self) -> Plan {
+        let n = self.positions.len();
+        let mut off = vec![0u32; n + 1];
+        for s in &self.springs {
+            off[s.a as usize + 1] += 1;
+            for &(m, _) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
+                off[m as usize + 1] += 1;
+            }
         }
-        // springs in fixed chunks, each into its own gradient, summed in chunk order: the
-        // same sums for any thread count
-        const CHUNK: usize = 1 << 16;
-        let n = x.len();
-        let parts: Vec<(f64, Vec<[f64; 3]>)> = self
-            .springs
-            .par_chunks(CHUNK)
-            .map(|chunk| {
-                let mut gr = vec![[0.0; 3]; n];
-                let mut e = 0.0;
-                for s in chunk {
+        for i in 0..n {
+            off[i + 1] += off[i];
+        }
+        let mut fill = off.clone();
+        let mut inc = vec![(0u32, 0.0); off[n] as usize];
+        for (si, s) in self.springs.iter().enumerate() {
+            inc[fill[s.a as usize] as usize] = (si as u32, -1.0);
+            fill[s.a as usize] += 1;
+            for &(m, w) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
+                inc[fill[m as usize] as usize] = (si as u32, w);
+                fill[m as usize] += 1;
+            }
+        }
+        let (mut bt_off, mut bt) = (vec![0u32; n + 1], Vec::new());
+        if let Some(b) = &self.bending {
+            for &j in &b.neighbours {
+                bt_off[j as usize + 1] += 1;
+            }
+            for i in 0..n {
+                bt_off[i + 1] += bt_off[i];
+            }
+            let mut fill = bt_off.clone();
+            bt = vec![(0u32, 0.0); bt_off[n] as usize];
+            for i in 0..n {
+                let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];
+                let inv = 1.0 / nb.len().max(1) as f64;
+                for &j in nb {
+                    bt[fill[j as usize] as usize] = (i as u32, inv);
+                    fill[j as usize] += 1;
+                }
+            }
+        }
+        Plan {
+            off,
+            inc,
+            bt_off,
+            bt,
+        }
+    }
+
+    /// Energy and gradient: each spring's force computed on its own, then gathered per
+    /// node in a fixed order; sums over fixed blocks. The same bits for any thread count.
+    fn eval(&self, plan: &Plan, x: &[[f64; 3]], grad: &mut [[f64; 3]], w: &mut Work) -> f64 {
+        const BLOCK: usize = 4096;
+        let ns = self.springs.len();
+        w.force.resize(ns, [0.0; 3]);
+        w.energy.resize(ns.div_ceil(BLOCK), 0.0);
+        w.force
+            .par_chunks_mut(BLOCK)
+            .zip(self.springs.par_chunks(BLOCK))
+            .zip(w.energy.par_iter_mut())
+            .for_each(|((f, sp), e)| {
+                let mut sum = 0.0;
+                for (f, s) in f.iter_mut().zip(sp) {
                     let pa = x[s.a as usize];
                     let pb = self.far_end(s, x);
                     let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
                     let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                    e += 0.5 * s.k * (l - s.rest).powi(2);
-                    if l < 1e-12 {
-                        continue;
+                    sum += 0.5 * s.k * (l - s.rest) * (l - s.rest);
+                    let c = if l < 1e-12 {
+                        0.0
+                    } else {
+                        s.k * (l - s.rest) / l
+                    };
+                    *f = [c * d[0], c * d[1], c * d[2]];
+                }
+                *e = sum;
+            });
+        let mut e: f64 = w.energy.iter().sum();
+        if let Some(b) = &self.bending {
+            // residual Laplacian coordinates r = L x − L x₀
+            w.lap.resize(x.len(), [0.0; 3]);
+            w.lap
+                .par_iter_mut()
+                .enumerate()
+                .with_min_len(BLOCK)
+                .for_each(|(i, r)| {
+                    let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];
+                    if nb.is_empty() {
+                        *r = [0.0; 3];
+                        return;
                     }
-                    let f = s.k * (l - s.rest) / l;
-                    let g = d.map(|c| f * c);
-                    for k in 0..3 {
-                        gr[s.a as usize][k] -= g[k];
-                    }
-                    for &(m, w) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
+                    let inv = 1.0 / nb.len() as f64;
+                    let mut m = [0.0; 3];
+                    for &j in nb {
                         for k in 0..3 {
-                            gr[m as usize][k] += w * g[k];
+                            m[k] += x[j as usize][k];
+                        }
+                    }
+                    *r = [0, 1, 2].map(|k| x[i][k] - m[k] * inv - b.rest[i][k]);
+                });
+            let parts: Vec<f64> = w
+                .lap
+                .par_chunks(BLOCK)
+                .map(|c| {
+                    c.iter()
+                        .map(|r| r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+                        .sum::<f64>()
+                })
+                .collect();
+            e += 0.5 * b.weight * parts.iter().sum::<f64>();
+        }
+        let (force, lap) = (&w.force, &w.lap);
+        grad.par_iter_mut()
+            .enumerate()
+            .with_min_len(1024)
+            .for_each(|(i, g)| {
+                if self.fixed[i] {
+                    *g = [0.0; 3];
+                    return;
+                }
+                let mut acc = [0.0; 3];
+                for &(si, wt) in &plan.inc[plan.off[i] as usize..plan.off[i + 1] as usize] {
+                    let f = force[si as usize];
+                    for k in 0..3 {
+                        acc[k] += wt * f[k];
+                    }
+                }
+                if let Some(b) = &self.bending {
+                    let own = b.offsets[i + 1] > b.offsets[i];
+                    if own {
+                        for k in 0..3 {
+                            acc[k] += b.weight * lap[i][k];
+                        }
+                    }
+                    for &(j, inv) in &plan.bt[plan.bt_off[i] as usize..plan.bt_off[i + 1] as usize]
+                    {
+                        for k in 0..3 {
+                            acc[k] -= b.weight * inv * lap[j as usize][k];
                         }
                     }
                 }
-                (e, gr)
-            })
-            .collect();
-        let mut e = 0.0;
-        for (pe, pg) in &parts {
-            e += pe;
-            for (g, p) in grad.iter_mut().zip(pg) {
-                for k in 0..3 {
-                    g[k] += p[k];
-                }
-            }
-        }
-        if let Some(b) = &self.bending {
-            let lap = laplacian(b, x);
-            for i in 0..x.len() {
-                let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];
-                if nb.is_empty() {
-                    continue;
-                }
-                let r = [0, 1, 2].map(|k| lap[i][k] - b.rest[i][k]);
-                e += 0.5 * b.weight * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
-                let inv = 1.0 / nb.len() as f64;
-                for k in 0..3 {
-                    grad[i][k] += b.weight * r[k];
-                }
-                for &j in nb {
-                    for k in 0..3 {
-                        grad[j as usize][k] -= b.weight * r[k] * inv;
-                    }
-                }
-            }
-        }
-        for (g, &f) in grad.iter_mut().zip(&self.fixed) {
-            if f {
-                *g = [0.0; 3];
-            }
-        }
+                *g = acc;
+            });
         e
     }
 
@@ -287,7 +371,9 @@ impl SpringSystem {
         let mut g = vec![[0.0; 3]; x.len()];
         let omega = 0.8;
         let mut it = 0;
-        let mut e = self.energy_gradient(&x, &mut g);
+        let plan = self.plan();
+        let mut work = Work::default();
+        let mut e = self.eval(&plan, &x, &mut g, &mut work);
         let mut res = Self::max_force(&g) / scale;
         while res > p.tol && it < p.max_iterations {
             x.par_iter_mut()
@@ -301,7 +387,7 @@ impl SpringSystem {
                         }
                     }
                 });
-            e = self.energy_gradient(&x, &mut g);
+            e = self.eval(&plan, &x, &mut g, &mut work);
             res = Self::max_force(&g) / scale;
             it += 1;
         }
@@ -317,208 +403,208 @@ impl SpringSystem {
         )
     }
 
-    /// The rest stiffness matrix over the free nodes (index map `free`), lower triangle.
-    fn stiffness(&self, free: &[u32]) -> Result<SparseColMat<u32, f64>, String> {
-        let nf = free.iter().filter(|&&f| f != u32::MAX).count();
-        // springs grouped by their node `a`: each group's entries are summed locally (a
-        // cloth node's many samples touch the same few nodes), in parallel
+    /// The preconditioner: the rest stiffness `Σ k AᵀA` of the springs over the free
+    /// nodes (index map `free`), lower triangle. The regularisation's `w LᵀL` is left out:
+    /// reaching two rings, it triples the factor's fill for no fewer iterations, and its
+    /// diagonal alone stiffens the smooth modes and takes five times as many (measured,
+    /// docs/pipeline.md). Assembled column by column from the incidence lists, in
+    /// parallel, the same for any thread count.
+    fn stiffness(
+        &self,
+        plan: &Plan,
+        free: &[u32],
+        nf: usize,
+    ) -> Result<SparseColMat<u32, f64>, String> {
         let n = self.positions.len();
-        let mut start = vec![0u32; n + 1];
-        for s in &self.springs {
-            start[s.a as usize + 1] += 1;
-        }
+        let mut order = vec![0u32; nf];
         for i in 0..n {
-            start[i + 1] += start[i];
-        }
-        let mut fill = start.clone();
-        let mut by_a = vec![0u32; self.springs.len()];
-        for (i, s) in self.springs.iter().enumerate() {
-            by_a[fill[s.a as usize] as usize] = i as u32;
-            fill[s.a as usize] += 1;
-        }
-        let mut trip: Vec<Triplet<u32, u32, f64>> = (0..n)
-            .into_par_iter()
-            .flat_map_iter(|a| {
-                let mut local: rustc_hash::FxHashMap<(u32, u32), f64> = Default::default();
-                for &si in &by_a[start[a] as usize..start[a + 1] as usize] {
-                    let s = &self.springs[si as usize];
-                    // A row: −1 at a, +w at the far end's nodes
-                    let mut row: Vec<(u32, f64)> = vec![(s.a, -1.0)];
-                    row.extend_from_slice(&self.terms[s.b.0 as usize..s.b.1 as usize]);
-                    for &(i, wi) in &row {
-                        for &(j, wj) in &row {
-                            let (fi, fj) = (free[i as usize], free[j as usize]);
-                            if fi != u32::MAX && fj != u32::MAX && fi >= fj {
-                                *local.entry((fi, fj)).or_default() += s.k * wi * wj;
-                            }
-                        }
-                    }
-                }
-                let mut v: Vec<_> = local.into_iter().collect();
-                v.sort_unstable_by_key(|e| e.0);
-                v.into_iter().map(|((i, j), x)| Triplet::new(i, j, x))
-            })
-            .collect();
-        let mut push = |i: u32, j: u32, v: f64| {
-            let (fi, fj) = (free[i as usize], free[j as usize]);
-            if fi != u32::MAX && fj != u32::MAX && fi >= fj {
-                trip.push(Triplet::new(fi, fj, v));
-            }
-        };
-        if let Some(b) = &self.bending {
-            for i in 0..self.positions.len() {
-                let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];
-                if nb.is_empty() {
-                    continue;
-                }
-                let inv = 1.0 / nb.len() as f64;
-                let mut row: Vec<(u32, f64)> = vec![(i as u32, 1.0)];
-                row.extend(nb.iter().map(|&j| (j, -inv)));
-                for &(r, wr) in &row {
-                    for &(c, wc) in &row {
-                        push(r, c, b.weight * wr * wc);
-                    }
-                }
+            if free[i] != u32::MAX {
+                order[free[i] as usize] = i as u32;
             }
         }
         // a small shift keeps nodes held by no spring (or a free rigid motion) solvable
         let eps = 1e-9 * self.springs.iter().map(|s| s.k).fold(1e-12, f64::max);
-        for i in 0..nf as u32 {
-            trip.push(Triplet::new(i, i, eps));
+        // column c (node j): Σ over springs s at j of k_s w_j w_i for every node i of s
+        // with free index ≥ c
+        let columns: Vec<Vec<(u32, f64)>> = order
+            .par_iter()
+            .with_min_len(256)
+            .map_init(
+                || (vec![0.0f64; nf], vec![u32::MAX; nf], Vec::<u32>::new()),
+                |(acc, seen, rows), &j| {
+                    let c = free[j as usize];
+                    rows.clear();
+                    let mut add = |r: u32, v: f64| {
+                        if seen[r as usize] != c {
+                            seen[r as usize] = c;
+                            acc[r as usize] = 0.0;
+                            rows.push(r);
+                        }
+                        acc[r as usize] += v;
+                    };
+                    add(c, eps);
+                    let incident =
+                        &plan.inc[plan.off[j as usize] as usize..plan.off[j as usize + 1] as usize];
+                    for &(si, wj) in incident {
+                        let s = &self.springs[si as usize];
+                        let far = &self.terms[s.b.0 as usize..s.b.1 as usize];
+                        for (i, wi) in std::iter::once((s.a, -1.0)).chain(far.iter().copied()) {
+                            let r = free[i as usize];
+                            if r != u32::MAX && r >= c {
+                                add(r, s.k * wi * wj);
+                            }
+                        }
+                    }
+                    rows.sort_unstable();
+                    rows.iter()
+                        .map(|&r| (r, acc[r as usize]))
+                        .collect::<Vec<(u32, f64)>>()
+                },
+            )
+            .collect();
+        let mut col_ptr = Vec::with_capacity(nf + 1);
+        col_ptr.push(0u32);
+        let total: usize = columns.iter().map(|c| c.len()).sum();
+        let mut row_idx = Vec::with_capacity(total);
+        let mut val = Vec::with_capacity(total);
+        for c in &columns {
+            for &(r, v) in c {
+                row_idx.push(r);
+                val.push(v);
+            }
+            col_ptr.push(row_idx.len() as u32);
         }
-        SparseColMat::try_new_from_triplets(nf, nf, &trip)
-            .map_err(|e| format!("stiffness matrix: {e:?}"))
+        let sym = faer::sparse::SymbolicSparseColMat::new_checked(nf, nf, col_ptr, None, row_idx);
+        Ok(SparseColMat::new(sym, val))
     }
 
     /// L-BFGS with the rest stiffness as the initial inverse Hessian.
     fn lbfgs(&self, p: &SolveParams) -> Result<(Vec<[f64; 3]>, Report), String> {
         let n = self.positions.len();
+        // free nodes: `free[i]` their index among the unknowns, `order` the inverse
         let mut free = vec![u32::MAX; n];
-        let mut nf = 0u32;
+        let mut order = Vec::new();
         for i in 0..n {
             if !self.fixed[i] {
-                free[i] = nf;
-                nf += 1;
+                free[i] = order.len() as u32;
+                order.push(i as u32);
             }
         }
+        let nf = order.len();
         let scale = self.force_scale();
         let h_mean =
             self.springs.iter().map(|s| s.rest).sum::<f64>() / self.springs.len().max(1) as f64;
         let mut x = self.positions.clone();
         let mut g = vec![[0.0; 3]; n];
-        let mut e = self.energy_gradient(&x, &mut g);
+        let plan = self.plan();
+        let mut work = Work::default();
+        let mut e = self.eval(&plan, &x, &mut g, &mut work);
         let mut res = Self::max_force(&g) / scale;
+        let report = |it, res: f64, e| Report {
+            method: Method::Lbfgs,
+            iterations: it,
+            residual: res,
+            energy: e,
+            converged: res <= p.tol,
+        };
         if nf == 0 || res <= p.tol {
-            return Ok((
-                x,
-                Report {
-                    method: Method::Lbfgs,
-                    iterations: 0,
-                    residual: res,
-                    energy: e,
-                    converged: res <= p.tol,
-                },
-            ));
+            return Ok((x, report(0, res, e)));
         }
-        let k = self.stiffness(&free)?;
-        let symbolic =
-            faer::sparse::linalg::solvers::SymbolicLlt::try_new(k.symbolic(), Side::Lower)
-                .map_err(|e| format!("stiffness: symbolic Cholesky failed: {e:?}"))?;
-        let llt = faer::sparse::linalg::solvers::Llt::try_new_with_symbolic(
-            symbolic,
-            k.as_ref(),
-            Side::Lower,
-        )
-        .map_err(|e| format!("stiffness: not positive definite: {e:?}"))?;
-        let nf = nf as usize;
-        // vectors over the free coordinates: [node][xyz] flattened, node-major
-        let pack = |v: &[[f64; 3]]| -> Vec<f64> {
-            let mut out = vec![0.0; 3 * nf];
-            for i in 0..n {
-                if free[i] != u32::MAX {
-                    let f = free[i] as usize;
-                    out[3 * f..3 * f + 3].copy_from_slice(&v[i]);
-                }
-            }
-            out
+        let k = self.stiffness(&plan, &free, nf)?;
+        let mut factor = Factor::new(&k)?;
+        drop(k);
+        // vectors over the unknowns: three columns (x, y, z) of nf rows each, so the
+        // preconditioner solves them in place
+        let pack = |v: &[[f64; 3]], out: &mut [f64]| {
+            let (cx, rest) = out.split_at_mut(nf);
+            let (cy, cz) = rest.split_at_mut(nf);
+            cx.par_iter_mut()
+                .zip(cy.par_iter_mut())
+                .zip(cz.par_iter_mut())
+                .zip(order.par_iter())
+                .with_min_len(4096)
+                .for_each(|(((a, b), c), &i)| {
+                    let q = v[i as usize];
+                    (*a, *b, *c) = (q[0], q[1], q[2]);
+                });
         };
-        let precondition = |q: &mut [f64]| {
-            let mut m = faer::Mat::<f64>::from_fn(nf, 3, |i, c| q[3 * i + c]);
-            llt.solve_in_place(m.as_mut());
-            for i in 0..nf {
-                for c in 0..3 {
-                    q[3 * i + c] = m[(i, c)];
-                }
-            }
-        };
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let mut gv = vec![0.0; 3 * nf];
+        pack(&g, &mut gv);
+        let mut gv_new = vec![0.0; 3 * nf];
+        let mut q = vec![0.0; 3 * nf];
         let mut hist: std::collections::VecDeque<(Vec<f64>, Vec<f64>, f64)> =
             std::collections::VecDeque::new();
-        let mut gv = pack(&g);
-        let mut it = 0;
+        let mut alphas = Vec::with_capacity(p.memory.max(1));
+        let mut x_new = x.clone();
         let mut g_new = vec![[0.0; 3]; n];
+        let mut it = 0;
         let mut stalls = 0;
         while res > p.tol && it < p.max_iterations {
             // two-loop recursion
-            let mut q = gv.clone();
-            let mut alphas = Vec::with_capacity(hist.len());
+            q.copy_from_slice(&gv);
+            alphas.clear();
             for (s, y, rho) in hist.iter().rev() {
-                let a = rho * dot(s, &q);
-                for (qi, yi) in q.iter_mut().zip(y) {
-                    *qi -= a * yi;
-                }
+                let a = rho * pdot(s, &q);
+                paxpy(-a, y, &mut q);
                 alphas.push(a);
             }
-            precondition(&mut q);
+            factor.solve(faer::MatMut::from_column_major_slice_mut(&mut q, nf, 3));
             for ((s, y, rho), a) in hist.iter().zip(alphas.iter().rev()) {
-                let b = rho * dot(y, &q);
-                for (qi, si) in q.iter_mut().zip(s) {
-                    *qi += (a - b) * si;
-                }
+                let b = rho * pdot(y, &q);
+                paxpy(a - b, s, &mut q);
             }
             // descent direction d = −q; fall back to the preconditioned gradient
-            let mut slope = -dot(&gv, &q);
+            let mut slope = -pdot(&gv, &q);
             if slope >= 0.0 {
                 hist.clear();
-                q = gv.clone();
-                precondition(&mut q);
-                slope = -dot(&gv, &q);
+                q.copy_from_slice(&gv);
+                factor.solve(faer::MatMut::from_column_major_slice_mut(&mut q, nf, 3));
+                slope = -pdot(&gv, &q);
             }
             // backtracking line search (Armijo), from a step that moves no node by more
             // than half the mean rest length: the equilibrium reached is the one next to
             // the start, as the relaxation's, not one across a buckle
-            let longest = q
-                .chunks_exact(3)
-                .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt())
+            let longest = (0..nf)
+                .map(|f| {
+                    (q[f] * q[f] + q[nf + f] * q[nf + f] + q[2 * nf + f] * q[2 * nf + f]).sqrt()
+                })
                 .fold(0.0, f64::max);
             let mut t = (0.5 * h_mean / longest.max(1e-300)).min(1.0);
-            let mut x_new;
             let mut e_new;
             loop {
-                x_new = x.clone();
-                for i in 0..n {
-                    if free[i] != u32::MAX {
-                        let f = free[i] as usize;
-                        for c in 0..3 {
-                            x_new[i][c] -= t * q[3 * f + c];
-                        }
-                    }
+                for (f, &i) in order.iter().enumerate() {
+                    let xi = x[i as usize];
+                    x_new[i as usize] = [
+                        xi[0] - t * q[f],
+                        xi[1] - t * q[nf + f],
+                        xi[2] - t * q[2 * nf + f],
+                    ];
                 }
-                e_new = self.energy_gradient(&x_new, &mut g_new);
+                e_new = self.eval(&plan, &x_new, &mut g_new, &mut work);
                 if e_new <= e + 1e-4 * t * slope || t < 1e-10 {
                     break;
                 }
                 t *= 0.5;
             }
-            let gv_new = pack(&g_new);
-            let s: Vec<f64> = q.iter().map(|v| -t * v).collect();
-            let y: Vec<f64> = gv_new.iter().zip(&gv).map(|(a, b)| a - b).collect();
-            let sy = dot(&s, &y);
+            pack(&g_new, &mut gv_new);
+            // the new pair (s, y), reusing the oldest pair's storage once the memory is full
+            let (mut sv, mut yv) = if hist.len() >= p.memory.max(1) {
+                let (s, y, _) = hist.pop_front().expect("non-empty");
+                (s, y)
+            } else {
+                (vec![0.0; 3 * nf], vec![0.0; 3 * nf])
+            };
+            sv.par_iter_mut()
+                .zip(yv.par_iter_mut())
+                .zip(q.par_iter().zip(gv_new.par_iter().zip(gv.par_iter())))
+                .with_min_len(4096)
+                .for_each(|((s, y), (qi, (gn, go)))| {
+                    *s = -t * qi;
+                    *y = gn - go;
+                });
+            let sy = pdot(&sv, &yv);
             if sy > 1e-300 {
-                hist.push_back((s, y, 1.0 / sy));
-                if hist.len() > p.memory.max(1) {
-                    hist.pop_front();
-                }
+                hist.push_back((sv, yv, 1.0 / sy));
             }
             // stalled: the energy no longer decreases at this precision
             if e - e_new <= 1e-15 * e.abs().max(1e-300) {
@@ -526,27 +612,138 @@ impl SpringSystem {
             } else {
                 stalls = 0;
             }
-            x = x_new;
+            std::mem::swap(&mut x, &mut x_new);
             e = e_new;
             std::mem::swap(&mut g, &mut g_new);
-            gv = gv_new;
+            std::mem::swap(&mut gv, &mut gv_new);
             res = Self::max_force(&g) / scale;
             it += 1;
             if t < 1e-10 || stalls >= 20 {
                 break; // no progress possible at this precision
             }
         }
-        Ok((
-            x,
-            Report {
-                method: Method::Lbfgs,
-                iterations: it,
-                residual: res,
-                energy: e,
-                converged: res <= p.tol,
-            },
-        ))
+        Ok((x, report(it, res, e)))
     }
+}
+
+/// Dot product over fixed blocks summed in order: the same bits for any thread count.
+fn pdot(a: &[f64], b: &[f64]) -> f64 {
+    const BLOCK: usize = 8192;
+    let parts: Vec<f64> = a
+        .par_chunks(BLOCK)
+        .zip(b.par_chunks(BLOCK))
+        .map(|(a, b)| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>())
+        .collect();
+    parts.iter().sum()
+}
+
+/// y += a·x.
+fn paxpy(a: f64, x: &[f64], y: &mut [f64]) {
+    y.par_chunks_mut(8192)
+        .zip(x.par_chunks(8192))
+        .for_each(|(y, x)| {
+            for (yi, xi) in y.iter_mut().zip(x) {
+                *yi += a * xi;
+            }
+        });
+}
+
+/// A sparse Cholesky factor (faer, simplicial, AMD ordering), with its solves' scratch.
+struct Factor {
+    symbolic: faer::sparse::linalg::cholesky::SymbolicCholesky<u32>,
+    values: Vec<f64>,
+    scratch: [dyn_stack::MemBuffer; 2],
+}
+
+impl Factor {
+    fn new(k: &SparseColMat<u32, f64>) -> Result<Factor, String> {
+        use faer::sparse::linalg::cholesky as ch;
+        // simplicial: on skin nets its solves were 1.3× faster than the supernodal's,
+        // whose dense blocks are too small for three right-hand sides (docs/pipeline.md)
+        let params = ch::CholeskySymbolicParams {
+            supernodal_flop_ratio_threshold:
+                faer::sparse::linalg::SupernodalThreshold::FORCE_SIMPLICIAL,
+            ..Default::default()
+        };
+        let symbolic = ch::factorize_symbolic_cholesky(
+            k.symbolic(),
+            Side::Lower,
+            ch::SymmetricOrdering::Amd,
+            params,
+        )
+        .map_err(|e| format!("stiffness: symbolic Cholesky failed: {e:?}"))?;
+        let mut values = vec![0.0; symbolic.len_val()];
+        let mut buf = dyn_stack::MemBuffer::new(
+            symbolic.factorize_numeric_llt_scratch::<f64>(faer::Par::Seq, Default::default()),
+        );
+        symbolic
+            .factorize_numeric_llt(
+                &mut values,
+                k.as_ref(),
+                Side::Lower,
+                Default::default(),
+                faer::Par::Seq,
+                dyn_stack::MemStack::new(&mut buf),
+                Default::default(),
+            )
+            .map_err(|e| format!("stiffness: not positive definite: {e:?}"))?;
+        let req =
+            ch::LltRef::new(&symbolic, &values).solve_in_place_scratch::<f64>(2, faer::Par::Seq);
+        let scratch = [
+            dyn_stack::MemBuffer::new(req),
+            dyn_stack::MemBuffer::new(req),
+        ];
+        Ok(Factor {
+            symbolic,
+            values,
+            scratch,
+        })
+    }
+
+    /// Solves for three right-hand sides, two and one column on two threads (each
+    /// column's solve is sequential: the same bits for any thread count).
+    fn solve(&mut self, rhs: faer::MatMut<'_, f64>) {
+        use faer::sparse::linalg::cholesky::LltRef;
+        let llt = LltRef::new(&self.symbolic, &self.values);
+        let (a, b) = rhs.split_at_col_mut(2);
+        let [s1, s2] = &mut self.scratch;
+        rayon::join(
+            || {
+                llt.solve_in_place_with_conj(
+                    faer::Conj::No,
+                    a,
+                    faer::Par::Seq,
+                    dyn_stack::MemStack::new(s1),
+                )
+            },
+            || {
+                llt.solve_in_place_with_conj(
+                    faer::Conj::No,
+                    b,
+                    faer::Par::Seq,
+                    dyn_stack::MemStack::new(s2),
+                )
+            },
+        );
+    }
+}
+
+/// For every node, the springs it is an end or a far-end term of, with the weight its
+/// gradient takes of the spring's force (−1 at the node end, +w at a term), and the nodes
+/// whose Laplacian it enters (with 1/their neighbour count).
+struct Plan {
+    off: Vec<u32>,
+    inc: Vec<(u32, f64)>,
+    bt_off: Vec<u32>,
+    bt: Vec<(u32, f64)>,
+}
+
+/// Scratch of [`SpringSystem::eval`].
+#[derive(Default)]
+struct Work {
+    force: Vec<[f64; 3]>,
+    energy: Vec<f64>,
+    lap: Vec<[f64; 3]>,
 }
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {

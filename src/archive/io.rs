@@ -1070,6 +1070,39 @@ impl Archive {
         self.set_str(g, "names", &serde_json::to_string(&names).expect("json"))
     }
 
+    /// Reads `/truth/joints` (empty when the subject has none).
+    pub fn read_truth_joints(&self) -> Result<Vec<crate::phantom::Joint>> {
+        let g = "truth/joints";
+        if !self.exists(g) {
+            return Ok(Vec::new());
+        }
+        let mut sy = BTreeMap::new();
+        let c: Array2<f64> = self.read_checked(g, "joints", "centres", &mut sy)?;
+        let a: Array2<f64> = self.read_checked(g, "joints", "axes", &mut sy)?;
+        let names: Vec<String> = serde_json::from_str(&self.get_str(g, "names")?)
+            .map_err(|e| self.err(format!("/{g}"), format!("names: not a JSON list: {e}")))?;
+        if names.len() != c.nrows() || names.len() != a.nrows() {
+            return Err(self.err(
+                format!("/{g}/centres"),
+                format!(
+                    "{} centres and {} axes for {} names",
+                    c.nrows(),
+                    a.nrows(),
+                    names.len()
+                ),
+            ));
+        }
+        Ok(names
+            .into_iter()
+            .zip(c.outer_iter().zip(a.outer_iter()))
+            .map(|(name, (c, a))| crate::phantom::Joint {
+                name,
+                centre: [c[0], c[1], c[2]],
+                axis: [a[0], a[1], a[2]],
+            })
+            .collect())
+    }
+
     /// Reads `/truth/landmarks` (empty when the subject has none).
     pub fn read_truth_landmarks(&self) -> Result<Vec<(String, [f64; 3])>> {
         let g = "truth/landmarks";
