@@ -11,16 +11,16 @@
 use super::{cross, dot, sub};
 use crate::error::{Error, Result};
 
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub(crate) fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
-fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
+pub(crate) fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
     a.map(|v| v * s)
 }
-fn norm(a: [f64; 3]) -> f64 {
+pub(crate) fn norm(a: [f64; 3]) -> f64 {
     dot(a, a).sqrt()
 }
-fn unit(a: [f64; 3]) -> [f64; 3] {
+pub(crate) fn unit(a: [f64; 3]) -> [f64; 3] {
     scale(a, 1.0 / norm(a).max(1e-300))
 }
 
@@ -31,7 +31,7 @@ const PER_SEGMENT: usize = 64;
 #[derive(Debug, Clone, PartialEq)]
 pub struct Spline {
     /// Arc-length table: positions and cumulative lengths (mm).
-    samples: Vec<[f64; 3]>,
+    pub(crate) samples: Vec<[f64; 3]>,
     lengths: Vec<f64>,
 }
 
@@ -101,12 +101,52 @@ impl Spline {
         Ok(Spline { samples, lengths })
     }
 
+    /// The natural cubic spline through `points` (C², zero curvature at both ends),
+    /// parameterised by chord length, then tabulated by arc length like [`Spline::new`].
+    pub fn natural(points: &[[f64; 3]]) -> Result<Spline> {
+        if points.len() < 2 || points.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(Error::Param(format!(
+                "a spline needs at least two finite control points, got {}",
+                points.len()
+            )));
+        }
+        if points.windows(2).any(|w| norm(sub(w[1], w[0])) < 1e-9) {
+            return Err(Error::Param(
+                "a spline's consecutive control points must differ".into(),
+            ));
+        }
+        let n = points.len();
+        let mut t = vec![0.0];
+        for w in points.windows(2) {
+            t.push(t[t.len() - 1] + norm(sub(w[1], w[0])));
+        }
+        let m = natural_second_derivatives(&t, points);
+        let mut samples = Vec::with_capacity((n - 1) * PER_SEGMENT + 1);
+        for seg in 0..n - 1 {
+            let last = if seg == n - 2 {
+                PER_SEGMENT + 1
+            } else {
+                PER_SEGMENT
+            };
+            for k in 0..last {
+                let u = t[seg] + (t[seg + 1] - t[seg]) * k as f64 / PER_SEGMENT as f64;
+                samples.push(natural_eval(&t, points, &m, seg, u));
+            }
+        }
+        let mut lengths = vec![0.0];
+        for w in samples.windows(2) {
+            let l = lengths.last().copied().unwrap_or(0.0) + norm(sub(w[1], w[0]));
+            lengths.push(l);
+        }
+        Ok(Spline { samples, lengths })
+    }
+
     /// Total arc length (mm).
     pub fn length(&self) -> f64 {
         self.lengths.last().copied().unwrap_or(0.0)
     }
 
-    fn locate(&self, s: f64) -> (usize, f64) {
+    pub(crate) fn locate(&self, s: f64) -> (usize, f64) {
         let s = s.clamp(0.0, self.length());
         let i = match self.lengths.binary_search_by(|l| l.total_cmp(&s)) {
             Ok(i) => i.min(self.samples.len() - 2),
@@ -150,6 +190,116 @@ impl Spline {
     }
 }
 
+/// Second derivatives of the natural cubic spline through `y` at knots `t` (tridiagonal
+/// solve; zero at both ends), per coordinate.
+pub(crate) fn natural_second_derivatives<const D: usize>(
+    t: &[f64],
+    y: &[[f64; D]],
+) -> Vec<[f64; D]> {
+    let n = t.len();
+    let mut m = vec![[0.0; D]; n];
+    if n < 3 {
+        return m;
+    }
+    // Thomas algorithm on the interior knots
+    let mut c = vec![0.0; n];
+    let mut d = vec![[0.0; D]; n];
+    for i in 1..n - 1 {
+        let (h0, h1) = (t[i] - t[i - 1], t[i + 1] - t[i]);
+        let (a, b, cc) = (h0, 2.0 * (h0 + h1), h1);
+        let mut r = [0.0; D];
+        for k in 0..D {
+            r[k] = 6.0 * ((y[i + 1][k] - y[i][k]) / h1 - (y[i][k] - y[i - 1][k]) / h0);
+        }
+        let den = b - a * c[i - 1];
+        c[i] = cc / den;
+        for k in 0..D {
+            d[i][k] = (r[k] - a * d[i - 1][k]) / den;
+        }
+    }
+    for i in (1..n - 1).rev() {
+        for k in 0..D {
+            m[i][k] = d[i][k] - c[i] * m[i + 1][k];
+        }
+    }
+    m
+}
+
+/// The natural spline's value on segment `seg` at parameter `u`.
+pub(crate) fn natural_eval<const D: usize>(
+    t: &[f64],
+    y: &[[f64; D]],
+    m: &[[f64; D]],
+    seg: usize,
+    u: f64,
+) -> [f64; D] {
+    let h = (t[seg + 1] - t[seg]).max(1e-300);
+    let (a, b) = ((t[seg + 1] - u) / h, (u - t[seg]) / h);
+    let mut out = [0.0; D];
+    for k in 0..D {
+        out[k] = a * y[seg][k]
+            + b * y[seg + 1][k]
+            + ((a * a * a - a) * m[seg][k] + (b * b * b - b) * m[seg + 1][k]) * h * h / 6.0;
+    }
+    out
+}
+
+/// Rotation-minimising first normals along a tabulated axis (double reflection, Wang et
+/// al. 2008), starting from `up` made perpendicular to the start tangent.
+pub(crate) fn rotation_minimising_normals(axis: &Spline, up: [f64; 3]) -> Vec<[f64; 3]> {
+    let t0 = unit(sub(axis.samples[1], axis.samples[0]));
+    let mut r = sub(up, scale(t0, dot(up, t0)));
+    if norm(r) < 1e-6 {
+        r = cross(
+            t0,
+            if t0[0].abs() < 0.9 {
+                [1.0, 0.0, 0.0]
+            } else {
+                [0.0, 1.0, 0.0]
+            },
+        );
+    }
+    let mut r = unit(r);
+    let ns = axis.samples.len();
+    let tangent = |i: usize| {
+        let (a, b) = if i + 1 < ns { (i, i + 1) } else { (i - 1, i) };
+        unit(sub(axis.samples[b], axis.samples[a]))
+    };
+    let mut normals = Vec::with_capacity(ns);
+    normals.push(r);
+    for i in 0..ns - 1 {
+        let (xi, xj) = (axis.samples[i], axis.samples[i + 1]);
+        let (ti, tj) = (tangent(i), tangent(i + 1));
+        let v1 = sub(xj, xi);
+        let c1 = dot(v1, v1).max(1e-300);
+        let rl = sub(r, scale(v1, 2.0 * dot(v1, r) / c1));
+        let tl = sub(ti, scale(v1, 2.0 * dot(v1, ti) / c1));
+        let v2 = sub(tj, tl);
+        let c2 = dot(v2, v2);
+        r = if c2 > 1e-300 {
+            sub(rl, scale(v2, 2.0 * dot(v2, rl) / c2))
+        } else {
+            rl
+        };
+        r = unit(sub(r, scale(tj, dot(r, tj))));
+        normals.push(r);
+    }
+    normals
+}
+
+/// The frame of a tabulated axis at arc length `s`: (origin, tangent, normal, binormal).
+pub(crate) fn frame_at(
+    axis: &Spline,
+    normals: &[[f64; 3]],
+    s: f64,
+) -> ([f64; 3], [f64; 3], [f64; 3], [f64; 3]) {
+    let (i, f) = axis.locate(s);
+    let t = axis.tangent(s);
+    let n = add(scale(normals[i], 1.0 - f), scale(normals[i + 1], f));
+    let n = unit(sub(n, scale(t, dot(n, t))));
+    (axis.point(s), t, n, cross(t, n))
+}
+
 /// An elliptic section of a generalized cylinder, keyed at `at` ∈ [0, 1] of the axis.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Section {
@@ -189,44 +339,7 @@ impl GeneralizedCylinder {
             ));
         }
         sections.sort_by(|x, y| x.at.total_cmp(&y.at));
-        let t0 = unit(sub(axis.samples[1], axis.samples[0]));
-        let mut r = sub(up, scale(t0, dot(up, t0)));
-        if norm(r) < 1e-6 {
-            r = cross(
-                t0,
-                if t0[0].abs() < 0.9 {
-                    [1.0, 0.0, 0.0]
-                } else {
-                    [0.0, 1.0, 0.0]
-                },
-            );
-        }
-        let mut r = unit(r);
-        let ns = axis.samples.len();
-        let tangent = |i: usize| {
-            let (a, b) = if i + 1 < ns { (i, i + 1) } else { (i - 1, i) };
-            unit(sub(axis.samples[b], axis.samples[a]))
-        };
-        let mut normals = Vec::with_capacity(ns);
-        normals.push(r);
-        // double reflection
-        for i in 0..ns - 1 {
-            let (xi, xj) = (axis.samples[i], axis.samples[i + 1]);
-            let (ti, tj) = (tangent(i), tangent(i + 1));
-            let v1 = sub(xj, xi);
-            let c1 = dot(v1, v1).max(1e-300);
-            let rl = sub(r, scale(v1, 2.0 * dot(v1, r) / c1));
-            let tl = sub(ti, scale(v1, 2.0 * dot(v1, ti) / c1));
-            let v2 = sub(tj, tl);
-            let c2 = dot(v2, v2);
-            r = if c2 > 1e-300 {
-                sub(rl, scale(v2, 2.0 * dot(v2, rl) / c2))
-            } else {
-                rl
-            };
-            r = unit(sub(r, scale(tj, dot(r, tj))));
-            normals.push(r);
-        }
+        let normals = rotation_minimising_normals(&axis, up);
         Ok(GeneralizedCylinder {
             axis,
             sections,
@@ -285,14 +398,7 @@ impl GeneralizedCylinder {
 
     /// Frame at arc length `s`: (origin, tangent, first normal, second normal).
     pub fn frame(&self, s: f64) -> ([f64; 3], [f64; 3], [f64; 3], [f64; 3]) {
-        let (i, f) = self.axis.locate(s);
-        let t = self.axis.tangent(s);
-        let n = add(
-            scale(self.normals[i], 1.0 - f),
-            scale(self.normals[i + 1], f),
-        );
-        let n = unit(sub(n, scale(t, dot(n, t))));
-        (self.axis.point(s), t, n, cross(t, n))
+        frame_at(&self.axis, &self.normals, s)
     }
 
     /// The surface point at arc length `s` and angle `phi` about the axis.

@@ -1,9 +1,12 @@
 //! Plain geometry on grids and meshes: solid voxelisation of closed meshes, Euclidean
 //! distance transforms, iso-surfaces by marching tetrahedra, and mesh checks; spline axes
-//! and generalized cylinders in [`cylinder`].
+//! and generalized cylinders in [`cylinder`] (elliptic sections, the phantom's) and
+//! [`sweep`] (discrete sections of any star-shaped contour, the anatomy's).
 
 pub mod cylinder;
+pub mod sweep;
 pub use cylinder::{GeneralizedCylinder, Section, Spline};
+pub use sweep::{Profile, Sweep, SweepSection, SweepSpec};
 
 use rayon::prelude::*;
 use std::collections::HashMap;

@@ -1,0 +1,586 @@
+//! Generalized cylinders with discrete sweep sections, as the paper builds bones and
+//! muscles: an axis that is a natural cubic spline through control points, and sections
+//! keyed along it, each a closed contour in the axis's rotation-minimising frame (a
+//! circle, an ellipse, or a sampled star-shaped contour). A section is stored as its
+//! radius at `M` equally spaced angles about the axis; between sections each angle's
+//! radius follows a natural cubic spline in arc length, and between angles a periodic
+//! Catmull–Rom spline (so the surface is smooth about the axis too).
+//! The ends are closed by flat caps.
+//!
+//! Nearest points, two ways: [`Sweep::nearest`] finds the nearest point of a dense mesh
+//! (a BVH query) and refines it on the parametric surface by Gauss–Newton, so it lies on
+//! the surface; [`Sweep::nearest_paper`] is the paper's: the nearest point on each discrete
+//! section, a cubic spline through those points, and the nearest point on that curve.
+
+use super::cylinder::{
+    add, natural_eval, natural_second_derivatives, norm, rotation_minimising_normals, scale, unit,
+    Spline,
+};
+use super::{cross, dot, sub};
+use crate::error::{Error, Result};
+use parry3d::query::PointQuery;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// A section's shape in its plane (mm), before it is sampled.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Profile {
+    Circle(f64),
+    /// Semi-axes along the frame's normal and binormal, turned by `angle` (radians).
+    Ellipse {
+        a: f64,
+        b: f64,
+        angle: f64,
+    },
+    /// A closed polygon in (normal, binormal) coordinates about the axis point, star-shaped
+    /// from it.
+    Contour(Vec<[f64; 2]>),
+}
+
+impl Profile {
+    /// The radius at `m` angles 2πj/m.
+    pub fn radii(&self, m: usize) -> Vec<f64> {
+        (0..m)
+            .map(|j| {
+                let phi = 2.0 * PI * j as f64 / m as f64;
+                match self {
+                    Profile::Circle(r) => *r,
+                    Profile::Ellipse { a, b, angle } => {
+                        let p = phi - angle;
+                        a * b / ((b * p.cos()).powi(2) + (a * p.sin()).powi(2)).sqrt()
+                    }
+                    Profile::Contour(c) => ray_polygon(c, phi),
+                }
+            })
+            .collect()
+    }
+}
+
+/// The farthest crossing of the ray from the origin at angle `phi` with a polygon.
+fn ray_polygon(c: &[[f64; 2]], phi: f64) -> f64 {
+    let d = [phi.cos(), phi.sin()];
+    let mut best: f64 = 0.0;
+    for i in 0..c.len() {
+        let (a, b) = (c[i], c[(i + 1) % c.len()]);
+        let e = [b[0] - a[0], b[1] - a[1]];
+        let den = d[0] * e[1] - d[1] * e[0];
+        if den.abs() < 1e-15 {
+            continue;
+        }
+        let t = (a[0] * e[1] - a[1] * e[0]) / den;
+        let u = (a[0] * d[1] - a[1] * d[0]) / den;
+        if t > 0.0 && (-1e-12..=1.0 + 1e-12).contains(&u) {
+            best = best.max(t);
+        }
+    }
+    best
+}
+
+/// One keyed section: its arc length along the axis and its radii at the sweep's angles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepSection {
+    pub s: f64,
+    pub radii: Vec<f64>,
+}
+
+/// A generalized cylinder with discrete sections (see the module docs).
+#[derive(Debug, Clone)]
+pub struct Sweep {
+    pub control: Vec<[f64; 3]>,
+    pub axis: Spline,
+    pub sections: Vec<SweepSection>,
+    pub up: [f64; 3],
+    normals: Vec<[f64; 3]>,
+    tangents: Vec<[f64; 3]>,
+    /// Second derivatives in s of each angle's radius, per section.
+    m2: Vec<Vec<f64>>,
+    /// The dense mesh for nearest-point queries, with each vertex's (s, φ).
+    bvh: parry3d::shape::TriMesh,
+    params: Vec<(f64, f64)>,
+}
+
+/// Rings per mm and angles of the dense query mesh.
+const QUERY_RING_MM: f64 = 1.0;
+
+impl Sweep {
+    /// Sweeps `sections` (by arc length `s`, all with the same number of radii ≥ 8, radii
+    /// > 0) along the natural spline through `control`; the frame's first normal starts
+    /// as `up` made perpendicular to the start tangent.
+    pub fn new(
+        control: Vec<[f64; 3]>,
+        mut sections: Vec<SweepSection>,
+        up: [f64; 3],
+    ) -> Result<Sweep> {
+        let axis = Spline::natural(&control)?;
+        let m = sections.first().map(|s| s.radii.len()).unwrap_or(0);
+        if sections.is_empty()
+            || m < 8
+            || sections.iter().any(|s| {
+                s.radii.len() != m
+                    || !s.s.is_finite()
+                    || s.radii.iter().any(|r| !(r.is_finite() && *r > 0.0))
+            })
+        {
+            return Err(Error::Param(
+                "a sweep needs sections with the same number (≥ 8) of positive radii".into(),
+            ));
+        }
+        sections.sort_by(|a, b| a.s.total_cmp(&b.s));
+        if sections.windows(2).any(|w| w[1].s - w[0].s < 1e-6) {
+            return Err(Error::Param(
+                "a sweep's sections must be at distinct places".into(),
+            ));
+        }
+        let normals = rotation_minimising_normals(&axis, up);
+        let x = &axis.samples;
+        let tangents: Vec<[f64; 3]> = (0..x.len())
+            .map(|i| unit(sub(x[(i + 1).min(x.len() - 1)], x[i.saturating_sub(1)])))
+            .collect();
+        let t: Vec<f64> = sections.iter().map(|s| s.s).collect();
+        let m2 = (0..m)
+            .map(|j| {
+                let y: Vec<[f64; 1]> = sections.iter().map(|s| [s.radii[j]]).collect();
+                natural_second_derivatives(&t, &y)
+                    .into_iter()
+                    .map(|v| v[0])
+                    .collect()
+            })
+            .collect::<Vec<Vec<f64>>>();
+        let mut sw = Sweep {
+            control,
+            axis,
+            sections,
+            up,
+            normals,
+            tangents,
+            m2,
+            bvh: parry3d::shape::TriMesh::new(
+                vec![
+                    parry3d::math::Vector::new(0.0, 0.0, 0.0),
+                    parry3d::math::Vector::new(1.0, 0.0, 0.0),
+                    parry3d::math::Vector::new(0.0, 1.0, 0.0),
+                ],
+                vec![[0, 1, 2]],
+            )
+            .map_err(|e| Error::Param(format!("sweep mesh: {e:?}")))?,
+            params: Vec::new(),
+        };
+        let rings = ((sw.length() / QUERY_RING_MM).ceil() as usize).max(2) + 1;
+        let (v, t, params) = sw.mesh_with_params(rings, 4 * m);
+        sw.bvh = parry3d::shape::TriMesh::new(
+            v.iter()
+                .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
+                .collect(),
+            t,
+        )
+        .map_err(|e| Error::Param(format!("sweep mesh: {e:?}")))?;
+        sw.params = params;
+        Ok(sw)
+    }
+
+    /// A sweep of `profiles` keyed at fractions `at` ∈ [0, 1] of the axis, sampled at `m`
+    /// angles.
+    pub fn from_profiles(
+        control: Vec<[f64; 3]>,
+        profiles: &[(f64, Profile)],
+        m: usize,
+        up: [f64; 3],
+    ) -> Result<Sweep> {
+        let len = Spline::natural(&control)?.length();
+        let sections = profiles
+            .iter()
+            .map(|(at, p)| SweepSection {
+                s: at * len,
+                radii: p.radii(m),
+            })
+            .collect();
+        Sweep::new(control, sections, up)
+    }
+
+    pub fn length(&self) -> f64 {
+        self.axis.length()
+    }
+
+    pub fn angles(&self) -> usize {
+        self.sections[0].radii.len()
+    }
+
+    /// Frame at arc length `s`: (origin, tangent, normal, binormal).
+    /// Tangent and normal are interpolated between the axis samples' (tangents by
+    /// central differences), so the frame, and the surface, are continuous in `s`.
+    pub fn frame(&self, s: f64) -> ([f64; 3], [f64; 3], [f64; 3], [f64; 3]) {
+        let (i, f) = self.axis.locate(s);
+        let lerp = |a: [f64; 3], b: [f64; 3]| add(scale(a, 1.0 - f), scale(b, f));
+        let t = unit(lerp(self.tangents[i], self.tangents[i + 1]));
+        let n = lerp(self.normals[i], self.normals[i + 1]);
+        let n = unit(sub(n, scale(t, dot(n, t))));
+        (self.axis.point(s), t, n, cross(t, n))
+    }
+
+    /// The radius at angle index `j` and arc length `s` (clamped to the end sections).
+    fn radius_j(&self, j: usize, s: f64) -> f64 {
+        let sec = &self.sections;
+        if sec.len() == 1 || s <= sec[0].s {
+            return sec[0].radii[j];
+        }
+        let last = sec.len() - 1;
+        if s >= sec[last].s {
+            return sec[last].radii[j];
+        }
+        let seg = sec
+            .partition_point(|x| x.s <= s)
+            .saturating_sub(1)
+            .min(last - 1);
+        let t: Vec<f64> = vec![sec[seg].s, sec[seg + 1].s];
+        let y = [[sec[seg].radii[j]], [sec[seg + 1].radii[j]]];
+        let m = [[self.m2[j][seg]], [self.m2[j][seg + 1]]];
+        natural_eval(&t, &y, &m, 0, s)[0].max(1e-3)
+    }
+
+    /// The radius at arc length `s` and angle `phi`.
+    pub fn radius(&self, s: f64, phi: f64) -> f64 {
+        let m = self.angles();
+        let x = phi.rem_euclid(2.0 * PI) / (2.0 * PI) * m as f64;
+        let j = (x.floor() as usize) % m;
+        let f = x - x.floor();
+        // periodic Catmull–Rom across the angles: C¹ about the axis
+        let r = |k: isize| self.radius_j((j as isize + k).rem_euclid(m as isize) as usize, s);
+        let (p0, p1, p2, p3) = (r(-1), r(0), r(1), r(2));
+        let (f2, f3) = (f * f, f * f * f);
+        (0.5 * (2.0 * p1
+            + (p2 - p0) * f
+            + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * f2
+            + (3.0 * p1 - p0 - 3.0 * p2 + p3) * f3))
+            .max(1e-3)
+    }
+
+    /// The surface point at arc length `s` and angle `phi`.
+    pub fn surface_point(&self, s: f64, phi: f64) -> [f64; 3] {
+        let s = s.clamp(0.0, self.length());
+        let (o, _, n, b) = self.frame(s);
+        let r = self.radius(s, phi);
+        add(o, add(scale(n, r * phi.cos()), scale(b, r * phi.sin())))
+    }
+
+    /// Whether `q` is inside: within the caps and the section through its nearest axis
+    /// point.
+    pub fn contains(&self, q: [f64; 3]) -> bool {
+        let (s, _) = self.axis.nearest(q);
+        let (o, t, n, b) = self.frame(s);
+        let d = sub(q, o);
+        let along = dot(d, t);
+        let len = self.length();
+        if (s <= 1e-9 && along < -1e-9) || (s >= len - 1e-9 && along > 1e-9) {
+            return false;
+        }
+        let (x, y) = (dot(d, n), dot(d, b));
+        (x * x + y * y).sqrt() <= self.radius(s, y.atan2(x))
+    }
+
+    /// A closed, outward-oriented mesh: `rings` rings of `around` vertices, capped.
+    pub fn mesh(&self, rings: usize, around: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        let (v, t, _) = self.mesh_with_params(rings, around);
+        (v, t)
+    }
+
+    fn mesh_with_params(
+        &self,
+        rings: usize,
+        around: usize,
+    ) -> (Vec<[f32; 3]>, Vec<[u32; 3]>, Vec<(f64, f64)>) {
+        let (rings, around) = (rings.max(2), around.max(3));
+        let len = self.length();
+        let mut v = Vec::with_capacity(rings * around + 2);
+        let mut params = Vec::with_capacity(rings * around + 2);
+        for i in 0..rings {
+            let s = len * i as f64 / (rings - 1) as f64;
+            for j in 0..around {
+                let phi = 2.0 * PI * j as f64 / around as f64;
+                v.push(self.surface_point(s, phi).map(|c| c as f32));
+                params.push((s, phi));
+            }
+        }
+        let c0 = v.len() as u32;
+        v.push(self.axis.point(0.0).map(|c| c as f32));
+        params.push((0.0, f64::NAN));
+        let c1 = v.len() as u32;
+        v.push(self.axis.point(len).map(|c| c as f32));
+        params.push((len, f64::NAN));
+        let id = |i: usize, j: usize| (i * around + j % around) as u32;
+        let mut t = Vec::with_capacity(2 * rings * around);
+        for i in 0..rings - 1 {
+            for j in 0..around {
+                // (n, b, t) is right-handed, so increasing φ turns anticlockwise about t
+                t.push([id(i, j), id(i, j + 1), id(i + 1, j + 1)]);
+                t.push([id(i, j), id(i + 1, j + 1), id(i + 1, j)]);
+            }
+        }
+        for j in 0..around {
+            t.push([c0, id(0, j + 1), id(0, j)]);
+            t.push([c1, id(rings - 1, j), id(rings - 1, j + 1)]);
+        }
+        (v, t, params)
+    }
+
+    /// The nearest point of the surface (caps included) to `q`, and its distance: the
+    /// dense mesh's nearest point refined on the parametric surface.
+    pub fn nearest(&self, q: [f64; 3]) -> ([f64; 3], f64) {
+        let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
+        let proj = self.bvh.project_local_point(qp, false);
+        let coarse = [
+            proj.point.x as f64,
+            proj.point.y as f64,
+            proj.point.z as f64,
+        ];
+        let mut best = (coarse, norm(sub(q, coarse)));
+        // a start (s, φ): the coarse point's axis arc length and angle in its frame
+        let start = {
+            let (s0, _) = self.axis.nearest(coarse);
+            let (o, _, n, b) = self.frame(s0);
+            let r = sub(coarse, o);
+            Some((s0, dot(r, b).atan2(dot(r, n))))
+        };
+        if let Some((mut s, mut phi)) = start {
+            // Gauss–Newton on |S(s, φ) − q|², numeric Jacobian, halving a step until the
+            // distance decreases (where the surface curves towards q, the full step overshoots)
+            let len = self.length();
+            let mut dist = norm(sub(self.surface_point(s, phi), q));
+            for _ in 0..30 {
+                let p = self.surface_point(s, phi);
+                let (hs, hp) = (1e-4, 1e-5);
+                let ds = scale(
+                    sub(
+                        self.surface_point((s + hs).min(len), phi),
+                        self.surface_point((s - hs).max(0.0), phi),
+                    ),
+                    1.0 / ((s + hs).min(len) - (s - hs).max(0.0)),
+                );
+                let dp = scale(
+                    sub(
+                        self.surface_point(s, phi + hp),
+                        self.surface_point(s, phi - hp),
+                    ),
+                    1.0 / (2.0 * hp),
+                );
+                let r = sub(p, q);
+                let (a, b, c) = (dot(ds, ds), dot(ds, dp), dot(dp, dp));
+                let (g0, g1) = (dot(ds, r), dot(dp, r));
+                let det = a * c - b * b;
+                if det.abs() < 1e-18 {
+                    break;
+                }
+                let (d0, d1) = ((c * g0 - b * g1) / det, (a * g1 - b * g0) / det);
+                let mut step = 1.0;
+                let mut moved = false;
+                while step > 1e-4 {
+                    let (s2, p2) = ((s - step * d0).clamp(0.0, len), phi - step * d1);
+                    let d2 = norm(sub(self.surface_point(s2, p2), q));
+                    if d2 < dist {
+                        (s, phi, dist, moved) = (s2, p2, d2, true);
+                        break;
+                    }
+                    step *= 0.5;
+                }
+                if !moved || (d0.abs() < 1e-9 && d1.abs() < 1e-10) {
+                    break;
+                }
+            }
+            let p = self.surface_point(s, phi);
+            let d = norm(sub(q, p));
+            if d < best.1 + 1e-9 {
+                best = (p, d);
+            }
+        }
+        best
+    }
+
+    /// The paper's nearest point: the nearest point of each discrete section's contour,
+    /// those points joined by a natural cubic spline, the nearest point on that curve.
+    pub fn nearest_paper(&self, q: [f64; 3]) -> ([f64; 3], f64) {
+        let m = 8 * self.angles();
+        let pts: Vec<[f64; 3]> = self
+            .sections
+            .iter()
+            .map(|sec| {
+                (0..m)
+                    .map(|j| self.surface_point(sec.s, 2.0 * PI * j as f64 / m as f64))
+                    .min_by(|a, b| norm(sub(q, *a)).total_cmp(&norm(sub(q, *b))))
+                    .expect("points")
+            })
+            .collect();
+        let mut dedup: Vec<[f64; 3]> = Vec::with_capacity(pts.len());
+        for p in pts {
+            if dedup.last().is_none_or(|l| norm(sub(*l, p)) > 1e-6) {
+                dedup.push(p);
+            }
+        }
+        if dedup.len() < 2 {
+            return (dedup[0], norm(sub(q, dedup[0])));
+        }
+        let curve = Spline::natural(&dedup).expect("distinct points");
+        let (s, d) = curve.nearest(q);
+        (curve.point(s), d)
+    }
+}
+
+/// A sweep as stored: control points, up vector and sections.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepSpec {
+    pub control: Vec<[f64; 3]>,
+    pub up: [f64; 3],
+    pub sections: Vec<SweepSection>,
+}
+
+impl SweepSpec {
+    pub fn build(&self) -> Result<Sweep> {
+        Sweep::new(self.control.clone(), self.sections.clone(), self.up)
+    }
+}
+
+impl From<&Sweep> for SweepSpec {
+    fn from(s: &Sweep) -> SweepSpec {
+        SweepSpec {
+            control: s.control.clone(),
+            up: s.up,
+            sections: s.sections.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A bent tube whose sections change from a circle to an ellipse to a sampled
+    /// square-ish contour.
+    fn tube() -> Sweep {
+        let control = vec![
+            [0.0, 0.0, 0.0],
+            [0.0, 5.0, 40.0],
+            [0.0, 15.0, 80.0],
+            [0.0, 30.0, 110.0],
+        ];
+        let square: Vec<[f64; 2]> = (0..64)
+            .map(|j| {
+                let a = 2.0 * PI * j as f64 / 64.0;
+                let r = 9.0 / (a.cos().abs().powi(4) + a.sin().abs().powi(4)).powf(0.25);
+                [r * a.cos(), r * a.sin()]
+            })
+            .collect();
+        Sweep::from_profiles(
+            control,
+            &[
+                (0.0, Profile::Circle(10.0)),
+                (
+                    0.3,
+                    Profile::Ellipse {
+                        a: 14.0,
+                        b: 8.0,
+                        angle: 0.3,
+                    },
+                ),
+                (0.7, Profile::Circle(12.0)),
+                (1.0, Profile::Contour(square)),
+            ],
+            32,
+            [1.0, 0.0, 0.0],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn sections_are_interpolated_through_their_keys() {
+        let t = tube();
+        let len = t.length();
+        // at a key the radius is the profile's
+        assert!((t.radius(0.0, 1.0) - 10.0).abs() < 1e-9);
+        let e = Profile::Ellipse {
+            a: 14.0,
+            b: 8.0,
+            angle: 0.3,
+        }
+        .radii(32);
+        for (j, r) in e.iter().enumerate() {
+            let phi = 2.0 * PI * j as f64 / 32.0;
+            assert!((t.radius(0.3 * len, phi) - r).abs() < 1e-9);
+        }
+        // the surface point is at that radius from the axis, in the section's plane
+        let (o, tan, _, _) = t.frame(0.5 * len);
+        let p = t.surface_point(0.5 * len, 2.0);
+        assert!(dot(sub(p, o), tan).abs() < 1e-9);
+        assert!((norm(sub(p, o)) - t.radius(0.5 * len, 2.0)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn mesh_is_closed_and_inside_agrees_with_it() {
+        let t = tube();
+        let (v, f) = t.mesh(120, 128);
+        assert!(crate::geometry::is_closed_manifold(&f));
+        let vol = crate::geometry::volume(&v, &f);
+        assert!(vol > 0.0, "outward: {vol}");
+        // Monte-Carlo volume from the inside test agrees with the mesh's
+        let (mut hit, mut n) = (0usize, 0usize);
+        let mut state = 12345u64;
+        let mut rnd = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (lo, hi) = ([-20.0, -20.0, -5.0], [20.0, 50.0, 120.0]);
+        for _ in 0..40000 {
+            let q = [0, 1, 2].map(|k| lo[k] + rnd() * (hi[k] - lo[k]));
+            n += 1;
+            hit += t.contains(q) as usize;
+        }
+        let box_v = (hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2]);
+        let mc = box_v * hit as f64 / n as f64;
+        assert!((mc - vol).abs() / vol < 0.03, "inside {mc} vs mesh {vol}");
+    }
+
+    #[test]
+    fn nearest_lies_on_the_surface_and_the_papers_method_is_close() {
+        let t = tube();
+        let len = t.length();
+        let mut worst_paper: f64 = 0.0;
+        for i in 0..200 {
+            let s = len * (0.05 + 0.9 * (i as f64 * 0.618).fract());
+            let phi = 2.0 * PI * (i as f64 * 0.377).fract();
+            let (o, _, n, b) = t.frame(s);
+            // a point 6 mm outside the surface, off its normal a little
+            let p = t.surface_point(s, phi);
+            let out = sub(p, o);
+            let q = add(p, scale(out, 6.0 / norm(out)));
+            let (a, d) = t.nearest(q);
+            // on the surface: its own section radius at its own parameters
+            let (sa, _) = t.axis.nearest(a);
+            let (oa, _, na, ba) = t.frame(sa);
+            let r = sub(a, oa);
+            let ra = t.radius(sa, dot(r, ba).atan2(dot(r, na)));
+            assert!(
+                (norm(r) - ra).abs() < 0.05,
+                "anchor off the surface by {}",
+                norm(r) - ra
+            );
+            assert!(
+                d <= 6.0 + 1e-6,
+                "{d}: farther than the point it was made from"
+            );
+            // no mesh vertex nearer than the refined answer (dense check)
+            let (v, _) = t.mesh(400, 256);
+            let brute = v
+                .iter()
+                .map(|w| norm(sub(q, w.map(|c| c as f64))))
+                .fold(f64::INFINITY, f64::min);
+            assert!(d <= brute + 1e-3, "nearest {d} vs dense {brute}");
+            let (_, dp) = t.nearest_paper(q);
+            worst_paper = worst_paper.max((dp - d).abs());
+            let _ = (n, b);
+            if i > 20 {
+                break;
+            }
+        }
+        eprintln!("paper's nearest point differs by up to {worst_paper:.3} mm");
+        assert!(worst_paper < 1.0);
+    }
+}
