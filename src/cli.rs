@@ -74,6 +74,15 @@ pub enum Command {
     /// Render the pattern stacks a rig of stations would record of a subject (ground truth
     /// under /truth, the rig under /rig, the stacks under /captures).
     Simulate(SimulateArgs),
+    /// Fit the anatomy template to the Visible Human bones (writes the JSON shipped as
+    /// data/template/vhf.json).
+    Template {
+        /// Output JSON.
+        out: PathBuf,
+        /// Folder holding vhf-lower-limb/ (default: found as ../shared/data).
+        #[arg(long)]
+        data: Option<PathBuf>,
+    },
     /// Run the whole pipeline on the shipped real data into demo/.
     Demo {
         /// Output folder.
@@ -391,6 +400,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             }
         }
         Command::Demo { out, data } => demo(&out, data, q)?,
+        Command::Template { out, data } => make_template(&out, data, q)?,
         Command::Simulate(a) => simulate(&a, q)?,
     }
     Ok(ExitCode::SUCCESS)
@@ -1294,6 +1304,31 @@ fn render_tree(name: &str, v: &serde_json::Value, depth: usize) -> String {
         }
     }
     s
+}
+
+fn make_template(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
+    let data = data.or_else(find_data_dir).ok_or_else(|| {
+        Error::Param("no data folder: pass --data (holding vhf-lower-limb/)".into())
+    })?;
+    let ph = crate::phantom::vhf(
+        &data.join("vhf-lower-limb"),
+        &crate::phantom::PhantomParams::default(),
+    )?;
+    let t = crate::anatomy::template_from_phantom(&ph).map_err(Error::Param)?;
+    let text = serde_json::to_string(&t).expect("json");
+    std::fs::write(out, text).map_err(Error::io(out))?;
+    say(
+        q,
+        format!(
+            "template {}: {} bones, {} joints, {} skin points -> {}",
+            t.name,
+            t.bones.len(),
+            t.joints.len(),
+            t.skin.len(),
+            out.display()
+        ),
+    );
+    Ok(())
 }
 
 /// Finds `shared/data` beside an ancestor of the working folder or of the source tree.

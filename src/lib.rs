@@ -6,6 +6,7 @@
 //! [`archive`] module is the only code that touches HDF5; [`import`] and [`export`] sit
 //! at the edge with the neutral formats of the `converters` crate.
 
+pub mod anatomy;
 pub mod archive;
 pub mod calibrate;
 pub mod capture;

@@ -231,7 +231,7 @@ impl Sweep {
             .partition_point(|x| x.s <= s)
             .saturating_sub(1)
             .min(last - 1);
-        let t: Vec<f64> = vec![sec[seg].s, sec[seg + 1].s];
+        let t = [sec[seg].s, sec[seg + 1].s];
         let y = [[sec[seg].radii[j]], [sec[seg + 1].radii[j]]];
         let m = [[self.m2[j][seg]], [self.m2[j][seg + 1]]];
         natural_eval(&t, &y, &m, 0, s)[0].max(1e-3)
@@ -320,6 +320,79 @@ impl Sweep {
             t.push([c1, id(rings - 1, j), id(rings - 1, j + 1)]);
         }
         (v, t, params)
+    }
+
+    /// The distance from `q` to the dense query mesh: within a few µm of the surface's.
+    pub fn coarse_distance(&self, q: [f64; 3]) -> f64 {
+        let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
+        let p = self.bvh.project_local_point(qp, false).point;
+        norm(sub(q, [p.x as f64, p.y as f64, p.z as f64]))
+    }
+
+    /// The sweep through closed rings of 3-D points (one per section, in angular order,
+    /// each star-shaped about its centroid): the axis through the centroids, each ring's
+    /// radii in the frame there.
+    pub fn from_rings(rings: &[Vec<[f64; 3]>], up: [f64; 3], m: usize) -> Result<Sweep> {
+        let control: Vec<[f64; 3]> = rings
+            .iter()
+            .map(|r| {
+                scale(
+                    r.iter().fold([0.0; 3], |a, p| add(a, *p)),
+                    1.0 / r.len().max(1) as f64,
+                )
+            })
+            .collect();
+        let probe = Sweep::new(
+            control.clone(),
+            vec![
+                SweepSection {
+                    s: 0.0,
+                    radii: vec![1.0; m],
+                },
+                SweepSection {
+                    s: 1e3,
+                    radii: vec![1.0; m],
+                },
+            ],
+            up,
+        )?;
+        let sections = rings
+            .iter()
+            .zip(&control)
+            .map(|(r, c)| {
+                let (s, _) = probe.axis.nearest(*c);
+                let (o, _, n, b) = probe.frame(s);
+                let poly: Vec<[f64; 2]> = r
+                    .iter()
+                    .map(|p| {
+                        let d = sub(*p, o);
+                        [dot(d, n), dot(d, b)]
+                    })
+                    .collect();
+                SweepSection {
+                    s,
+                    radii: Profile::Contour(poly)
+                        .radii(m)
+                        .into_iter()
+                        .map(|v| v.max(0.3))
+                        .collect(),
+                }
+            })
+            .collect();
+        Sweep::new(control, sections, up)
+    }
+
+    /// Each section's contour as 3-D points at the sweep's angles.
+    pub fn rings(&self) -> Vec<Vec<[f64; 3]>> {
+        let m = self.angles();
+        self.sections
+            .iter()
+            .map(|sec| {
+                (0..m)
+                    .map(|j| self.surface_point(sec.s, 2.0 * PI * j as f64 / m as f64))
+                    .collect()
+            })
+            .collect()
     }
 
     /// The nearest point of the surface (caps included) to `q`, and its distance: the

@@ -30,7 +30,7 @@ pub struct Part {
 }
 
 /// A joint centre with its axis (world mm, unit axis).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Joint {
     pub name: String,
     pub centre: [f64; 3],
@@ -361,7 +361,8 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
 }
 
 /// The five rays of the (stood) foot, from the `Phalanges` surface.
-fn toe_rays(parts: &[Part]) -> Result<rays::Rays> {
+/// The five toe rays of the (posed) parts' Phalanges surface.
+pub fn toe_rays(parts: &[Part]) -> Result<rays::Rays> {
     let centroid = |n: &str| -> Result<[f64; 3]> {
         let m = parts
             .iter()

@@ -1,0 +1,874 @@
+//! Anatomy: bones, joints, the calf muscle and fat, fitted to a measured skin.
+//!
+//! **Bones** are generalized cylinders with discrete sections ([`Sweep`]), as in the paper:
+//! the shin (tibia), the foot body (tarsals as one), and each of the five toe rays as one
+//! cylinder cut at its MTP joint into a rear bone (the metatarsal) and a front bone (the
+//! phalanges). The thigh (femur) is in the paper's thirteen but not in the Visible Human
+//! data this template comes from: the fit leaves it out and says so (`missing`).
+//!
+//! **The template** ([`Template`], shipped as `data/template/vhf.json`) is fitted once to the
+//! real Visible Human Female bones, posed as the phantom stands them
+//! ([`template_from_phantom`]): each bone's vertices cut into slabs along its long axis, a
+//! section per slab (the farthest vertex in each of `m` angular bins about the slab's
+//! centroid), the axis a natural spline through the centroids. It also holds the joints
+//! (knee, ankle, mtp1…5) and a sample of the phantom's skin.
+//!
+//! **The fit** ([`fit`]) sees only the measured skin: an affine ICP (trimmed, point to
+//! surface) carries the template's skin onto it, and the same map carries the bones and
+//! joints; each section is then shrunk where the bone comes nearer the skin than
+//! `min_fat`. The calf muscle is built on the fitted tibia (see [`calf_muscle`]); fat is a
+//! spring from every skin node to its nearest point on a bone, the muscle or the groove
+//! between tibia and muscle ([`fat_springs`]).
+
+use crate::geometry::{Profile, Sweep, SweepSection, SweepSpec};
+use crate::phantom::{Joint, Phantom};
+use parry3d::query::{PointQuery, Ray, RayCast};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// The template fitted to the Visible Human Female (see the module docs).
+pub const TEMPLATE_VHF: &str = include_str!("../data/template/vhf.json");
+
+/// Angles per section.
+pub const ANGLES: usize = 32;
+
+/// A bone of a template or a fit: its name, the joint it turns about, its cylinder.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BoneSpec {
+    pub name: String,
+    pub joint: Option<String>,
+    pub sweep: SweepSpec,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Template {
+    pub name: String,
+    pub attribution: String,
+    pub bones: Vec<BoneSpec>,
+    pub joints: Vec<Joint>,
+    /// A sample of the template subject's skin (mm), for the fit's registration.
+    pub skin: Vec<[f64; 3]>,
+    /// Parts of the paper's model the template lacks.
+    pub missing: Vec<String>,
+}
+
+impl Template {
+    /// The shipped template `name` (`vhf`) or a template JSON file.
+    pub fn load(name: &str) -> Result<Template, String> {
+        let text = if name == "vhf" {
+            TEMPLATE_VHF.to_string()
+        } else {
+            std::fs::read_to_string(name)
+                .map_err(|e| format!("template {name}: {e} (expected vhf or a JSON file)"))?
+        };
+        serde_json::from_str(&text).map_err(|e| format!("template {name}: not a template: {e}"))
+    }
+}
+
+/// Fit parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FitParams {
+    /// Fat never thinner than this between a bone or the muscle and the skin (mm).
+    pub min_fat: f64,
+    /// ICP iterations.
+    pub iterations: usize,
+    /// The calf's ellipse axes change by these fractions per radian of ankle flexion
+    /// (along the section's medio-lateral and antero-posterior axes). Empirical, as the
+    /// paper says of its own.
+    pub calf_gain: [f64; 2],
+}
+
+impl Default for FitParams {
+    fn default() -> Self {
+        FitParams {
+            min_fat: 2.0,
+            iterations: 40,
+            calf_gain: [0.25, -0.15],
+        }
+    }
+}
+
+/// A fitted bone or muscle.
+#[derive(Debug, Clone)]
+pub struct Part {
+    pub name: String,
+    pub joint: Option<String>,
+    pub sweep: Sweep,
+}
+
+/// The calf muscle: its cylinder and the stations its circles were taken at.
+#[derive(Debug, Clone)]
+pub struct Muscle {
+    pub part: Part,
+    /// (fraction from ankle to knee, diameter mm) per station.
+    pub stations: Vec<[f64; 2]>,
+    pub gain: [f64; 2],
+    /// The groove between tibia and muscle: a cylinder whose sections are the convex hull
+    /// of the two sections (the paper's line a–b on each side).
+    pub groove: Sweep,
+}
+
+/// Fat springs: one per skin node to its nearest point on a bone, the muscle or the
+/// groove.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Fat {
+    pub node: Vec<u32>,
+    pub anchor: Vec<[f64; 3]>,
+    /// Index into [`Anatomy::surfaces`]'s order: the bones, then the muscle, then the
+    /// groove.
+    pub part: Vec<u16>,
+    pub rest: Vec<f64>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Anatomy {
+    pub template: String,
+    pub bones: Vec<Part>,
+    pub joints: Vec<Joint>,
+    pub muscle: Option<Muscle>,
+    pub fat: Fat,
+    pub missing: Vec<String>,
+    /// The template → subject map: rows of [A | t].
+    pub transform: [[f64; 4]; 3],
+    pub params: FitParams,
+}
+
+impl Anatomy {
+    /// The surfaces fat can hold to, in part-id order: bones, muscle, groove.
+    pub fn surfaces(&self) -> Vec<(&str, &Sweep)> {
+        let mut v: Vec<(&str, &Sweep)> = self
+            .bones
+            .iter()
+            .map(|b| (b.name.as_str(), &b.sweep))
+            .collect();
+        if let Some(m) = &self.muscle {
+            v.push((m.part.name.as_str(), &m.part.sweep));
+            v.push(("groove", &m.groove));
+        }
+        v
+    }
+
+    pub fn joint(&self, name: &str) -> Option<&Joint> {
+        self.joints.iter().find(|j| j.name == name)
+    }
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+fn unit(a: [f64; 3]) -> [f64; 3] {
+    let l = norm(a).max(1e-300);
+    a.map(|v| v / l)
+}
+fn axpy(a: [f64; 3], t: f64, d: [f64; 3]) -> [f64; 3] {
+    [a[0] + t * d[0], a[1] + t * d[1], a[2] + t * d[2]]
+}
+fn centroid(p: &[[f64; 3]]) -> [f64; 3] {
+    let mut c = [0.0; 3];
+    for q in p {
+        for k in 0..3 {
+            c[k] += q[k] / p.len().max(1) as f64;
+        }
+    }
+    c
+}
+
+/// A sweep fitted to surface points of one bone: `k` slabs along `dir`, each slab's
+/// centroid a control point and its farthest point per angular bin a section radius.
+pub fn fit_sweep(
+    points: &[[f64; 3]],
+    dir: [f64; 3],
+    k: usize,
+    up: [f64; 3],
+) -> Result<Sweep, String> {
+    let dir = unit(dir);
+    if points.len() < 50 {
+        return Err(format!(
+            "a bone needs ≥ 50 surface points, got {}",
+            points.len()
+        ));
+    }
+    let c = centroid(points);
+    let t: Vec<f64> = points.iter().map(|p| dot(sub(*p, c), dir)).collect();
+    let (lo, hi) = t
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    let k = k.max(3);
+    let slab = (hi - lo) / k as f64;
+    let mut rings = Vec::with_capacity(k);
+    for i in 0..k {
+        let (a, b) = (lo + i as f64 * slab, lo + (i + 1) as f64 * slab);
+        let members: Vec<[f64; 3]> = points
+            .iter()
+            .zip(&t)
+            .filter(|(_, &v)| v >= a && v <= b)
+            .map(|(p, _)| *p)
+            .collect();
+        if members.len() < 8 {
+            continue;
+        }
+        let mc = centroid(&members);
+        // bins about the slab centroid in a plane ⟂ dir
+        let e1 = unit(sub(up, dir.map(|v| v * dot(up, dir))));
+        let e2 = [
+            dir[1] * e1[2] - dir[2] * e1[1],
+            dir[2] * e1[0] - dir[0] * e1[2],
+            dir[0] * e1[1] - dir[1] * e1[0],
+        ];
+        let mut far = vec![0.0f64; ANGLES];
+        for p in &members {
+            let d = sub(*p, mc);
+            let (x, y) = (dot(d, e1), dot(d, e2));
+            let j = ((y.atan2(x).rem_euclid(2.0 * std::f64::consts::PI))
+                / (2.0 * std::f64::consts::PI)
+                * ANGLES as f64) as usize
+                % ANGLES;
+            far[j] = far[j].max((x * x + y * y).sqrt());
+        }
+        // empty bins: the mean of the nearest filled neighbours
+        let filled: Vec<usize> = (0..ANGLES).filter(|&j| far[j] > 0.0).collect();
+        if filled.len() < 3 {
+            continue;
+        }
+        let orig = far.clone();
+        for j in 0..ANGLES {
+            if orig[j] > 0.0 {
+                continue;
+            }
+            let mut l = j;
+            while orig[l] == 0.0 {
+                l = (l + ANGLES - 1) % ANGLES;
+            }
+            let mut r = j;
+            while orig[r] == 0.0 {
+                r = (r + 1) % ANGLES;
+            }
+            far[j] = 0.5 * (orig[l] + orig[r]);
+        }
+        let mid = 0.5 * (a + b);
+        let centre = axpy(mc, mid - dot(sub(mc, c), dir), dir);
+        let ring: Vec<[f64; 3]> = (0..ANGLES)
+            .map(|j| {
+                let phi = 2.0 * std::f64::consts::PI * (j as f64 + 0.5) / ANGLES as f64;
+                let r = far[j].max(0.5);
+                let e = [0, 1, 2].map(|q| e1[q] * phi.cos() + e2[q] * phi.sin());
+                axpy(centre, r, e)
+            })
+            .collect();
+        rings.push(ring);
+    }
+    if rings.len() < 2 {
+        return Err("a bone needs at least two populated slabs".into());
+    }
+    Sweep::from_rings(&rings, up, ANGLES).map_err(|e| e.to_string())
+}
+
+/// The template from the (standing) VHF phantom: see the module docs.
+pub fn template_from_phantom(ph: &Phantom) -> Result<Template, String> {
+    let part = |n: &str| {
+        ph.parts
+            .iter()
+            .find(|p| p.name == n)
+            .ok_or_else(|| format!("phantom: no {n}"))
+    };
+    let pts = |names: &[&str]| -> Result<Vec<[f64; 3]>, String> {
+        let mut v = Vec::new();
+        for n in names {
+            v.extend(
+                part(n)?
+                    .mesh
+                    .points
+                    .positions
+                    .iter()
+                    .map(|p| p.map(|c| c as f64)),
+            );
+        }
+        Ok(v)
+    };
+    let joint = |n: &str| {
+        ph.joints
+            .iter()
+            .find(|j| j.name == n)
+            .cloned()
+            .ok_or_else(|| format!("phantom: no joint {n}"))
+    };
+    let (knee, ankle) = (joint("knee")?, joint("ankle")?);
+    let rays = crate::phantom::toe_rays(&ph.parts).map_err(|e| e.to_string())?;
+    let mut bones = Vec::new();
+    let up = [0.0, 0.0, 1.0];
+    let shin = fit_sweep(
+        &pts(&["bone_tibia"])?,
+        sub(knee.centre, ankle.centre),
+        14,
+        rays.axial,
+    )?;
+    bones.push(BoneSpec {
+        name: "tibia".into(),
+        joint: Some("knee".into()),
+        sweep: (&shin).into(),
+    });
+    let foot = fit_sweep(
+        &pts(&[
+            "bone_calcaneus",
+            "bone_talus",
+            "bone_navicular",
+            "bone_cuboid",
+            "bone_medialcuneiform",
+            "bone_intermediatecuneiform",
+            "bone_lateralcuneiform",
+        ])?,
+        rays.axial,
+        10,
+        up,
+    )?;
+    bones.push(BoneSpec {
+        name: "foot".into(),
+        joint: Some("ankle".into()),
+        sweep: (&foot).into(),
+    });
+    // the toe rays: the Phalanges vertices by their ray's label (nearest labelled grid
+    // point within 1.5 mm), each ray cut at its metatarsal head
+    let g = &rays.grid;
+    let label_at = |p: [f64; 3]| -> u8 {
+        let idx = [0, 1, 2].map(|a| ((p[a] - g.origin[a]) / g.h).round() as i64);
+        let reach = (1.5 / g.h).ceil() as i64;
+        let mut best = (f64::MAX, 0u8);
+        for dz in -reach..=reach {
+            for dy in -reach..=reach {
+                for dx in -reach..=reach {
+                    let (i, j, k) = (idx[0] + dx, idx[1] + dy, idx[2] + dz);
+                    if i < 0
+                        || j < 0
+                        || k < 0
+                        || i >= g.dims[0] as i64
+                        || j >= g.dims[1] as i64
+                        || k >= g.dims[2] as i64
+                    {
+                        continue;
+                    }
+                    let l =
+                        rays.labels[i as usize + g.dims[0] * (j as usize + g.dims[1] * k as usize)];
+                    let d = (dx * dx + dy * dy + dz * dz) as f64;
+                    if l > 0 && d < best.0 {
+                        best = (d, l);
+                    }
+                }
+            }
+        }
+        best.1
+    };
+    let phal = pts(&["bone_phalanges"])?;
+    let labels: Vec<u8> = phal.par_iter().map(|p| label_at(*p)).collect();
+    for r in 0..5 {
+        let head = rays.heads[r];
+        let dir = unit(sub(rays.tips[r], head));
+        let ray: Vec<[f64; 3]> = phal
+            .iter()
+            .zip(&labels)
+            .filter(|(_, &l)| l as usize == r + 1)
+            .map(|(p, _)| *p)
+            .collect();
+        let (rear, front): (Vec<[f64; 3]>, Vec<[f64; 3]>) =
+            ray.iter().partition(|p| dot(sub(**p, head), dir) < 0.0);
+        let rear_dir = unit(sub(head, centroid(&rear)));
+        let rear_s = fit_sweep(&rear, rear_dir, 10, up)?;
+        let front_s = fit_sweep(&front, dir, 10, up)?;
+        bones.push(BoneSpec {
+            name: format!("toe{}_rear", r + 1),
+            joint: Some("ankle".into()),
+            sweep: (&rear_s).into(),
+        });
+        bones.push(BoneSpec {
+            name: format!("toe{}_front", r + 1),
+            joint: Some(format!("mtp{}", r + 1)),
+            sweep: (&front_s).into(),
+        });
+    }
+    // a slab's farthest points overestimate a curved or tapering bone: every section is
+    // kept 1 mm inside the template subject's own skin (its thinnest tissue is 1.09 mm)
+    let own = SkinQuery::from_f32(&ph.skin.points.positions, &ph.skin.triangles)?;
+    for b in bones.iter_mut() {
+        let s = b.sweep.build().map_err(|e| e.to_string())?;
+        b.sweep = (&keep_inside(&s, &own, 1.0)?).into();
+    }
+    // the skin sample: the first vertex in each 5 mm cell, to 0.01 mm
+    let mut seen = std::collections::HashSet::new();
+    let skin: Vec<[f64; 3]> = ph
+        .skin
+        .points
+        .positions
+        .iter()
+        .filter(|p| seen.insert(p.map(|c| (c as f64 / 5.0).floor() as i64)))
+        .map(|p| p.map(|c| (c as f64 * 100.0).round() / 100.0))
+        .collect();
+    // sections and control points to 1 µm: the file stays small and diffs stay readable
+    let r3 = |v: f64| (v * 1000.0).round() / 1000.0;
+    for b in bones.iter_mut() {
+        for c in b.sweep.control.iter_mut() {
+            *c = c.map(r3);
+        }
+        for sec in b.sweep.sections.iter_mut() {
+            sec.s = r3(sec.s);
+            for r in sec.radii.iter_mut() {
+                *r = r3(*r);
+            }
+        }
+    }
+    Ok(Template {
+        name: "vhf".into(),
+        attribution: ph.attribution.clone(),
+        bones,
+        joints: ph.joints.clone(),
+        skin,
+        missing: vec![
+            "femur: the Visible Human lower-limb data end at the knee; no thigh bone".into(),
+        ],
+    })
+}
+
+/// A closed skin mesh for queries (oriented: inside tests work).
+pub struct SkinQuery {
+    mesh: parry3d::shape::TriMesh,
+}
+
+impl SkinQuery {
+    pub fn new(nodes: &[[f64; 3]], faces: &[[u32; 3]]) -> Result<SkinQuery, String> {
+        let v: Vec<[f32; 3]> = nodes.iter().map(|p| p.map(|c| c as f32)).collect();
+        SkinQuery::from_f32(&v, faces)
+    }
+
+    pub fn from_f32(nodes: &[[f32; 3]], faces: &[[u32; 3]]) -> Result<SkinQuery, String> {
+        let v = nodes
+            .iter()
+            .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
+            .collect();
+        let mesh = parry3d::shape::TriMesh::with_flags(
+            v,
+            faces.to_vec(),
+            parry3d::shape::TriMeshFlags::ORIENTED,
+        )
+        .map_err(|e| format!("skin mesh: {e:?}"))?;
+        Ok(SkinQuery { mesh })
+    }
+
+    /// The nearest skin point and whether `p` is inside.
+    pub fn project(&self, p: [f64; 3]) -> ([f64; 3], bool) {
+        let q = parry3d::math::Vector::new(p[0] as f32, p[1] as f32, p[2] as f32);
+        let pr = self.mesh.project_local_point(q, false);
+        (
+            [pr.point.x as f64, pr.point.y as f64, pr.point.z as f64],
+            pr.is_inside,
+        )
+    }
+
+    /// Signed distance to the skin: positive inside.
+    pub fn depth(&self, p: [f64; 3]) -> f64 {
+        let (q, inside) = self.project(p);
+        let d = norm(sub(p, q));
+        if inside {
+            d
+        } else {
+            -d
+        }
+    }
+
+    /// The distance from `o` along unit `d` to the skin.
+    pub fn ray(&self, o: [f64; 3], d: [f64; 3], max: f64) -> Option<f64> {
+        let ray = Ray::new(
+            parry3d::math::Vector::new(o[0] as f32, o[1] as f32, o[2] as f32),
+            parry3d::math::Vector::new(d[0] as f32, d[1] as f32, d[2] as f32),
+        );
+        self.mesh
+            .cast_local_ray(&ray, max as f32, false)
+            .map(|t| t as f64)
+    }
+}
+
+/// Least-squares affine map of `p` onto `q`: rows of [A | t].
+fn affine(p: &[[f64; 3]], q: &[[f64; 3]]) -> Option<[[f64; 4]; 3]> {
+    let mut m = nalgebra::Matrix4::<f64>::zeros();
+    let mut r = nalgebra::Matrix4x3::<f64>::zeros();
+    for (a, b) in p.iter().zip(q) {
+        let h = nalgebra::Vector4::new(a[0], a[1], a[2], 1.0);
+        m += h * h.transpose();
+        for c in 0..3 {
+            for k in 0..4 {
+                r[(k, c)] += h[k] * b[c];
+            }
+        }
+    }
+    let x = m.try_inverse()? * r;
+    Some([0, 1, 2].map(|c| [x[(0, c)], x[(1, c)], x[(2, c)], x[(3, c)]]))
+}
+
+fn apply(t: &[[f64; 4]; 3], p: [f64; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|r| t[r][0] * p[0] + t[r][1] * p[1] + t[r][2] * p[2] + t[r][3])
+}
+fn apply_dir(t: &[[f64; 4]; 3], d: [f64; 3]) -> [f64; 3] {
+    unit([0, 1, 2].map(|r| t[r][0] * d[0] + t[r][1] * d[1] + t[r][2] * d[2]))
+}
+
+/// Trimmed affine ICP of the template skin onto the measured skin.
+pub fn register(
+    template: &[[f64; 3]],
+    skin: &SkinQuery,
+    nodes: &[[f64; 3]],
+    iterations: usize,
+) -> [[f64; 4]; 3] {
+    let (ct, cs) = (centroid(template), centroid(nodes));
+    let mut t = [
+        [1.0, 0.0, 0.0, cs[0] - ct[0]],
+        [0.0, 1.0, 0.0, cs[1] - ct[1]],
+        [0.0, 0.0, 1.0, cs[2] - ct[2]],
+    ];
+    for _ in 0..iterations {
+        let moved: Vec<[f64; 3]> = template.iter().map(|p| apply(&t, *p)).collect();
+        let near: Vec<([f64; 3], f64)> = moved
+            .par_iter()
+            .map(|p| {
+                let (q, _) = skin.project(*p);
+                (q, norm(sub(q, *p)))
+            })
+            .collect();
+        let mut d: Vec<f64> = near.iter().map(|x| x.1).collect();
+        d.sort_by(f64::total_cmp);
+        let cut = (3.0 * d[d.len() / 2]).max(2.0);
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for (p, (q, dist)) in template.iter().zip(&near) {
+            if *dist <= cut {
+                a.push(*p);
+                b.push(*q);
+            }
+        }
+        let Some(next) = affine(&a, &b) else { break };
+        let change = (0..3)
+            .map(|r| {
+                (0..4)
+                    .map(|c| (next[r][c] - t[r][c]).abs())
+                    .fold(0.0, f64::max)
+            })
+            .fold(0.0, f64::max);
+        t = next;
+        if change < 1e-6 {
+            break;
+        }
+    }
+    t
+}
+
+/// The calf muscle on the fitted tibia: stations from the ankle's level (0) to the knee's
+/// (1); at each, from the tibia's posterior surface a ray backwards to the skin gives the
+/// bone-to-skin distance D, and the station's circle has diameter D − `min_fat`, touching
+/// the tibia behind (so its sections are parallel to the tibia's). The belly runs from 0.3
+/// to 0.9 with tapered ends at 0.15 and 0.97; the diameters are interpolated by the
+/// sweep's cubic spline.
+pub fn calf_muscle(
+    tibia: &Sweep,
+    ankle: &Joint,
+    knee: &Joint,
+    forward: [f64; 3],
+    skin: &SkinQuery,
+    p: &FitParams,
+) -> Result<Muscle, String> {
+    let (sa, _) = tibia.axis.nearest(ankle.centre);
+    let (sk, _) = tibia.axis.nearest(knee.centre);
+    let stations = [
+        (0.15, 0.3),
+        (0.3, 1.0),
+        (0.45, 1.0),
+        (0.6, 1.0),
+        (0.75, 1.0),
+        (0.9, 1.0),
+        (0.97, 0.5),
+    ];
+    let mut centres = Vec::new();
+    let mut radii = Vec::new();
+    let mut table = Vec::new();
+    for &(f, taper) in &stations {
+        let s = sa + f * (sk - sa);
+        let (o, t, n, b) = tibia.frame(s);
+        let back = unit(sub(
+            forward.map(|v| -v),
+            t.map(|v| v * dot(forward.map(|v| -v), t)),
+        ));
+        let phi = dot(back, b).atan2(dot(back, n));
+        let surf = tibia.surface_point(s, phi);
+        let d_skin = skin
+            .ray(axpy(surf, 0.01, back), back, 300.0)
+            .ok_or_else(|| {
+                format!(
+                    "calf: no skin behind the tibia at {:.0} % of its height",
+                    100.0 * f
+                )
+            })?;
+        let d = ((d_skin - p.min_fat) * taper).max(2.0);
+        let _ = o;
+        centres.push(axpy(surf, 0.5 * d, back));
+        radii.push(0.5 * d);
+        table.push([f, d]);
+    }
+    let probe = Sweep::new(
+        centres.clone(),
+        vec![
+            SweepSection {
+                s: 0.0,
+                radii: vec![1.0; ANGLES],
+            },
+            SweepSection {
+                s: 1e3,
+                radii: vec![1.0; ANGLES],
+            },
+        ],
+        tibia.up,
+    )
+    .map_err(|e| e.to_string())?;
+    let sections = centres
+        .iter()
+        .zip(&radii)
+        .map(|(c, r)| SweepSection {
+            s: probe.axis.nearest(*c).0,
+            radii: Profile::Circle(*r).radii(ANGLES),
+        })
+        .collect();
+    let sweep = Sweep::new(centres, sections, tibia.up).map_err(|e| e.to_string())?;
+    // the groove: per station, the convex hull of the tibia's and the muscle's sections
+    let mut rings = Vec::new();
+    for sec in &sweep.sections {
+        let (o, _, n, b) = sweep.frame(sec.s);
+        let (st, _) = tibia.axis.nearest(o);
+        let mut pts2: Vec<[f64; 2]> = Vec::new();
+        let proj = |q: [f64; 3]| {
+            let d = sub(q, o);
+            [dot(d, n), dot(d, b)]
+        };
+        for j in 0..4 * ANGLES {
+            let phi = 2.0 * std::f64::consts::PI * j as f64 / (4 * ANGLES) as f64;
+            pts2.push(proj(tibia.surface_point(st, phi)));
+            pts2.push(proj(sweep.surface_point(sec.s, phi)));
+        }
+        let hull = convex_hull(&pts2);
+        rings.push(
+            hull.iter()
+                .map(|h| axpy(axpy(o, h[0], n), h[1], b))
+                .collect::<Vec<_>>(),
+        );
+    }
+    let groove = Sweep::from_rings(&rings, tibia.up, ANGLES).map_err(|e| e.to_string())?;
+    Ok(Muscle {
+        part: Part {
+            name: "calf".into(),
+            joint: Some("ankle".into()),
+            sweep,
+        },
+        stations: table,
+        gain: p.calf_gain,
+        groove,
+    })
+}
+
+/// Andrew's monotone chain, anticlockwise.
+fn convex_hull(p: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    let mut p = p.to_vec();
+    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let mut h: Vec<[f64; 2]> = Vec::new();
+    for &q in p.iter().chain(p.iter().rev().skip(1)) {
+        while h.len() >= 2 && cross(h[h.len() - 2], h[h.len() - 1], q) <= 0.0 {
+            h.pop();
+        }
+        h.push(q);
+    }
+    h.pop();
+    h
+}
+
+/// Carries a sweep through an affine map: its rings mapped, the sweep rebuilt through them.
+fn transform_sweep(s: &Sweep, t: &[[f64; 4]; 3]) -> Result<Sweep, String> {
+    let rings: Vec<Vec<[f64; 3]>> = s
+        .rings()
+        .into_iter()
+        .map(|r| r.into_iter().map(|p| apply(t, p)).collect())
+        .collect();
+    Sweep::from_rings(&rings, apply_dir(t, s.up), s.angles()).map_err(|e| e.to_string())
+}
+
+/// Shrinks the sections until the surface is at least `min_fat` inside the skin: checked
+/// at every section and at three places between neighbours, at twice the sweep's angles;
+/// a shortfall between two sections shrinks both at the nearest angles. Up to eight passes.
+fn keep_inside(s: &Sweep, skin: &SkinQuery, min_fat: f64) -> Result<Sweep, String> {
+    let mut sections = s.sections.clone();
+    let m = s.angles();
+    for _ in 0..8 {
+        let cur =
+            Sweep::new(s.control.clone(), sections.clone(), s.up).map_err(|e| e.to_string())?;
+        let mut shrink = vec![vec![0.0f64; m]; sections.len()];
+        let n = sections.len();
+        for k in 0..n {
+            let steps: &[f64] = if k + 1 < n {
+                &[0.0, 0.25, 0.5, 0.75]
+            } else {
+                &[0.0]
+            };
+            for &f in steps {
+                let sv = if k + 1 < n {
+                    sections[k].s + f * (sections[k + 1].s - sections[k].s)
+                } else {
+                    sections[k].s
+                };
+                for j2 in 0..2 * m {
+                    let phi = std::f64::consts::PI * j2 as f64 / m as f64;
+                    let depth = skin.depth(cur.surface_point(sv, phi));
+                    if depth >= min_fat {
+                        continue;
+                    }
+                    let need = min_fat - depth + 0.05;
+                    let (ja, jb) = ((j2 / 2) % m, (j2.div_ceil(2)) % m);
+                    for (kk, w) in [(k, 1.0 - f), (k + 1, f)] {
+                        if kk < n && w > 0.0 {
+                            for j in [ja, jb] {
+                                shrink[kk][j] = shrink[kk][j].max(need);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let mut any = false;
+        for (sec, sh) in sections.iter_mut().zip(&shrink) {
+            for j in 0..m {
+                if sh[j] > 0.0 {
+                    sec.radii[j] = (sec.radii[j] - sh[j]).max(0.5);
+                    any = true;
+                }
+            }
+        }
+        if !any {
+            break;
+        }
+    }
+    Sweep::new(s.control.clone(), sections, s.up).map_err(|e| e.to_string())
+}
+
+/// Fits the template to a measured skin (nodes and closed faces): see the module docs.
+///
+/// `envelope` is the finest closed surface of the subject at hand (the fused surface
+/// mesh): the registration, the fat-thickness check and the calf's rays use it; the skin
+/// net's `nodes` get the fat springs.
+pub fn fit(
+    nodes: &[[f64; 3]],
+    envelope: &SkinQuery,
+    template: &Template,
+    p: &FitParams,
+) -> Result<Anatomy, String> {
+    let skin = envelope;
+    let t = register(&template.skin, skin, nodes, p.iterations);
+    let joints: Vec<Joint> = template
+        .joints
+        .iter()
+        .map(|j| Joint {
+            name: j.name.clone(),
+            centre: apply(&t, j.centre),
+            axis: apply_dir(&t, j.axis),
+        })
+        .collect();
+    let bones: Vec<Part> = template
+        .bones
+        .par_iter()
+        .map(|b| -> Result<Part, String> {
+            let s = b
+                .sweep
+                .build()
+                .map_err(|e| format!("template bone {}: {e}", b.name))?;
+            let s = transform_sweep(&s, &t)?;
+            let s = keep_inside(&s, skin, p.min_fat)?;
+            Ok(Part {
+                name: b.name.clone(),
+                joint: b.joint.clone(),
+                sweep: s,
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let get = |n: &str| joints.iter().find(|j| j.name == n);
+    let tibia = bones.iter().find(|b| b.name == "tibia");
+    let muscle = match (tibia, get("ankle"), get("knee")) {
+        (Some(tb), Some(a), Some(k)) => {
+            let mtp: Vec<[f64; 3]> = joints
+                .iter()
+                .filter(|j| j.name.starts_with("mtp"))
+                .map(|j| j.centre)
+                .collect();
+            let f = sub(centroid(&mtp), a.centre);
+            let forward = unit([f[0], f[1], 0.0]);
+            Some(calf_muscle(&tb.sweep, a, k, forward, skin, p)?)
+        }
+        _ => None,
+    };
+    let mut an = Anatomy {
+        template: template.name.clone(),
+        bones,
+        joints,
+        muscle,
+        fat: Fat::default(),
+        missing: template.missing.clone(),
+        transform: t,
+        params: *p,
+    };
+    an.fat = fat_springs(&an, nodes);
+    Ok(an)
+}
+
+/// Fat: for every skin node, the nearest point on a bone, the muscle or the groove that
+/// is not buried in another of them; rest length = that distance.
+pub fn fat_springs(an: &Anatomy, nodes: &[[f64; 3]]) -> Fat {
+    let surf = an.surfaces();
+    let found: Vec<(u16, [f64; 3], f64)> = nodes
+        .par_iter()
+        .map(|&q| {
+            let coarse: Vec<f64> = surf.iter().map(|(_, s)| s.coarse_distance(q)).collect();
+            let lo = coarse.iter().copied().fold(f64::INFINITY, f64::min);
+            let mut best = (u16::MAX, q, f64::INFINITY);
+            for (i, (_, s)) in surf.iter().enumerate() {
+                if coarse[i] > lo + 1.0 {
+                    continue;
+                }
+                let (a, d) = s.nearest(q);
+                if d >= best.2 {
+                    continue;
+                }
+                // buried: a little beyond the anchor is inside another solid
+                let beyond = axpy(a, 0.1 / d.max(1e-9), sub(a, q));
+                let buried = surf.iter().enumerate().any(|(k, (_, o))| {
+                    k != i && o.coarse_distance(beyond) < 3.0 && o.contains(beyond) && o.contains(a)
+                });
+                if !buried {
+                    best = (i as u16, a, d);
+                }
+            }
+            if best.0 == u16::MAX {
+                // every candidate buried (inside a solid): the nearest anyway
+                let (i, _) = coarse
+                    .iter()
+                    .enumerate()
+                    .min_by(|a, b| a.1.total_cmp(b.1))
+                    .expect("surfaces");
+                let (a, d) = surf[i].1.nearest(q);
+                best = (i as u16, a, d);
+            }
+            best
+        })
+        .collect();
+    Fat {
+        node: (0..nodes.len() as u32).collect(),
+        anchor: found.iter().map(|f| f.1).collect(),
+        part: found.iter().map(|f| f.0).collect(),
+        rest: found.iter().map(|f| f.2).collect(),
+    }
+}
