@@ -637,6 +637,8 @@ pub fn calf_muscle(
         })
         .collect();
     let sweep = Sweep::new(centres, sections, tibia.up).map_err(|e| e.to_string())?;
+    // between stations the spline can bulge: kept `min_fat` inside the skin as the bones
+    let sweep = keep_inside(&sweep, skin, p.min_fat)?;
     // the groove: per station, the convex hull of the tibia's and the muscle's sections
     let mut rings = Vec::new();
     for sec in &sweep.sections {
@@ -660,6 +662,7 @@ pub fn calf_muscle(
         );
     }
     let groove = Sweep::from_rings(&rings, tibia.up, ANGLES).map_err(|e| e.to_string())?;
+    let groove = keep_inside(&groove, skin, p.min_fat)?;
     Ok(Muscle {
         part: Part {
             name: "calf".into(),

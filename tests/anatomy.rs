@@ -146,7 +146,119 @@ pub fn anatomy_against_truth(a: &std::path::Path) -> rangebody::anatomy::Anatomy
         (vol / calf_truth - 1.0).abs() <= 0.25,
         "calf volume {vol} vs {calf_truth}"
     );
+    check_fat(&an, &net.nodes);
     an
+}
+
+/// One fat spring per skin node, anchored on its surface, as long as the true nearest
+/// distance to the union of bones, muscle and groove (brute force over dense meshes of
+/// them, points buried in another solid left out) on a sample of nodes.
+fn check_fat(an: &rangebody::anatomy::Anatomy, nodes: &[[f64; 3]]) {
+    let fat = &an.fat;
+    assert_eq!(fat.node.len(), nodes.len());
+    assert!(fat.node.iter().enumerate().all(|(i, &n)| n as usize == i));
+    let surf = an.surfaces();
+    // each anchor against a dense mesh of its surface (0.25 mm rings, 256 angles: chord
+    // error < 0.01 mm), by point-to-triangle projection
+    let meshes: Vec<parry3d::shape::TriMesh> = surf
+        .iter()
+        .map(|(_, s)| {
+            let (v, t) = s.mesh((s.length() / 0.25).ceil() as usize + 2, 256);
+            parry3d::shape::TriMesh::new(
+                v.iter()
+                    .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
+                    .collect(),
+                t,
+            )
+            .unwrap()
+        })
+        .collect();
+    let mut worst_anchor: f64 = 0.0;
+    for i in (0..nodes.len()).step_by(7) {
+        let a = fat.anchor[i];
+        let q = parry3d::math::Vector::new(a[0] as f32, a[1] as f32, a[2] as f32);
+        let pr = meshes[fat.part[i] as usize].project_local_point(q, false);
+        worst_anchor = worst_anchor.max((pr.point - q).length() as f64);
+    }
+    eprintln!("fat: anchors at most {worst_anchor:.4} mm off their surfaces");
+    assert!(worst_anchor <= 0.05);
+    // the dense union surface
+    let mut dense: Vec<[f64; 3]> = Vec::new();
+    for (i, (_, s)) in surf.iter().enumerate() {
+        let rings = (s.length() / 0.4).ceil() as usize + 2;
+        let (v, _) = s.mesh(rings, 256);
+        let mut pts: Vec<[f64; 3]> = v.iter().map(|p| p.map(|c| c as f64)).collect();
+        // the flat end caps' interiors too (the mesh has only their rims and centres)
+        for se in [0.0, s.length()] {
+            let (o, _, n, b) = s.frame(se);
+            for j in 0..256 {
+                let phi = 2.0 * std::f64::consts::PI * j as f64 / 256.0;
+                let r = s.radius(se, phi);
+                for f in 1..40 {
+                    let rr = r * f as f64 / 40.0;
+                    pts.push([0, 1, 2].map(|k| o[k] + rr * (phi.cos() * n[k] + phi.sin() * b[k])));
+                }
+            }
+        }
+        // left out: points strictly inside another solid (not on its boundary)
+        for q in pts {
+            let buried = surf
+                .iter()
+                .enumerate()
+                .any(|(k, (_, o))| k != i && o.contains(q) && o.coarse_distance(q) > 0.05);
+            if !buried {
+                dense.push(q);
+            }
+        }
+    }
+    let mut worst_len: f64 = 0.0;
+    let step = (nodes.len() / 150).max(1);
+    for i in (0..nodes.len()).step_by(step) {
+        let q = nodes[i];
+        let brute = dense
+            .iter()
+            .map(|p| dist(*p, q))
+            .fold(f64::INFINITY, f64::min);
+        if (brute - fat.rest[i]).abs() > 0.5 && std::env::var("RB_DBG").is_ok() {
+            for (name, sw) in &surf {
+                let (p, d) = sw.nearest(q);
+                let others: Vec<&str> = surf
+                    .iter()
+                    .filter(|(n2, o)| n2 != name && o.contains(p))
+                    .map(|(n2, _)| *n2)
+                    .collect();
+                if d < 5.0 {
+                    let (v, _) = sw.mesh((sw.length() / 0.3) as usize + 2, 512);
+                    let b = v
+                        .iter()
+                        .map(|w| dist(w.map(|c| c as f64), q))
+                        .fold(f64::INFINITY, f64::min);
+                    let (sa, _) = sw.axis.nearest(p);
+                    eprintln!("    {name}: {d:.2} (dense {b:.2}) at {p:?} s {sa:.1}/{:.1}, inside {others:?}", sw.length());
+                }
+            }
+        }
+        if (brute - fat.rest[i]).abs() > 0.5 {
+            eprintln!(
+                "  node {i} {q:?}: spring {:.2} mm to {} at {:?}, brute {brute:.2}",
+                fat.rest[i], surf[fat.part[i] as usize].0, fat.anchor[i]
+            );
+        }
+        worst_len = worst_len.max((brute - fat.rest[i]).abs());
+    }
+    let mut rest = fat.rest.clone();
+    rest.sort_by(f64::total_cmp);
+    eprintln!(
+        "fat: {} springs, length median {:.1} mm (range {:.1}..{:.1}); against brute force at most {worst_len:.3} mm apart",
+        fat.rest.len(),
+        rest[rest.len() / 2],
+        rest[0],
+        rest[rest.len() - 1]
+    );
+    assert!(
+        worst_len <= 0.5,
+        "fat length {worst_len} mm from the brute-force nearest"
+    );
 }
 
 #[test]

@@ -167,11 +167,12 @@ impl Sweep {
         };
         let rings = ((sw.length() / QUERY_RING_MM).ceil() as usize).max(2) + 1;
         let (v, t, params) = sw.mesh_with_params(rings, 4 * m);
-        sw.bvh = parry3d::shape::TriMesh::new(
+        sw.bvh = parry3d::shape::TriMesh::with_flags(
             v.iter()
                 .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
                 .collect(),
             t,
+            parry3d::shape::TriMeshFlags::ORIENTED,
         )
         .map_err(|e| Error::Param(format!("sweep mesh: {e:?}")))?;
         sw.params = params;
@@ -262,19 +263,11 @@ impl Sweep {
         add(o, add(scale(n, r * phi.cos()), scale(b, r * phi.sin())))
     }
 
-    /// Whether `q` is inside: within the caps and the section through its nearest axis
-    /// point.
+    /// Whether `q` is inside: by the dense query mesh (closed, outward; parry's
+    /// pseudo-normal test), exact to its chord error.
     pub fn contains(&self, q: [f64; 3]) -> bool {
-        let (s, _) = self.axis.nearest(q);
-        let (o, t, n, b) = self.frame(s);
-        let d = sub(q, o);
-        let along = dot(d, t);
-        let len = self.length();
-        if (s <= 1e-9 && along < -1e-9) || (s >= len - 1e-9 && along > 1e-9) {
-            return false;
-        }
-        let (x, y) = (dot(d, n), dot(d, b));
-        (x * x + y * y).sqrt() <= self.radius(s, y.atan2(x))
+        let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
+        self.bvh.project_local_point(qp, false).is_inside
     }
 
     /// A closed, outward-oriented mesh: `rings` rings of `around` vertices, capped.
@@ -407,13 +400,19 @@ impl Sweep {
         ];
         let mut best = (coarse, norm(sub(q, coarse)));
         // a start (s, φ): the coarse point's axis arc length and angle in its frame
-        let start = {
-            let (s0, _) = self.axis.nearest(coarse);
-            let (o, _, n, b) = self.frame(s0);
-            let r = sub(coarse, o);
-            Some((s0, dot(r, b).atan2(dot(r, n))))
-        };
-        if let Some((mut s, mut phi)) = start {
+        // starts (s, φ): the coarse point's axis arc length and angle in its frame, and
+        // 0.7 mm either side (near an end the nearest axis point can mislead)
+        let (s0, _) = self.axis.nearest(coarse);
+        let starts: Vec<(f64, f64)> = [s0, s0 - 0.7, s0 + 0.7]
+            .iter()
+            .map(|&sv| {
+                let sv = sv.clamp(0.0, self.length());
+                let (o, _, n, b) = self.frame(sv);
+                let r = sub(coarse, o);
+                (sv, dot(r, b).atan2(dot(r, n)))
+            })
+            .collect();
+        for (mut s, mut phi) in starts {
             // Gauss–Newton on |S(s, φ) − q|², numeric Jacobian, halving a step until the
             // distance decreases (where the surface curves towards q, the full step overshoots)
             let len = self.length();
@@ -460,8 +459,30 @@ impl Sweep {
             }
             let p = self.surface_point(s, phi);
             let d = norm(sub(q, p));
-            if d < best.1 + 1e-9 {
+            // the refined point is on the surface; the mesh's is off it by up to its chord error
+            if d < best.1 + 0.02 {
                 best = (p, d);
+            }
+        }
+        // the flat caps, exactly: the point's foot on each cap plane, kept within the
+        // end section's contour
+        let len = self.length();
+        for se in [0.0, len] {
+            let (o, t, n, b) = self.frame(se);
+            let d = sub(q, o);
+            let foot = sub(d, scale(t, dot(d, t)));
+            let (x, y) = (dot(foot, n), dot(foot, b));
+            let rho = (x * x + y * y).sqrt();
+            let phi = y.atan2(x);
+            let r = self.radius(se, phi);
+            let c = if rho <= r {
+                add(o, foot)
+            } else {
+                add(o, add(scale(n, r * phi.cos()), scale(b, r * phi.sin())))
+            };
+            let dc = norm(sub(q, c));
+            if dc < best.1 {
+                best = (c, dc);
             }
         }
         best
