@@ -226,6 +226,8 @@ pub enum RunCmd {
     Fuse(FuseArgs),
     /// Sample the fused surface into the skin's spring net (/skin/net).
     Skin(SkinArgs),
+    /// Fit the anatomy (bones, joints, calf muscle, fat) to the skin (/anatomy)
+    Fit(FitArgs),
     /// Calibrate stations (camera, projector, world frame) from their decoded
     /// calibration captures of a reference object; writes /rig/stations/*.
     Calibrate(CalibrateArgs),
@@ -250,6 +252,15 @@ pub struct SkinArgs {
     /// Spring model: net (the paper's elastic net) or cloth (its elastic cloth).
     #[arg(long, default_value = "cloth")]
     pub model: String,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct FitArgs {
+    #[command(flatten)]
+    pub stage: StageArgs,
+    /// The template: vhf (shipped, fitted to the Visible Human bones) or a template JSON.
+    #[arg(long, default_value = "vhf")]
+    pub template: String,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -343,6 +354,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Run(RunCmd::Calibrate(a)) => run_calibrate(&a, q)?,
         Command::Run(RunCmd::Fuse(a)) => run_fuse(&a, q)?,
         Command::Run(RunCmd::Skin(a)) => run_skin(&a, q)?,
+        Command::Run(RunCmd::Fit(a)) => run_fit(&a, q)?,
         Command::Export {
             archive,
             artifact,
@@ -891,6 +903,68 @@ pub fn run_skin(args: &SkinArgs, q: bool) -> Result<()> {
             net.springs.len(),
             net.faces.len(),
             100.0 * two as f64 / edges.max(1) as f64
+        ),
+    );
+    Ok(())
+}
+
+pub fn run_fit(args: &FitArgs, q: bool) -> Result<()> {
+    let mut params = crate::anatomy::FitParams::default();
+    for kv in &args.stage.params {
+        let (k, v) = split_param(kv)?;
+        let num = v
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| Error::Param(format!("fit parameter {k}={v}: expected a number")))?;
+        match k {
+            "min_fat" if num >= 0.0 => params.min_fat = num,
+            "iterations" if num >= 1.0 => params.iterations = num as usize,
+            "calf_gain_ml" => params.calf_gain[0] = num,
+            "calf_gain_ap" => params.calf_gain[1] = num,
+            _ => {
+                return Err(Error::Param(format!(
+                    "fit parameter '{k}={v}' (expected min_fat ≥ 0, iterations ≥ 1, calf_gain_ml, calf_gain_ap)"
+                )))
+            }
+        }
+    }
+    let template = crate::anatomy::Template::load(&args.template).map_err(Error::Param)?;
+    let a = Archive::open(&args.stage.archive)?;
+    let (net, _) = a.read_skin()?;
+    let fused = a.read_fusion()?;
+    let mut inputs = a.datasets_of("skin");
+    inputs.extend(a.datasets_of("fusion"));
+    drop(a);
+    let pb = crate::progress::bar(1, "fit", q);
+    let (ev, et) = crate::fuse::surface_mesh(&fused);
+    drop(fused);
+    let envelope = crate::anatomy::SkinQuery::from_f32(&ev, &et).map_err(Error::Param)?;
+    let an =
+        crate::anatomy::fit(&net.nodes, &envelope, &template, &params).map_err(Error::Param)?;
+    pb.finish_and_clear();
+    Archive::modify(&args.stage.archive, |a| {
+        a.write_anatomy(&an, "/skin/net, /fusion")?;
+        a.record_provenance(
+            "fit",
+            "anatomy",
+            serde_json::json!({ "template": args.template, "parameters": params }),
+            &inputs,
+        )
+    })?;
+    let mut rest = an.fat.rest.clone();
+    rest.sort_by(f64::total_cmp);
+    say(
+        q,
+        format!(
+            "fit template {}: {} bones, {} joints, calf {}, {} fat springs (median {:.1} mm); missing: {}",
+            an.template,
+            an.bones.len(),
+            an.joints.len(),
+            if an.muscle.is_some() { "yes" } else { "no" },
+            an.fat.rest.len(),
+            rest.get(rest.len() / 2).copied().unwrap_or(0.0),
+            if an.missing.is_empty() { "nothing".to_string() } else { an.missing.join("; ") }
         ),
     );
     Ok(())
