@@ -1555,6 +1555,13 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         },
         q,
     )?;
+    run_fit(
+        &FitArgs {
+            stage: args.clone(),
+            template: "vhf".into(),
+        },
+        q,
+    )?;
     check_valid(&ph)?;
     let a = Archive::open(&ph)?;
     for (art, file) in [
@@ -1567,6 +1574,10 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         ("skin", "phantom_skin_net.ply"),
         ("skin", "phantom_skin_net.vtp"),
         ("skin/springs", "phantom_skin_springs.vtp"),
+        ("anatomy", "phantom_anatomy.vtp"),
+        ("anatomy", "phantom_anatomy.obj"),
+        ("anatomy/joints", "phantom_joints.vtp"),
+        ("anatomy/fat", "phantom_fat.vtp"),
     ] {
         export::export(&a, art, &out.join(file), &ExportOptions::default())?;
     }

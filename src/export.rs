@@ -140,6 +140,43 @@ pub fn export(
         }
         return Ok(vec![out.to_path_buf()]);
     }
+    if art == "anatomy"
+        || art == "anatomy/bones"
+        || art == "anatomy/muscles"
+        || art == "anatomy/joints"
+        || art == "anatomy/fat"
+    {
+        let an = a.read_anatomy()?;
+        match art {
+            "anatomy/joints" | "anatomy/fat" => {
+                let pd = if art == "anatomy/joints" {
+                    anatomy_joints(&an)
+                } else {
+                    anatomy_fat(&an, &a.read_skin()?.0)
+                };
+                match ext.as_str() {
+                    "vtp" => converters::vtk_xml::write_vtp(out, &pd)?,
+                    "vtk" => converters::vtk_legacy::write_polydata(out, &pd)?,
+                    "vtkhdf" | "hdf" => converters::vtkhdf::write_polydata(out, &pd)?,
+                    _ => {
+                        return Err(Error::Param(format!(
+                            "{}: {art} exports to .vtp, .vtk or .vtkhdf, not '.{ext}'",
+                            out.display()
+                        )))
+                    }
+                }
+            }
+            _ => {
+                let which = match art {
+                    "anatomy/bones" => AnatomyParts::Bones,
+                    "anatomy/muscles" => AnatomyParts::Muscles,
+                    _ => AnatomyParts::All,
+                };
+                export_mesh(&anatomy_mesh(&an, which), out, &ext, opt)?;
+            }
+        }
+        return Ok(vec![out.to_path_buf()]);
+    }
     if let Some(name) = art.strip_prefix("truth/") {
         let m = a.read_truth_mesh(name)?;
         export_mesh(&m, out, &ext, opt)?;
@@ -354,6 +391,96 @@ pub fn skin_mesh(net: &crate::skin::SkinNet) -> converters::TriMesh {
         },
         triangles: net.faces.clone(),
         cell_data: vec![],
+    }
+}
+
+/// Which parts of the anatomy a mesh export holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AnatomyParts {
+    Bones,
+    Muscles,
+    All,
+}
+
+/// Bones and/or the calf (and its groove with the tibia, for `Muscles`) as one closed mesh
+/// per part, cell data `part`: the index in `/anatomy/fat`'s `parts` list.
+pub fn anatomy_mesh(an: &crate::anatomy::Anatomy, which: AnatomyParts) -> converters::TriMesh {
+    let mut positions = Vec::new();
+    let mut triangles = Vec::new();
+    let mut part = Vec::new();
+    for (i, (name, s)) in an.surfaces().iter().enumerate() {
+        let is_bone = i < an.bones.len();
+        let keep = match which {
+            AnatomyParts::Bones => is_bone,
+            AnatomyParts::Muscles => !is_bone,
+            AnatomyParts::All => is_bone || *name != "groove",
+        };
+        if !keep {
+            continue;
+        }
+        let rings = ((s.length() / 1.0).ceil() as usize).max(8);
+        let (v, t) = s.mesh(rings, 2 * s.angles());
+        let base = positions.len() as u32;
+        positions.extend(v);
+        part.extend(std::iter::repeat_n(i as u32, t.len()));
+        triangles.extend(t.into_iter().map(|f| f.map(|x| x + base)));
+    }
+    converters::TriMesh {
+        points: PointCloud {
+            positions,
+            ..Default::default()
+        },
+        triangles,
+        cell_data: vec![Attribute::scalars("part", Values::U32(part))],
+    }
+}
+
+/// The fitted joints as vertices: point data `joint` (row of /anatomy/joints: knee,
+/// ankle, mtp1…mtp5 in the names' order) and `axis`.
+pub fn anatomy_joints(an: &crate::anatomy::Anatomy) -> PolyData {
+    let mut verts = converters::CellArray::new();
+    for i in 0..an.joints.len() {
+        verts.push([i as i64]);
+    }
+    let axes: Vec<[f32; 3]> = an.joints.iter().map(|j| j.axis.map(|c| c as f32)).collect();
+    PolyData {
+        points: an
+            .joints
+            .iter()
+            .map(|j| j.centre.map(|c| c as f32))
+            .collect(),
+        verts,
+        point_data: vec![
+            Attribute::scalars("joint", Values::U32((0..an.joints.len() as u32).collect())),
+            Attribute::vectors("axis", &axes),
+        ],
+        ..Default::default()
+    }
+}
+
+/// Fat springs as lines from each skin node to its anchor; cell data `part` and `rest`.
+pub fn anatomy_fat(an: &crate::anatomy::Anatomy, net: &crate::skin::SkinNet) -> PolyData {
+    let n = net.nodes.len();
+    let mut points: Vec<[f32; 3]> = net.nodes.iter().map(|p| p.map(|c| c as f32)).collect();
+    points.extend(an.fat.anchor.iter().map(|p| p.map(|c| c as f32)));
+    let mut lines = converters::CellArray::new();
+    for (i, &node) in an.fat.node.iter().enumerate() {
+        lines.push([node as i64, (n + i) as i64]);
+    }
+    PolyData {
+        points,
+        lines,
+        cell_data: vec![
+            Attribute::scalars(
+                "part",
+                Values::U32(an.fat.part.iter().map(|&p| p as u32).collect()),
+            ),
+            Attribute::scalars(
+                "rest",
+                Values::F32(an.fat.rest.iter().map(|&r| r as f32).collect()),
+            ),
+        ],
+        ..Default::default()
     }
 }
 

@@ -1,269 +1,91 @@
 //! The anatomy fit: the template's bones, joints, calf and fat on a measured skin, checked
-//! against the phantom's truth (which the fit never sees).
+//! against the phantom's truth (which the fit never sees). The full simulated pipeline's
+//! fit is checked in tests/simulate.rs; here a subject that is not the template.
 
 mod common;
 
-use parry3d::query::PointQuery;
-use rangebody::anatomy::{fit, FitParams, Template};
+use rangebody::anatomy::{fit, FitParams, SkinQuery, Template};
 
-fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-}
-
-/// The principal axis of a point set (unit).
-fn principal_axis(p: &[[f64; 3]]) -> [f64; 3] {
-    let n = p.len() as f64;
-    let c = [0, 1, 2].map(|k| p.iter().map(|q| q[k]).sum::<f64>() / n);
-    let mut m = nalgebra::Matrix3::<f64>::zeros();
-    for q in p {
-        let d = nalgebra::Vector3::new(q[0] - c[0], q[1] - c[1], q[2] - c[2]);
-        m += d * d.transpose();
-    }
-    let e = m.symmetric_eigen();
-    let i = e.eigenvalues.imax();
-    let v = e.eigenvectors.column(i);
-    [v[0], v[1], v[2]]
-}
-
-fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
-    let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).abs()
-        / ((a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
-            * (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt());
-    d.min(1.0).acos().to_degrees()
-}
-
-/// Fits the template to the archive's skin net and checks it against its truth; returns
-/// the anatomy.
-pub fn anatomy_against_truth(a: &std::path::Path) -> rangebody::anatomy::Anatomy {
-    let ar = rangebody::archive::Archive::open(a).unwrap();
-    let (net, _) = ar.read_skin().unwrap();
-    let fused = ar.read_fusion().unwrap();
-    let (ev, et) = rangebody::fuse::surface_mesh(&fused);
-    let envelope = rangebody::anatomy::SkinQuery::from_f32(&ev, &et).unwrap();
-    let truth_joints = ar.read_truth_joints().unwrap();
-    let skin = ar.read_truth_mesh("skin").unwrap();
-    let tibia = ar.read_truth_mesh("bone_tibia").unwrap();
-    let calf_truth: f64 = [
-        "muscle_gastrocnemiusmedial",
-        "muscle_gastrocnemiuslateral",
-        "muscle_soleus",
-    ]
-    .iter()
-    .map(|n| {
-        let m = ar.read_truth_mesh(n).unwrap();
-        rangebody::geometry::volume(&m.points.positions, &m.triangles).abs()
-    })
-    .sum();
-    drop(ar);
-    let t = Template::load("vhf").unwrap();
-    let clock = std::time::Instant::now();
-    let an = fit(&net.nodes, &envelope, &t, &FitParams::default()).unwrap();
-    eprintln!(
-        "fit: {:.2} s for {} skin nodes",
-        clock.elapsed().as_secs_f64(),
-        net.nodes.len()
-    );
-    // joints against the truth
-    for (name, limit) in [
-        ("ankle", 4.0),
-        ("knee", 8.0),
-        ("mtp1", 6.0),
-        ("mtp2", 6.0),
-        ("mtp3", 6.0),
-        ("mtp4", 6.0),
-        ("mtp5", 6.0),
-    ] {
-        let tj = truth_joints.iter().find(|j| j.name == name).unwrap();
-        let fj = an.joint(name).unwrap();
-        let e = dist(tj.centre, fj.centre);
-        eprintln!("joint {name}: {e:.2} mm from the truth (limit {limit})");
-        assert!(e <= limit, "{name} {e} mm");
-    }
-    // the tibia's axis against the true tibia's principal axis
-    let tb = &an.bones.iter().find(|b| b.name == "tibia").unwrap().sweep;
-    let len = tb.length();
-    let fitted_axis = {
-        let (p, q) = (tb.axis.point(0.0), tb.axis.point(len));
-        [q[0] - p[0], q[1] - p[1], q[2] - p[2]]
+/// The VHF phantom scaled 0.85× in length (along the foot) and 1.1× in width: the fit
+/// keeps every joint inside the skin and in anatomical order.
+#[test]
+fn a_subject_that_is_not_the_template() {
+    let ph = rangebody::phantom::vhf(
+        &common::data().join("vhf-lower-limb"),
+        &rangebody::phantom::PhantomParams::default(),
+    )
+    .unwrap();
+    let joint = |n: &str| ph.joints.iter().find(|j| j.name == n).unwrap().centre;
+    let (ankle, mtp1) = (joint("ankle"), joint("mtp1"));
+    let f = [mtp1[0] - ankle[0], mtp1[1] - ankle[1], 0.0];
+    let l = (f[0] * f[0] + f[1] * f[1]).sqrt();
+    let fwd = [f[0] / l, f[1] / l, 0.0];
+    let lat = [-fwd[1], fwd[0], 0.0];
+    let scale = |p: [f64; 3]| -> [f64; 3] {
+        let d = [p[0] - ankle[0], p[1] - ankle[1], p[2]];
+        let (a, b) = (d[0] * fwd[0] + d[1] * fwd[1], d[0] * lat[0] + d[1] * lat[1]);
+        let (a, b) = (0.85 * a, 1.1 * b);
+        [
+            ankle[0] + a * fwd[0] + b * lat[0],
+            ankle[1] + a * fwd[1] + b * lat[1],
+            d[2],
+        ]
     };
-    let tv: Vec<[f64; 3]> = tibia
+    let v: Vec<[f64; 3]> = ph
+        .skin
         .points
         .positions
         .iter()
-        .map(|p| p.map(|c| c as f64))
+        .map(|p| scale(p.map(|c| c as f64)))
         .collect();
-    let ang = angle_deg(fitted_axis, principal_axis(&tv));
-    eprintln!("tibia axis: {ang:.2}° from the true tibia's");
-    assert!(ang <= 3.0, "tibia axis {ang}°");
-    // every bone inside the true skin
-    let scene = rangebody::capture::simulate::Scene::from_mesh(
-        &skin.points.positions,
-        &skin.triangles,
-        None,
+    let envelope = SkinQuery::new(&v, &ph.skin.triangles).unwrap();
+    let nodes: Vec<[f64; 3]> = v.iter().step_by(9).copied().collect();
+    let an = fit(
+        &nodes,
+        &envelope,
+        &Template::load("vhf").unwrap(),
+        &FitParams::default(),
     )
     .unwrap();
-    let mut outside = 0;
-    let mut total = 0;
-    for b in &an.bones {
-        let (v, _) = b.sweep.mesh(60, 64);
-        let mut out_b = 0;
-        let mut worst: f32 = 0.0;
-        for p in &v {
-            let q = parry3d::math::Vector::new(p[0], p[1], p[2]);
-            total += 1;
-            let pr = scene.mesh.project_local_point(q, false);
-            if !pr.is_inside {
-                outside += 1;
-                out_b += 1;
-                if (pr.point - q).length() > worst {
-                    worst = (pr.point - q).length();
-                    if std::env::var("RB_DBG").is_ok() {
-                        let (_, inside_meas) =
-                            envelope.project([p[0] as f64, p[1] as f64, p[2] as f64]);
-                        eprintln!("    at {:?} depth in measured: {}", p, inside_meas);
-                    }
-                }
-            }
-        }
-        if out_b > 0 {
-            eprintln!(
-                "  {}: {out_b} vertices outside, up to {worst:.2} mm",
-                b.name
-            );
-        }
+    let t = an.transform;
+    eprintln!("scaled subject: affine rows {:?}", t);
+    for j in &an.joints {
+        let d = envelope.depth(j.centre);
+        eprintln!("joint {}: {d:.1} mm inside the skin", j.name);
+        assert!(d > 0.0, "{} outside the skin", j.name);
     }
-    eprintln!("bones: {outside} of {total} mesh vertices outside the true skin");
-    assert_eq!(outside, 0);
-    // the calf's volume against the true gastrocnemius + soleus
-    let m = an.muscle.as_ref().expect("a calf");
-    let (mv, mt) = m.part.sweep.mesh(120, 64);
-    let vol = rangebody::geometry::volume(&mv, &mt);
-    eprintln!(
-        "calf: {vol:.0} mm³ against the true gastrocnemius + soleus {calf_truth:.0} mm³ ({:+.1} %)",
-        100.0 * (vol / calf_truth - 1.0)
-    );
+    let c = |n: &str| an.joint(n).unwrap().centre;
+    let along = |p: [f64; 3]| p[0] * fwd[0] + p[1] * fwd[1];
+    let across = |p: [f64; 3]| p[0] * lat[0] + p[1] * lat[1];
+    // toes → ankle → knee: the MTP joints ahead of the ankle, the knee above it
+    for i in 1..=5 {
+        assert!(along(c(&format!("mtp{i}"))) > along(c("ankle")) + 20.0);
+        assert!(c(&format!("mtp{i}"))[2] < c("ankle")[2]);
+    }
+    assert!(c("knee")[2] > c("ankle")[2] + 200.0);
+    // medial → lateral: mtp1 … mtp5 in order across the foot
+    let xs: Vec<f64> = (1..=5).map(|i| across(c(&format!("mtp{i}")))).collect();
     assert!(
-        (vol / calf_truth - 1.0).abs() <= 0.25,
-        "calf volume {vol} vs {calf_truth}"
+        xs.windows(2).all(|w| w[0] > w[1]) || xs.windows(2).all(|w| w[0] < w[1]),
+        "{xs:?}"
     );
-    check_fat(&an, &net.nodes);
-    an
-}
-
-/// One fat spring per skin node, anchored on its surface, as long as the true nearest
-/// distance to the union of bones, muscle and groove (brute force over dense meshes of
-/// them, points buried in another solid left out) on a sample of nodes.
-fn check_fat(an: &rangebody::anatomy::Anatomy, nodes: &[[f64; 3]]) {
-    let fat = &an.fat;
-    assert_eq!(fat.node.len(), nodes.len());
-    assert!(fat.node.iter().enumerate().all(|(i, &n)| n as usize == i));
-    let surf = an.surfaces();
-    // each anchor against a dense mesh of its surface (0.25 mm rings, 256 angles: chord
-    // error < 0.01 mm), by point-to-triangle projection
-    let meshes: Vec<parry3d::shape::TriMesh> = surf
-        .iter()
-        .map(|(_, s)| {
-            let (v, t) = s.mesh((s.length() / 0.25).ceil() as usize + 2, 256);
-            parry3d::shape::TriMesh::new(
-                v.iter()
-                    .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
-                    .collect(),
-                t,
-            )
-            .unwrap()
-        })
-        .collect();
-    let mut worst_anchor: f64 = 0.0;
-    for i in (0..nodes.len()).step_by(7) {
-        let a = fat.anchor[i];
-        let q = parry3d::math::Vector::new(a[0] as f32, a[1] as f32, a[2] as f32);
-        let pr = meshes[fat.part[i] as usize].project_local_point(q, false);
-        worst_anchor = worst_anchor.max((pr.point - q).length() as f64);
-    }
-    eprintln!("fat: anchors at most {worst_anchor:.4} mm off their surfaces");
-    assert!(worst_anchor <= 0.05);
-    // the dense union surface
-    let mut dense: Vec<[f64; 3]> = Vec::new();
-    for (i, (_, s)) in surf.iter().enumerate() {
-        let rings = (s.length() / 0.4).ceil() as usize + 2;
-        let (v, _) = s.mesh(rings, 256);
-        let mut pts: Vec<[f64; 3]> = v.iter().map(|p| p.map(|c| c as f64)).collect();
-        // the flat end caps' interiors too (the mesh has only their rims and centres)
-        for se in [0.0, s.length()] {
-            let (o, _, n, b) = s.frame(se);
-            for j in 0..256 {
-                let phi = 2.0 * std::f64::consts::PI * j as f64 / 256.0;
-                let r = s.radius(se, phi);
-                for f in 1..40 {
-                    let rr = r * f as f64 / 40.0;
-                    pts.push([0, 1, 2].map(|k| o[k] + rr * (phi.cos() * n[k] + phi.sin() * b[k])));
-                }
-            }
-        }
-        // left out: points strictly inside another solid (not on its boundary)
-        for q in pts {
-            let buried = surf
-                .iter()
-                .enumerate()
-                .any(|(k, (_, o))| k != i && o.contains(q) && o.coarse_distance(q) > 0.05);
-            if !buried {
-                dense.push(q);
-            }
-        }
-    }
-    let mut worst_len: f64 = 0.0;
-    let step = (nodes.len() / 150).max(1);
-    for i in (0..nodes.len()).step_by(step) {
-        let q = nodes[i];
-        let brute = dense
-            .iter()
-            .map(|p| dist(*p, q))
-            .fold(f64::INFINITY, f64::min);
-        if (brute - fat.rest[i]).abs() > 0.5 && std::env::var("RB_DBG").is_ok() {
-            for (name, sw) in &surf {
-                let (p, d) = sw.nearest(q);
-                let others: Vec<&str> = surf
-                    .iter()
-                    .filter(|(n2, o)| n2 != name && o.contains(p))
-                    .map(|(n2, _)| *n2)
-                    .collect();
-                if d < 5.0 {
-                    let (v, _) = sw.mesh((sw.length() / 0.3) as usize + 2, 512);
-                    let b = v
-                        .iter()
-                        .map(|w| dist(w.map(|c| c as f64), q))
-                        .fold(f64::INFINITY, f64::min);
-                    let (sa, _) = sw.axis.nearest(p);
-                    eprintln!("    {name}: {d:.2} (dense {b:.2}) at {p:?} s {sa:.1}/{:.1}, inside {others:?}", sw.length());
-                }
-            }
-        }
-        if (brute - fat.rest[i]).abs() > 0.5 {
-            eprintln!(
-                "  node {i} {q:?}: spring {:.2} mm to {} at {:?}, brute {brute:.2}",
-                fat.rest[i], surf[fat.part[i] as usize].0, fat.anchor[i]
-            );
-        }
-        worst_len = worst_len.max((brute - fat.rest[i]).abs());
-    }
-    let mut rest = fat.rest.clone();
-    rest.sort_by(f64::total_cmp);
-    eprintln!(
-        "fat: {} springs, length median {:.1} mm (range {:.1}..{:.1}); against brute force at most {worst_len:.3} mm apart",
-        fat.rest.len(),
-        rest[rest.len() / 2],
-        rest[0],
-        rest[rest.len() - 1]
-    );
+    // the fitted foot is shorter and wider: the map's gains along and across the foot
+    let g = |d: [f64; 3]| {
+        let m = [0, 1, 2].map(|r| t[r][0] * d[0] + t[r][1] * d[1] + t[r][2] * d[2]);
+        (m[0] * d[0] + m[1] * d[1] + m[2] * d[2]).abs()
+    };
+    let (ga, gb) = (g(fwd), g(lat));
+    eprintln!("gains: along the foot {ga:.3}, across {gb:.3}");
     assert!(
-        worst_len <= 0.5,
-        "fat length {worst_len} mm from the brute-force nearest"
+        (ga - 0.85).abs() < 0.08 && (gb - 1.1).abs() < 0.08,
+        "{ga} {gb}"
     );
+    assert!(an.bones.len() == 12 && an.missing.iter().any(|m| m.starts_with("femur")));
 }
 
 #[test]
 #[ignore = "development: RB_FIT_ARCHIVE names an archive with /skin/net and /truth"]
 fn fit_on_an_archive() {
     let a = std::env::var("RB_FIT_ARCHIVE").expect("RB_FIT_ARCHIVE");
-    anatomy_against_truth(std::path::Path::new(&a));
+    common::anatomy::anatomy_against_truth(std::path::Path::new(&a));
 }

@@ -176,6 +176,11 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
     assert!(med <= 0.3 && p95 <= 1.0, "median {med} p95 {p95}");
     assert!(cov >= 0.85, "coverage {cov}");
     fused_against_truth(&a);
+    // the anatomy fitted to the skin net at 2 mm, read back from the archive
+    ok(&[&"run", &"skin", &a, &"--spacing", &"2"]);
+    ok(&[&"run", &"fit", &a]);
+    ok(&[&"validate", &a]);
+    common::anatomy::anatomy_against_truth(&a);
 }
 
 /// Fusion of the eight range images at 1 mm: the fused surface points against the true

@@ -398,7 +398,21 @@ impl Sweep {
             proj.point.y as f64,
             proj.point.z as f64,
         ];
-        let mut best = (coarse, norm(sub(q, coarse)));
+        // the coarse point put on the surface (its radius at its own s and φ): what is
+        // returned if no refinement does better, so the answer always lies on the surface
+        let mut best = {
+            let (s0, _) = self.axis.nearest(coarse);
+            let (o, _, n, b) = self.frame(s0);
+            let r = sub(coarse, o);
+            let p = self.surface_point(s0, dot(r, b).atan2(dot(r, n)));
+            let (dc, dp) = (norm(sub(q, coarse)), norm(sub(q, p)));
+            // off the ends the coarse point is on a cap, which the caps below handle
+            if (dp - dc).abs() < 0.2 {
+                (p, dp)
+            } else {
+                (coarse, dc)
+            }
+        };
         // a start (s, φ): the coarse point's axis arc length and angle in its frame
         // starts (s, φ): the coarse point's axis arc length and angle in its frame, and
         // 0.7 mm either side (near an end the nearest axis point can mislead)
@@ -460,7 +474,7 @@ impl Sweep {
             let p = self.surface_point(s, phi);
             let d = norm(sub(q, p));
             // the refined point is on the surface; the mesh's is off it by up to its chord error
-            if d < best.1 + 0.02 {
+            if d < best.1 + 1e-9 {
                 best = (p, d);
             }
         }

@@ -206,6 +206,21 @@ def phantom_exports():
     sp = pv.read(demo / "phantom_skin_springs.vtp")
     assert sp.n_points == nn and sp.n_lines == ns, (sp.n_points, sp.n_lines)
     assert float(np.asarray(sp.cell_data["rest"]).min()) > 0
+    # the anatomy: bones and calf as closed meshes with a part id, joints, fat springs
+    with h5py.File(demo / "phantom.h5", "r") as f:
+        names = json.loads(f["anatomy/fat"].attrs["parts"])
+        nj = f["anatomy/joints/centres"].shape[0]
+        nfat = f["anatomy/fat/node"].shape[0]
+        assert f["anatomy/fat/rest"].attrs["units"] in (b"mm", "mm")
+    an = pv.read(demo / "phantom_anatomy.vtp")
+    parts = np.unique(np.asarray(an.cell_data["part"]))
+    assert len(parts) == len(names) - 1, (parts, names)  # all but the groove
+    assert an.n_open_edges == 0, an.n_open_edges
+    assert meshio.read(demo / "phantom_anatomy.obj").points.shape[0] == an.n_points
+    j = pv.read(demo / "phantom_joints.vtp")
+    assert j.n_points == nj and j.n_cells == nj
+    fat = pv.read(demo / "phantom_fat.vtp")
+    assert fat.n_lines == nfat == nn, (fat.n_lines, nfat, nn)
 
 
 check("phantom skin, rig and range exports open in pyvista and meshio", phantom_exports)
