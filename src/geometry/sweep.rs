@@ -99,7 +99,7 @@ pub struct Sweep {
     params: Vec<(f64, f64)>,
 }
 
-/// Rings per mm and angles of the dense query mesh.
+/// Ring spacing of the dense query mesh (mm); it has four times the sweep's angles.
 const QUERY_RING_MM: f64 = 1.0;
 
 impl Sweep {
@@ -392,7 +392,7 @@ impl Sweep {
     /// dense mesh's nearest point refined on the parametric surface.
     pub fn nearest(&self, q: [f64; 3]) -> ([f64; 3], f64) {
         let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
-        let proj = self.bvh.project_local_point(qp, false);
+        let (proj, feature) = self.bvh.project_local_point_and_get_feature(qp);
         let coarse = [
             proj.point.x as f64,
             proj.point.y as f64,
@@ -413,11 +413,11 @@ impl Sweep {
                 (coarse, dc)
             }
         };
-        // a start (s, φ): the coarse point's axis arc length and angle in its frame
+        let mut raw = best.0 == coarse;
         // starts (s, φ): the coarse point's axis arc length and angle in its frame, and
         // 0.7 mm either side (near an end the nearest axis point can mislead)
         let (s0, _) = self.axis.nearest(coarse);
-        let starts: Vec<(f64, f64)> = [s0, s0 - 0.7, s0 + 0.7]
+        let mut starts: Vec<(f64, f64)> = [s0, s0 - 0.7, s0 + 0.7]
             .iter()
             .map(|&sv| {
                 let sv = sv.clamp(0.0, self.length());
@@ -426,6 +426,18 @@ impl Sweep {
                 (sv, dot(r, b).atan2(dot(r, n)))
             })
             .collect();
+        // and the generating parameters of the mesh triangle's corners: where the surface
+        // folds (a bent bone's inner side) the nearest axis point is not the section's
+        if let parry3d::shape::FeatureId::Face(f) = feature {
+            let n = self.bvh.indices().len() as u32;
+            let t = self.bvh.indices()[(f % n) as usize];
+            for &v in &t {
+                let (sv, phi) = self.params[v as usize];
+                if phi.is_finite() {
+                    starts.push((sv, phi));
+                }
+            }
+        }
         for (mut s, mut phi) in starts {
             // Gauss–Newton on |S(s, φ) − q|², numeric Jacobian, halving a step until the
             // distance decreases (where the surface curves towards q, the full step overshoots)
@@ -474,8 +486,65 @@ impl Sweep {
             let p = self.surface_point(s, phi);
             let d = norm(sub(q, p));
             // the refined point is on the surface; the mesh's is off it by up to its chord error
-            if d < best.1 + 1e-9 {
+            // a refined point lies on the surface; the raw mesh point is off it by up to
+            // the mesh's chord error, so it yields to one nearly as near
+            if d < best.1 + if raw { 0.02 } else { 1e-9 } {
                 best = (p, d);
+                raw = false;
+            }
+        }
+        if raw {
+            // rare: no start converged near the mesh point; search the surface about it
+            let (s0, _) = self.axis.nearest(coarse);
+            let len = self.length();
+            let mut sv = (s0 - 3.0).max(0.0);
+            let mut found = (f64::INFINITY, [0.0; 3]);
+            while sv <= (s0 + 3.0).min(len) {
+                for j in 0..512 {
+                    let p = self.surface_point(sv, 2.0 * PI * j as f64 / 512.0);
+                    let d = norm(sub(q, p));
+                    if d < found.0 {
+                        found = (d, p);
+                    }
+                }
+                sv += 0.05;
+            }
+            if found.0 < best.1 + 0.05 {
+                best = (found.1, found.0);
+                raw = false;
+            }
+        }
+        if raw {
+            // last resort: the mesh point's own parameters, interpolated from its
+            // triangle's corners, on the surface (farther by at most the chord error)
+            if let parry3d::shape::FeatureId::Face(f) = feature {
+                let n = self.bvh.indices().len() as u32;
+                let t = self.bvh.indices()[(f % n) as usize];
+                let pv = |i: u32| {
+                    let v = self.bvh.vertices()[i as usize];
+                    [v.x as f64, v.y as f64, v.z as f64]
+                };
+                let (a, b, c) = (pv(t[0]), pv(t[1]), pv(t[2]));
+                let (e0, e1, e2) = (sub(b, a), sub(c, a), sub(coarse, a));
+                let (d00, d01, d11) = (dot(e0, e0), dot(e0, e1), dot(e1, e1));
+                let (d20, d21) = (dot(e2, e0), dot(e2, e1));
+                let den = (d00 * d11 - d01 * d01).max(1e-300);
+                let (wb, wc) = ((d11 * d20 - d01 * d21) / den, (d00 * d21 - d01 * d20) / den);
+                let w = [1.0 - wb - wc, wb, wc];
+                let ps: Vec<(f64, f64)> = t.iter().map(|&i| self.params[i as usize]).collect();
+                if ps.iter().all(|p| p.1.is_finite()) {
+                    // unwrap the angles about the first corner's
+                    let base = ps[0].1;
+                    let mut sv = 0.0;
+                    let mut phi = 0.0;
+                    for (k, &(si, fi)) in ps.iter().enumerate() {
+                        let fi = base + (fi - base + PI).rem_euclid(2.0 * PI) - PI;
+                        sv += w[k] * si;
+                        phi += w[k] * fi;
+                    }
+                    let p = self.surface_point(sv, phi);
+                    best = (p, norm(sub(q, p)));
+                }
             }
         }
         // the flat caps, exactly: the point's foot on each cap plane, kept within the
