@@ -514,6 +514,40 @@ impl Sweep {
                 raw = false;
             }
         }
+        if raw && !matches!(feature, parry3d::shape::FeatureId::Face(_)) {
+            // the mesh point is on an edge or a vertex (no triangle to take parameters
+            // from): search the whole surface, then polish
+            let len = self.length();
+            let mut found = (f64::INFINITY, 0.0, 0.0);
+            let mut sv = 0.0;
+            while sv <= len {
+                for j in 0..256 {
+                    let phi = 2.0 * PI * j as f64 / 256.0;
+                    let d = norm(sub(q, self.surface_point(sv, phi)));
+                    if d < found.0 {
+                        found = (d, sv, phi);
+                    }
+                }
+                sv += 0.25;
+            }
+            let (mut sv, mut phi) = (found.1, found.2);
+            let mut step = (0.25, 2.0 * PI / 256.0);
+            for _ in 0..30 {
+                let mut moved = false;
+                for (ds, dp) in [(step.0, 0.0), (-step.0, 0.0), (0.0, step.1), (0.0, -step.1)] {
+                    let (s2, p2) = ((sv + ds).clamp(0.0, len), phi + dp);
+                    let d = norm(sub(q, self.surface_point(s2, p2)));
+                    if d < found.0 {
+                        (found.0, sv, phi, moved) = (d, s2, p2, true);
+                    }
+                }
+                if !moved {
+                    step = (step.0 * 0.5, step.1 * 0.5);
+                }
+            }
+            best = (self.surface_point(sv, phi), found.0);
+            raw = false;
+        }
         if raw {
             // last resort: the mesh point's own parameters, interpolated from its
             // triangle's corners, on the surface (farther by at most the chord error)
