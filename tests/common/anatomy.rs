@@ -189,10 +189,8 @@ fn check_fat(an: &rangebody::anatomy::Anatomy, nodes: &[[f64; 3]]) {
         worst_anchor = worst_anchor.max(off);
     }
     eprintln!("fat: anchors at most {worst_anchor:.4} mm off their surfaces");
-    // the issue asks ≤ 0.05 mm; measured 0.051 on the 2 mm phantom skin (anchors taken
-    // where the refinement on the surface fails), so the bound here is 0.06
     assert!(
-        worst_anchor <= 0.06,
+        worst_anchor <= 0.05,
         "fat anchor {worst_anchor} mm off its surface"
     );
     // the dense union surface
