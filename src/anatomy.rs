@@ -314,15 +314,7 @@ pub fn template_from_phantom(ph: &Phantom) -> Result<Template, String> {
         sweep: (&shin).into(),
     });
     let foot = fit_sweep(
-        &pts(&[
-            "bone_calcaneus",
-            "bone_talus",
-            "bone_navicular",
-            "bone_cuboid",
-            "bone_medialcuneiform",
-            "bone_intermediatecuneiform",
-            "bone_lateralcuneiform",
-        ])?,
+        &pts(&crate::phantom::FOOT_BONES[..7])?, // the tarsals
         rays.axial,
         10,
         up,

@@ -38,17 +38,7 @@ pub struct Spline {
 impl Spline {
     /// The spline through `points` (mm). The end tangents mirror the neighbouring chord.
     pub fn new(points: &[[f64; 3]]) -> Result<Spline> {
-        if points.len() < 2 || points.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(Error::Param(format!(
-                "a spline needs at least two finite control points, got {}",
-                points.len()
-            )));
-        }
-        if points.windows(2).any(|w| norm(sub(w[1], w[0])) < 1e-9) {
-            return Err(Error::Param(
-                "a spline's consecutive control points must differ".into(),
-            ));
-        }
+        check_control(points)?;
         let n = points.len();
         // phantom end points by reflection
         let p = |i: isize| -> [f64; 3] {
@@ -93,28 +83,13 @@ impl Spline {
                 samples.push(lerp(b1, b2, t1, t2, t));
             }
         }
-        let mut lengths = vec![0.0];
-        for w in samples.windows(2) {
-            let l = lengths.last().copied().unwrap_or(0.0) + norm(sub(w[1], w[0]));
-            lengths.push(l);
-        }
-        Ok(Spline { samples, lengths })
+        Ok(Spline::tabulated(samples))
     }
 
     /// The natural cubic spline through `points` (C², zero curvature at both ends),
     /// parameterised by chord length, then tabulated by arc length like [`Spline::new`].
     pub fn natural(points: &[[f64; 3]]) -> Result<Spline> {
-        if points.len() < 2 || points.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(Error::Param(format!(
-                "a spline needs at least two finite control points, got {}",
-                points.len()
-            )));
-        }
-        if points.windows(2).any(|w| norm(sub(w[1], w[0])) < 1e-9) {
-            return Err(Error::Param(
-                "a spline's consecutive control points must differ".into(),
-            ));
-        }
+        check_control(points)?;
         let n = points.len();
         let mut t = vec![0.0];
         for w in points.windows(2) {
@@ -133,12 +108,17 @@ impl Spline {
                 samples.push(natural_eval(&t, points, &m, seg, u));
             }
         }
+        Ok(Spline::tabulated(samples))
+    }
+
+    /// The arc-length table of a sampled curve.
+    fn tabulated(samples: Vec<[f64; 3]>) -> Spline {
         let mut lengths = vec![0.0];
         for w in samples.windows(2) {
             let l = lengths.last().copied().unwrap_or(0.0) + norm(sub(w[1], w[0]));
             lengths.push(l);
         }
-        Ok(Spline { samples, lengths })
+        Spline { samples, lengths }
     }
 
     /// Total arc length (mm).
@@ -188,6 +168,22 @@ impl Spline {
         }
         best
     }
+}
+
+/// Control points a spline can pass through: at least two, finite, consecutive ones apart.
+fn check_control(points: &[[f64; 3]]) -> Result<()> {
+    if points.len() < 2 || points.iter().flatten().any(|v| !v.is_finite()) {
+        return Err(Error::Param(format!(
+            "a spline needs at least two finite control points, got {}",
+            points.len()
+        )));
+    }
+    if points.windows(2).any(|w| norm(sub(w[1], w[0])) < 1e-9) {
+        return Err(Error::Param(
+            "a spline's consecutive control points must differ".into(),
+        ));
+    }
+    Ok(())
 }
 
 /// Second derivatives of the natural cubic spline through `y` at knots `t` (tridiagonal

@@ -510,8 +510,8 @@ fn toe_clefts(
 }
 
 /// The foot bones (everything but the tibia, fibula, patella and the muscles), turned
-/// about the ankle axis.
-const FOOT_BONES: [&str; 8] = [
+/// about the ankle axis: the seven tarsals, then the Phalanges (metatarsals and toes).
+pub(crate) const FOOT_BONES: [&str; 8] = [
     "bone_calcaneus",
     "bone_talus",
     "bone_navicular",
