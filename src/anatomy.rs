@@ -73,8 +73,9 @@ pub struct FitParams {
     /// ICP iterations.
     pub iterations: usize,
     /// The calf's ellipse axes change by these fractions per radian of ankle flexion
-    /// (along the section's medio-lateral and antero-posterior axes). Empirical, as the
-    /// paper says of its own.
+    /// (plantar flexion positive: the calf contracts; along the section's medio-lateral
+    /// and antero-posterior axes), and it shortens so as to keep its volume
+    /// ([`crate::deform::CalfMap`]). Empirical, as the paper says of its own.
     pub calf_gain: [f64; 2],
 }
 
@@ -83,7 +84,7 @@ impl Default for FitParams {
         FitParams {
             min_fat: 2.0,
             iterations: 40,
-            calf_gain: [0.25, -0.15],
+            calf_gain: [0.25, 0.15],
         }
     }
 }
@@ -631,7 +632,23 @@ pub fn calf_muscle(
     let sweep = Sweep::new(centres, sections, tibia.up).map_err(|e| e.to_string())?;
     // between stations the spline can bulge: kept `min_fat` inside the skin as the bones
     let sweep = keep_inside(&sweep, skin, p.min_fat)?;
-    // the groove: per station, the convex hull of the tibia's and the muscle's sections
+    let groove = groove(tibia, &sweep)?;
+    let groove = keep_inside(&groove, skin, p.min_fat)?;
+    Ok(Muscle {
+        part: Part {
+            name: "calf".into(),
+            joint: Some("ankle".into()),
+            sweep,
+        },
+        stations: table,
+        gain: p.calf_gain,
+        groove,
+    })
+}
+
+/// The groove between the tibia and the calf: per calf section, the convex hull of the
+/// tibia's and the muscle's sections there (the paper's line a–b on each side).
+pub fn groove(tibia: &Sweep, sweep: &Sweep) -> Result<Sweep, String> {
     let mut rings = Vec::new();
     for sec in &sweep.sections {
         let (o, _, n, b) = sweep.frame(sec.s);
@@ -653,18 +670,18 @@ pub fn calf_muscle(
                 .collect::<Vec<_>>(),
         );
     }
-    let groove = Sweep::from_rings(&rings, tibia.up, ANGLES).map_err(|e| e.to_string())?;
-    let groove = keep_inside(&groove, skin, p.min_fat)?;
-    Ok(Muscle {
-        part: Part {
-            name: "calf".into(),
-            joint: Some("ankle".into()),
-            sweep,
-        },
-        stations: table,
-        gain: p.calf_gain,
-        groove,
-    })
+    Sweep::from_rings(&rings, tibia.up, ANGLES).map_err(|e| e.to_string())
+}
+
+/// The joint a joint's rotation is carried by (the kinematic chain of the paper's model:
+/// the thigh is the root; the knee carries the shin, the ankle the foot, each MTP joint
+/// its toe's front bone).
+pub fn parent_joint(name: &str) -> Option<&'static str> {
+    match name {
+        "ankle" => Some("knee"),
+        n if n.starts_with("mtp") => Some("ankle"),
+        _ => None,
+    }
 }
 
 /// Andrew's monotone chain, anticlockwise.
@@ -686,13 +703,23 @@ fn convex_hull(p: &[[f64; 2]]) -> Vec<[f64; 2]> {
 }
 
 /// Carries a sweep through an affine map: its rings mapped, the sweep rebuilt through them.
-fn transform_sweep(s: &Sweep, t: &[[f64; 4]; 3]) -> Result<Sweep, String> {
+pub fn transform_sweep(s: &Sweep, t: &[[f64; 4]; 3]) -> Result<Sweep, String> {
+    map_sweep(s, |p| apply(t, p), apply_dir(t, s.up))
+}
+
+/// Carries a sweep through any smooth map `f` of space (`up` the mapped up direction):
+/// its rings mapped, the sweep rebuilt through them.
+pub fn map_sweep(
+    s: &Sweep,
+    f: impl Fn([f64; 3]) -> [f64; 3],
+    up: [f64; 3],
+) -> Result<Sweep, String> {
     let rings: Vec<Vec<[f64; 3]>> = s
         .rings()
         .into_iter()
-        .map(|r| r.into_iter().map(|p| apply(t, p)).collect())
+        .map(|r| r.into_iter().map(&f).collect())
         .collect();
-    Sweep::from_rings(&rings, apply_dir(t, s.up), s.angles()).map_err(|e| e.to_string())
+    Sweep::from_rings(&rings, up, s.angles()).map_err(|e| e.to_string())
 }
 
 /// Shrinks the sections until the surface is at least `min_fat` inside the skin: checked
@@ -752,6 +779,65 @@ fn keep_inside(s: &Sweep, skin: &SkinQuery, min_fat: f64) -> Result<Sweep, Strin
     Sweep::new(s.control.clone(), sections, s.up).map_err(|e| e.to_string())
 }
 
+/// Shrinks the sections until every skin node is at least `min_fat` outside: the skin
+/// net's nodes can lie inside the finer envelope (a coarse net cuts across a toe's tip),
+/// and a node inside a bone has no fat. A node too near shrinks the two sections either
+/// side of its arc length at the two angles either side of its direction. Up to eight
+/// passes.
+fn keep_clear(s: &Sweep, nodes: &[[f64; 3]], min_fat: f64) -> Result<Sweep, String> {
+    let mut sections = s.sections.clone();
+    let m = s.angles();
+    let mut cur = s.clone();
+    for _ in 0..8 {
+        let near: Vec<(f64, f64, f64)> = nodes
+            .par_iter()
+            .filter_map(|&q| {
+                let d = cur.coarse_distance(q);
+                if d >= min_fat && !cur.contains(q) {
+                    return None;
+                }
+                let need = if cur.contains(q) {
+                    min_fat + d
+                } else {
+                    min_fat - d
+                };
+                if need <= 0.0 {
+                    return None;
+                }
+                let (sv, _) = cur.axis.nearest(q);
+                let (o, _, n, b) = cur.frame(sv);
+                let r = sub(q, o);
+                Some((sv, dot(r, b).atan2(dot(r, n)), need + 0.05))
+            })
+            .collect();
+        if near.is_empty() {
+            break;
+        }
+        let ns = sections.len();
+        let mut shrink = vec![vec![0.0f64; m]; ns];
+        for &(sv, phi, need) in &near {
+            let k = sections.partition_point(|x| x.s <= sv).saturating_sub(1);
+            let x = phi.rem_euclid(2.0 * std::f64::consts::PI) / (2.0 * std::f64::consts::PI)
+                * m as f64;
+            let (ja, jb) = ((x.floor() as usize) % m, (x.floor() as usize + 1) % m);
+            for kk in [k, (k + 1).min(ns - 1)] {
+                for j in [ja, jb] {
+                    shrink[kk][j] = shrink[kk][j].max(need);
+                }
+            }
+        }
+        for (sec, sh) in sections.iter_mut().zip(&shrink) {
+            for j in 0..m {
+                if sh[j] > 0.0 {
+                    sec.radii[j] = (sec.radii[j] - sh[j]).max(0.5);
+                }
+            }
+        }
+        cur = Sweep::new(s.control.clone(), sections.clone(), s.up).map_err(|e| e.to_string())?;
+    }
+    Ok(cur)
+}
+
 /// Fits the template to a measured skin (nodes and closed faces): see the module docs.
 ///
 /// `envelope` is the finest closed surface of the subject at hand (the fused surface
@@ -784,6 +870,7 @@ pub fn fit(
                 .map_err(|e| format!("template bone {}: {e}", b.name))?;
             let s = transform_sweep(&s, &t)?;
             let s = keep_inside(&s, skin, p.min_fat)?;
+            let s = keep_clear(&s, nodes, p.min_fat)?;
             Ok(Part {
                 name: b.name.clone(),
                 joint: b.joint.clone(),

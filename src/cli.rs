@@ -228,6 +228,9 @@ pub enum RunCmd {
     Skin(SkinArgs),
     /// Fit the anatomy (bones, joints, calf muscle, fat) to the skin (/anatomy)
     Fit(FitArgs),
+    /// Bend the model at its joints in steps (the paper's loop), relaxing skin and fat at
+    /// each: /poses/<name>
+    Deform(DeformArgs),
     /// Calibrate stations (camera, projector, world frame) from their decoded
     /// calibration captures of a reference object; writes /rig/stations/*.
     Calibrate(CalibrateArgs),
@@ -261,6 +264,25 @@ pub struct FitArgs {
     /// The template: vhf (shipped, fitted to the Visible Human bones) or a template JSON.
     #[arg(long, default_value = "vhf")]
     pub template: String,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct DeformArgs {
+    #[command(flatten)]
+    pub stage: StageArgs,
+    /// The pose's name (/poses/NAME; replaced if it exists).
+    #[arg(long)]
+    pub pose: String,
+    /// JOINT:DEGREES, flexion positive (repeatable; joints: knee, ankle, mtp1…mtp5, or
+    /// mtp for all five). Joints not named keep the start pose's angle.
+    #[arg(long = "joint", value_name = "JOINT:DEGREES")]
+    pub joints: Vec<String>,
+    /// Steps from the start to the angles.
+    #[arg(long, default_value_t = 20)]
+    pub steps: usize,
+    /// Start from this stored pose's last step instead of the rest shape.
+    #[arg(long)]
+    pub from: Option<String>,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -355,6 +377,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Run(RunCmd::Fuse(a)) => run_fuse(&a, q)?,
         Command::Run(RunCmd::Skin(a)) => run_skin(&a, q)?,
         Command::Run(RunCmd::Fit(a)) => run_fit(&a, q)?,
+        Command::Run(RunCmd::Deform(a)) => run_deform(&a, q)?,
         Command::Export {
             archive,
             artifact,
@@ -965,6 +988,183 @@ pub fn run_fit(args: &FitArgs, q: bool) -> Result<()> {
             an.fat.rest.len(),
             rest.get(rest.len() / 2).copied().unwrap_or(0.0),
             if an.missing.is_empty() { "nothing".to_string() } else { an.missing.join("; ") }
+        ),
+    );
+    Ok(())
+}
+
+/// `rangebody run deform`: a pose in steps from the rest shape or a stored pose.
+pub fn run_deform(args: &DeformArgs, q: bool) -> Result<()> {
+    use rayon::prelude::*;
+    let mut params = crate::deform::DeformParams {
+        steps: args.steps,
+        ..Default::default()
+    };
+    for kv in &args.stage.params {
+        let (k, v) = split_param(kv)?;
+        if k == "method" {
+            params.method = match v {
+                "lbfgs" => crate::solver::Method::Lbfgs,
+                "relax" => crate::solver::Method::Relax,
+                _ => {
+                    return Err(Error::Param(format!(
+                        "deform parameter method={v}: expected lbfgs or relax"
+                    )))
+                }
+            };
+            continue;
+        }
+        let num = v
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| Error::Param(format!("deform parameter {k}={v}: expected a number")))?;
+        match k {
+            "fat_stiffness" if num > 0.0 => params.fat_stiffness = num,
+            "fat_shear" if num >= 0.0 => params.fat_shear = num,
+            "blend" if num >= 0.0 => params.blend = num,
+            "regularisation" if num >= 0.0 => params.regularisation = num,
+            "tol" if num > 0.0 => params.tol = num,
+            "step_tol" if num > 0.0 => params.step_tol = num,
+            _ => {
+                return Err(Error::Param(format!(
+                    "deform parameter '{k}={v}' (expected fat_stiffness > 0, fat_shear ≥ 0, blend ≥ 0 (mm), regularisation ≥ 0, tol > 0, step_tol > 0, method=lbfgs|relax)"
+                )))
+            }
+        }
+    }
+    if args.steps == 0 {
+        return Err(Error::Param("--steps must be at least 1".into()));
+    }
+    let a = Archive::open(&args.stage.archive)?;
+    let (net, skin) = a.read_skin()?;
+    let an = a.read_anatomy()?;
+    let names: Vec<String> = an.joints.iter().map(|j| j.name.clone()).collect();
+    let start = match &args.from {
+        Some(f) => {
+            let p = a.read_pose(f)?;
+            let s = p.last().clone();
+            if s.nodes.len() != net.nodes.len() || s.angles.len() != names.len() {
+                return Err(Error::Archive {
+                    file: args.stage.archive.clone(),
+                    object: format!("/poses/{f}"),
+                    msg: "made from another skin or anatomy (node or joint count differs)".into(),
+                });
+            }
+            Some(s)
+        }
+        None => None,
+    };
+    let mut inputs = a.datasets_of("skin");
+    inputs.extend(a.datasets_of("anatomy"));
+    if let Some(f) = &args.from {
+        inputs.extend(a.datasets_of(&format!("poses/{f}")));
+    }
+    drop(a);
+    let mut body = crate::deform::Body::new(&net, &skin, &an, &params).map_err(Error::Param)?;
+    let start = start.unwrap_or_else(|| body.rest_step());
+    let mut target = start.angles.clone();
+    if args.joints.is_empty() {
+        return Err(Error::Param(
+            "give at least one --joint JOINT:DEGREES".into(),
+        ));
+    }
+    for j in &args.joints {
+        let (name, deg) = j.split_once(':').ok_or_else(|| {
+            Error::Param(format!(
+                "--joint {j}: expected JOINT:DEGREES, e.g. ankle:20"
+            ))
+        })?;
+        let deg: f64 = deg
+            .trim()
+            .parse()
+            .ok()
+            .filter(|d: &f64| d.is_finite() && d.abs() <= 90.0)
+            .ok_or_else(|| {
+                Error::Param(format!("--joint {j}: degrees between −90 and 90 expected"))
+            })?;
+        let hit: Vec<usize> = names
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| n.as_str() == name || (name == "mtp" && n.starts_with("mtp")))
+            .map(|(i, _)| i)
+            .collect();
+        if hit.is_empty() {
+            return Err(Error::Param(format!(
+                "--joint {j}: no joint '{name}' in the anatomy (have: {}, mtp)",
+                names.join(", ")
+            )));
+        }
+        for i in hit {
+            target[i] = deg.to_radians();
+        }
+    }
+    let pb = crate::progress::bar(args.steps as u64, "deform", q);
+    let t0 = std::time::Instant::now();
+    let pose = body
+        .pose(
+            &args.pose,
+            args.from.as_deref().unwrap_or(""),
+            &start,
+            &target,
+            |k| pb.set_position(k as u64),
+        )
+        .map_err(Error::Param)?;
+    let solve_s = t0.elapsed().as_secs_f64();
+    pb.finish_and_clear();
+    let muscles: Vec<crate::geometry::Sweep> = if an.muscle.is_some() {
+        pose.steps
+            .par_iter()
+            .map(|s| crate::deform::posed_calf(&an, s).map_err(Error::Param))
+            .collect::<Result<Vec<_>>>()?
+    } else {
+        Vec::new()
+    };
+    let last = pose.last();
+    let rest = body.rest_step();
+    let v0 = crate::deform::volume(&rest.nodes, &net.faces);
+    let v1 = crate::deform::volume(&last.nodes, &net.faces);
+    let inverted = crate::deform::inverted_faces(
+        &rest.nodes,
+        &last.nodes,
+        &net.faces,
+        &body.node_rotations(last),
+    );
+    let its: usize = pose
+        .steps
+        .iter()
+        .filter_map(|s| s.report.map(|r| r.iterations))
+        .sum();
+    let conv = pose
+        .steps
+        .iter()
+        .all(|s| s.report.map(|r| r.converged).unwrap_or(true));
+    Archive::modify(&args.stage.archive, |a| {
+        a.write_pose(&pose, &names, &muscles, "/skin/net, /anatomy")?;
+        a.record_provenance(
+            "deform",
+            &format!("poses/{}", args.pose),
+            serde_json::json!({
+                "pose": args.pose,
+                "joints": args.joints,
+                "from": args.from,
+                "parameters": params,
+            }),
+            &inputs,
+        )
+    })?;
+    say(
+        q,
+        format!(
+            "deform {}: {} steps, {} solver iterations in {:.2} s{}; volume {:+.2} %, {} inverted faces, {} skin nodes held out of a bone",
+            args.pose,
+            args.steps,
+            its,
+            solve_s,
+            if conv { "" } else { " (some steps NOT converged)" },
+            100.0 * (v1 / v0 - 1.0),
+            inverted,
+            body.contacts
         ),
     );
     Ok(())

@@ -12,6 +12,7 @@ pub mod calibrate;
 pub mod capture;
 pub mod cli;
 pub mod decode;
+pub mod deform;
 pub mod error;
 pub mod export;
 pub mod fuse;

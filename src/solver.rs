@@ -317,6 +317,16 @@ impl SpringSystem {
 
     /// Drives the system to equilibrium from its positions; returns the positions.
     pub fn solve(&self, p: &SolveParams) -> Result<(Vec<[f64; 3]>, Report), String> {
+        let mut prep = self.prepare()?;
+        self.solve_prepared(&mut prep, p)
+    }
+
+    /// Checks the system and computes what a sequence of solves can share: the incidence
+    /// lists and, once needed, the factored rest stiffness. Valid while the springs (ends,
+    /// terms, constants), the fixed flags and the regularisation's neighbours stay the
+    /// same; positions, fixed nodes' targets, rest lengths and the regularisation's rest
+    /// coordinates may change between solves (the deformation's steps).
+    pub fn prepare(&self) -> Result<Prepared, String> {
         if self.fixed.len() != self.positions.len() {
             return Err("spring system: one fixed flag per node expected".into());
         }
@@ -332,9 +342,40 @@ impl SpringSystem {
                 return Err("spring system: a spring names a missing node or is not finite".into());
             }
         }
+        let n = self.positions.len();
+        let mut free = vec![u32::MAX; n];
+        let mut order = Vec::new();
+        for i in 0..n {
+            if !self.fixed[i] {
+                free[i] = order.len() as u32;
+                order.push(i as u32);
+            }
+        }
+        Ok(Prepared {
+            plan: self.plan(),
+            free,
+            order,
+            factor: None,
+            diagonal: None,
+            work: Work::default(),
+            shape: (n, self.springs.len(), self.terms.len()),
+        })
+    }
+
+    /// Solves with what [`prepare`](Self::prepare) computed for this system.
+    pub fn solve_prepared(
+        &self,
+        prep: &mut Prepared,
+        p: &SolveParams,
+    ) -> Result<(Vec<[f64; 3]>, Report), String> {
+        if prep.shape != (self.positions.len(), self.springs.len(), self.terms.len())
+            || self.fixed.len() != self.positions.len()
+        {
+            return Err("spring system: changed since it was prepared".into());
+        }
         match p.method {
-            Method::Relax => Ok(self.relax(p)),
-            Method::Lbfgs => self.lbfgs(p),
+            Method::Relax => Ok(self.relax(prep, p)),
+            Method::Lbfgs => self.lbfgs(prep, p),
         }
     }
 
@@ -364,21 +405,28 @@ impl SpringSystem {
     }
 
     /// The paper's relaxation: every free node moves by its force over its stiffness.
-    fn relax(&self, p: &SolveParams) -> (Vec<[f64; 3]>, Report) {
+    fn relax(&self, prep: &mut Prepared, p: &SolveParams) -> (Vec<[f64; 3]>, Report) {
         let scale = self.force_scale();
-        let diag = self.diagonal();
+        if prep.diagonal.is_none() {
+            prep.diagonal = Some(self.diagonal());
+        }
+        let Prepared {
+            plan,
+            diagonal,
+            work,
+            ..
+        } = prep;
+        let diag = diagonal.as_ref().expect("set above");
         let mut x = self.positions.clone();
         let mut g = vec![[0.0; 3]; x.len()];
         let omega = 0.8;
         let mut it = 0;
-        let plan = self.plan();
-        let mut work = Work::default();
-        let mut e = self.eval(&plan, &x, &mut g, &mut work);
+        let mut e = self.eval(plan, &x, &mut g, work);
         let mut res = Self::max_force(&g) / scale;
         while res > p.tol && it < p.max_iterations {
             x.par_iter_mut()
                 .zip(&g)
-                .zip(&diag)
+                .zip(diag)
                 .zip(&self.fixed)
                 .for_each(|(((xi, gi), &di), &f)| {
                     if !f && di > 0.0 {
@@ -387,7 +435,7 @@ impl SpringSystem {
                         }
                     }
                 });
-            e = self.eval(&plan, &x, &mut g, &mut work);
+            e = self.eval(plan, &x, &mut g, work);
             res = Self::max_force(&g) / scale;
             it += 1;
         }
@@ -479,26 +527,28 @@ impl SpringSystem {
     }
 
     /// L-BFGS with the rest stiffness as the initial inverse Hessian.
-    fn lbfgs(&self, p: &SolveParams) -> Result<(Vec<[f64; 3]>, Report), String> {
+    fn lbfgs(
+        &self,
+        prep: &mut Prepared,
+        p: &SolveParams,
+    ) -> Result<(Vec<[f64; 3]>, Report), String> {
         let n = self.positions.len();
-        // free nodes: `free[i]` their index among the unknowns, `order` the inverse
-        let mut free = vec![u32::MAX; n];
-        let mut order = Vec::new();
-        for i in 0..n {
-            if !self.fixed[i] {
-                free[i] = order.len() as u32;
-                order.push(i as u32);
-            }
-        }
+        let Prepared {
+            plan,
+            free,
+            order,
+            factor,
+            work,
+            ..
+        } = prep;
+        let (plan, free, order) = (&*plan, &*free, &*order);
         let nf = order.len();
         let scale = self.force_scale();
         let h_mean =
             self.springs.iter().map(|s| s.rest).sum::<f64>() / self.springs.len().max(1) as f64;
         let mut x = self.positions.clone();
         let mut g = vec![[0.0; 3]; n];
-        let plan = self.plan();
-        let mut work = Work::default();
-        let mut e = self.eval(&plan, &x, &mut g, &mut work);
+        let mut e = self.eval(plan, &x, &mut g, work);
         let mut res = Self::max_force(&g) / scale;
         let report = |it, res: f64, e| Report {
             method: Method::Lbfgs,
@@ -510,9 +560,11 @@ impl SpringSystem {
         if nf == 0 || res <= p.tol {
             return Ok((x, report(0, res, e)));
         }
-        let k = self.stiffness(&plan, &free, nf)?;
-        let mut factor = Factor::new(&k)?;
-        drop(k);
+        if factor.is_none() {
+            let k = self.stiffness(plan, free, nf)?;
+            *factor = Some(Factor::new(&k)?);
+        }
+        let factor = factor.as_mut().expect("set above");
         // vectors over the unknowns: three columns (x, y, z) of nf rows each, so the
         // preconditioner solves them in place
         let pack = |v: &[[f64; 3]], out: &mut [f64]| {
@@ -580,7 +632,7 @@ impl SpringSystem {
                         xi[2] - t * q[2 * nf + f],
                     ];
                 }
-                e_new = self.eval(&plan, &x_new, &mut g_new, &mut work);
+                e_new = self.eval(plan, &x_new, &mut g_new, work);
                 if e_new <= e + 1e-4 * t * slope || t < 1e-10 {
                     break;
                 }
@@ -736,6 +788,19 @@ struct Plan {
     inc: Vec<(u32, f64)>,
     bt_off: Vec<u32>,
     bt: Vec<(u32, f64)>,
+}
+
+/// What a sequence of solves of one system shares (see [`SpringSystem::prepare`]).
+pub struct Prepared {
+    plan: Plan,
+    /// Each node's index among the unknowns (`u32::MAX` if fixed), and the inverse.
+    free: Vec<u32>,
+    order: Vec<u32>,
+    factor: Option<Factor>,
+    diagonal: Option<Vec<f64>>,
+    work: Work,
+    /// Nodes, springs, terms: a cheap check that the system is the one prepared.
+    shape: (usize, usize, usize),
 }
 
 /// Scratch of [`SpringSystem::eval`].
