@@ -497,6 +497,85 @@ impl<'a> Body<'a> {
         (moved.into_iter().map(|m| m.0).collect(), part)
     }
 
+    /// Puts the system in the state of a step: skin nodes at `x`, fat anchors at `anchor`,
+    /// shear springs' ends at the nodes' carried rest positions, the regularisation's rest
+    /// coordinates turned by each node's part.
+    fn load(&mut self, x: &[[f64; 3]], anchor: &[[f64; 3]], part: &[Isometry3<f64>]) {
+        let n = self.n;
+        let nf = anchor.len();
+        let fat = &self.anatomy.fat;
+        self.system.positions[..n].copy_from_slice(x);
+        self.system.positions[n..n + nf].copy_from_slice(&anchor);
+        if self.system.positions.len() > n + nf {
+            // the shear springs' ends: each node's rest position carried by its part
+            let moved = |fi: usize, i: usize| -> [f64; 3] {
+                match self.kind[fi] {
+                    Anchor::Joint(_) => apply(&part[i], self.rest[i]),
+                    _ => add(self.rest[i], sub(anchor[fi], self.anchors[fi])),
+                }
+            };
+            // node i's rest position moved as node j's part moves it
+            let moved_as = |j: usize, i: usize| -> [f64; 3] {
+                let fj = self.fat_of[j] as usize;
+                match self.kind[fj] {
+                    Anchor::Joint(_) => apply(&part[j], self.rest[i]),
+                    _ => add(self.rest[i], sub(anchor[fj], self.anchors[fj])),
+                }
+            };
+            let targets: Vec<[f64; 3]> = fat
+                .node
+                .par_iter()
+                .enumerate()
+                .map(|(fi, &node)| {
+                    let i = node as usize;
+                    let own = moved(fi, i);
+                    match self.blend[i] {
+                        (u32::MAX, _) => own,
+                        (j, w) if self.pivot[i][0].is_finite() => {
+                            // two rigid motions: blended as one turn about the joint
+                            // between them (slerp), so the band keeps its distance
+                            // from the joint instead of collapsing towards it
+                            let (a, b) = (part[i], part[j as usize]);
+                            let c = self.pivot[i];
+                            let q = a.rotation.slerp(&b.rotation, 1.0 - w);
+                            let p = add(scale(apply(&a, c), w), scale(apply(&b, c), 1.0 - w));
+                            let r = q * Vector3::from(sub(self.rest[i], c));
+                            add(p, [r.x, r.y, r.z])
+                        }
+                        (j, w) => {
+                            let other = moved_as(j as usize, i);
+                            add(scale(own, w), scale(other, 1.0 - w))
+                        }
+                    }
+                })
+                .collect();
+            self.system.positions[n + nf..].copy_from_slice(&targets);
+        }
+        if let Some(b) = self.system.bending.as_mut() {
+            for i in 0..n {
+                let l = Vector3::from(self.laplacian[i]);
+                let r = part[i].rotation * l;
+                b.rest[i] = [r.x, r.y, r.z];
+            }
+        }
+    }
+
+    /// The largest-force check's quantity per skin node at `step`: the norm of the net
+    /// force on it (N, for the skin's spring constant in N/mm).
+    pub fn forces(&mut self, step: &Step) -> Vec<f64> {
+        let (anchor, part) = self.anchors_at(&step.angles);
+        self.load(&step.nodes, &anchor, &part);
+        let mut g = vec![[0.0; 3]; self.system.positions.len()];
+        self.system
+            .energy_gradient(&self.system.positions.clone(), &mut g);
+        g[..self.n].iter().map(|v| dot(*v, *v).sqrt()).collect()
+    }
+
+    /// The fat anchors at `step` (one per fat spring).
+    pub fn anchors(&self, step: &Step) -> Vec<[f64; 3]> {
+        self.anchors_at(&step.angles).0
+    }
+
     /// Bends from `start` to `target` angles (every joint, radians) in the pose's steps.
     pub fn pose(
         &mut self,
@@ -546,60 +625,7 @@ impl<'a> Body<'a> {
             }
             let n = self.n;
             let nf = anchor.len();
-            self.system.positions[..n].copy_from_slice(&start_x);
-            self.system.positions[n..n + nf].copy_from_slice(&anchor);
-            if self.system.positions.len() > n + nf {
-                // the shear springs' ends: each node's rest position carried by its part
-                let moved = |fi: usize, i: usize| -> [f64; 3] {
-                    match self.kind[fi] {
-                        Anchor::Joint(_) => apply(&part[i], self.rest[i]),
-                        _ => add(self.rest[i], sub(anchor[fi], self.anchors[fi])),
-                    }
-                };
-                // node i's rest position moved as node j's part moves it
-                let moved_as = |j: usize, i: usize| -> [f64; 3] {
-                    let fj = self.fat_of[j] as usize;
-                    match self.kind[fj] {
-                        Anchor::Joint(_) => apply(&part[j], self.rest[i]),
-                        _ => add(self.rest[i], sub(anchor[fj], self.anchors[fj])),
-                    }
-                };
-                let targets: Vec<[f64; 3]> = fat
-                    .node
-                    .par_iter()
-                    .enumerate()
-                    .map(|(fi, &node)| {
-                        let i = node as usize;
-                        let own = moved(fi, i);
-                        match self.blend[i] {
-                            (u32::MAX, _) => own,
-                            (j, w) if self.pivot[i][0].is_finite() => {
-                                // two rigid motions: blended as one turn about the joint
-                                // between them (slerp), so the band keeps its distance
-                                // from the joint instead of collapsing towards it
-                                let (a, b) = (part[i], part[j as usize]);
-                                let c = self.pivot[i];
-                                let q = a.rotation.slerp(&b.rotation, 1.0 - w);
-                                let p = add(scale(apply(&a, c), w), scale(apply(&b, c), 1.0 - w));
-                                let r = q * Vector3::from(sub(self.rest[i], c));
-                                add(p, [r.x, r.y, r.z])
-                            }
-                            (j, w) => {
-                                let other = moved_as(j as usize, i);
-                                add(scale(own, w), scale(other, 1.0 - w))
-                            }
-                        }
-                    })
-                    .collect();
-                self.system.positions[n + nf..].copy_from_slice(&targets);
-            }
-            if let Some(b) = self.system.bending.as_mut() {
-                for i in 0..n {
-                    let l = Vector3::from(self.laplacian[i]);
-                    let r = part[i].rotation * l;
-                    b.rest[i] = [r.x, r.y, r.z];
-                }
-            }
+            self.load(&start_x, &anchor, &part);
             let sp = SolveParams {
                 method: p.method,
                 tol: if k == p.steps { p.tol } else { p.step_tol },

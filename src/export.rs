@@ -177,6 +177,9 @@ pub fn export(
         }
         return Ok(vec![out.to_path_buf()]);
     }
+    if let Some(rest) = art.strip_prefix("poses/") {
+        return export_pose(a, rest, out, &ext, opt);
+    }
     if let Some(name) = art.strip_prefix("truth/") {
         let m = a.read_truth_mesh(name)?;
         export_mesh(&m, out, &ext, opt)?;
@@ -391,6 +394,148 @@ pub fn skin_mesh(net: &crate::skin::SkinNet) -> converters::TriMesh {
         },
         triangles: net.faces.clone(),
         cell_data: vec![],
+    }
+}
+
+/// `poses/NAME[/WHAT]`: the last step's skin (mesh formats; point data `displacement`
+/// from rest (mm) and `force`, the net force left on each node (N)), `steps` (every
+/// step's skin: a `.pvd` collection of `.vtp` files written beside it, or one temporal
+/// `.vtkhdf`; time = step), `anatomy` / `bones` / `muscles` (the posed parts' meshes, as
+/// `anatomy`), `fat` (the posed fat springs as `.vtp`/`.vtk`/`.vtkhdf` lines).
+fn export_pose(
+    a: &Archive,
+    rest: &str,
+    out: &Path,
+    ext: &str,
+    opt: &ExportOptions,
+) -> Result<Vec<PathBuf>> {
+    let (name, what) = rest.split_once('/').unwrap_or((rest, ""));
+    let pose = a.read_pose(name)?;
+    let (net, skin) = a.read_skin()?;
+    let an = a.read_anatomy()?;
+    let object = format!("/poses/{name}");
+    let mismatch = |msg: String| Error::Archive {
+        file: a.path().to_path_buf(),
+        object: object.clone(),
+        msg,
+    };
+    if pose.last().nodes.len() != net.nodes.len() || pose.last().bones.len() != an.bones.len() {
+        return Err(mismatch(
+            "made from another skin or anatomy than the archive now holds".into(),
+        ));
+    }
+    let last = pose.last();
+    match what {
+        "" | "skin" => {
+            let mut body = crate::deform::Body::new(&net, &skin, &an, &pose.params)
+                .map_err(|e| mismatch(e))?;
+            let force = body.forces(last);
+            export_mesh(&pose_mesh(&net, last, Some(&force)), out, ext, opt)?;
+            Ok(vec![out.to_path_buf()])
+        }
+        "steps" => {
+            let frames: Vec<PolyData> = pose
+                .steps
+                .iter()
+                .map(|s| PolyData::from(&pose_mesh(&net, s, None)))
+                .collect();
+            let times: Vec<f64> = (0..frames.len()).map(|i| i as f64).collect();
+            match ext {
+                "pvd" => {
+                    let stem = out
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().to_string())
+                        .unwrap_or_else(|| name.to_string());
+                    let dir = out.parent().unwrap_or(Path::new("."));
+                    let mut written = Vec::new();
+                    let mut entries = Vec::new();
+                    for (i, f) in frames.iter().enumerate() {
+                        let file = format!("{stem}_{i:03}.vtp");
+                        converters::vtk_xml::write_vtp(&dir.join(&file), f)?;
+                        written.push(dir.join(&file));
+                        entries.push((times[i], file));
+                    }
+                    converters::vtk_xml::write_pvd(out, &entries)?;
+                    written.insert(0, out.to_path_buf());
+                    Ok(written)
+                }
+                "vtkhdf" | "hdf" => {
+                    converters::vtkhdf::write_polydata_steps(out, &frames, &times)?;
+                    Ok(vec![out.to_path_buf()])
+                }
+                _ => Err(Error::Param(format!(
+                    "{}: a pose's steps export to .pvd (with one .vtp per step) or a temporal .vtkhdf, not '.{ext}'",
+                    out.display()
+                ))),
+            }
+        }
+        "anatomy" | "bones" | "muscles" => {
+            let posed = crate::deform::posed_anatomy(&an, last).map_err(|e| mismatch(e))?;
+            let which = match what {
+                "bones" => AnatomyParts::Bones,
+                "muscles" => AnatomyParts::Muscles,
+                _ => AnatomyParts::All,
+            };
+            export_mesh(&anatomy_mesh(&posed, which), out, ext, opt)?;
+            Ok(vec![out.to_path_buf()])
+        }
+        "fat" => {
+            let body = crate::deform::Body::new(&net, &skin, &an, &pose.params)
+                .map_err(|e| mismatch(e))?;
+            let mut posed = an.clone();
+            posed.fat.anchor = body.anchors(last);
+            let mut moved = net.clone();
+            moved.nodes = last.nodes.clone();
+            let pd = anatomy_fat(&posed, &moved);
+            match ext {
+                "vtp" => converters::vtk_xml::write_vtp(out, &pd)?,
+                "vtk" => converters::vtk_legacy::write_polydata(out, &pd)?,
+                "vtkhdf" | "hdf" => converters::vtkhdf::write_polydata(out, &pd)?,
+                _ => {
+                    return Err(Error::Param(format!(
+                        "{}: poses/{name}/fat exports to .vtp, .vtk or .vtkhdf, not '.{ext}'",
+                        out.display()
+                    )))
+                }
+            }
+            Ok(vec![out.to_path_buf()])
+        }
+        _ => Err(Error::Param(format!(
+            "cannot export 'poses/{rest}': expected poses/NAME, poses/NAME/steps, poses/NAME/anatomy, poses/NAME/bones, poses/NAME/muscles or poses/NAME/fat"
+        ))),
+    }
+}
+
+/// A pose step's skin: the net's faces on the step's nodes; point data `displacement`
+/// (mm from rest) and, when given, `force` (N).
+fn pose_mesh(
+    net: &crate::skin::SkinNet,
+    step: &crate::deform::Step,
+    force: Option<&[f64]>,
+) -> converters::TriMesh {
+    let disp: Vec<f32> = step
+        .nodes
+        .iter()
+        .zip(&net.nodes)
+        .map(|(p, q)| {
+            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt() as f32
+        })
+        .collect();
+    let mut scalars = vec![Attribute::scalars("displacement", Values::F32(disp))];
+    if let Some(f) = force {
+        scalars.push(Attribute::scalars(
+            "force",
+            Values::F32(f.iter().map(|&v| v as f32).collect()),
+        ));
+    }
+    converters::TriMesh {
+        points: PointCloud {
+            positions: step.nodes.iter().map(|p| p.map(|c| c as f32)).collect(),
+            scalars,
+            ..Default::default()
+        },
+        triangles: net.faces.clone(),
+        cell_data: Vec::new(),
     }
 }
 

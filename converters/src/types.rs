@@ -14,6 +14,20 @@ pub enum Values {
 }
 
 impl Values {
+    /// Appends `other`'s values (of the same type).
+    pub fn extend(&mut self, other: &Values) -> std::result::Result<(), String> {
+        match (self, other) {
+            (Values::F32(a), Values::F32(b)) => a.extend_from_slice(b),
+            (Values::F64(a), Values::F64(b)) => a.extend_from_slice(b),
+            (Values::U8(a), Values::U8(b)) => a.extend_from_slice(b),
+            (Values::U16(a), Values::U16(b)) => a.extend_from_slice(b),
+            (Values::I32(a), Values::I32(b)) => a.extend_from_slice(b),
+            (Values::U32(a), Values::U32(b)) => a.extend_from_slice(b),
+            _ => return Err("arrays of different types".into()),
+        }
+        Ok(())
+    }
+
     pub fn len(&self) -> usize {
         match self {
             Values::F32(v) => v.len(),

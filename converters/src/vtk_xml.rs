@@ -117,6 +117,26 @@ pub fn write_vtp(path: &Path, p: &PolyData) -> Result<()> {
     d.write(path, "PolyData", "<PolyData>")
 }
 
+/// Writes a ParaView collection (`.pvd`): a time series of datasets, each `(time, file)`
+/// with the file relative to the collection's folder.
+pub fn write_pvd(path: &Path, entries: &[(f64, String)]) -> Result<()> {
+    let mut x = String::from(
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\" byte_order=\"LittleEndian\">\n<Collection>\n",
+    );
+    for (t, f) in entries {
+        let f = f
+            .replace('&', "&amp;")
+            .replace('"', "&quot;")
+            .replace('<', "&lt;");
+        let _ = writeln!(
+            x,
+            "<DataSet timestep=\"{t}\" group=\"\" part=\"0\" file=\"{f}\"/>"
+        );
+    }
+    x.push_str("</Collection>\n</VTKFile>\n");
+    std::fs::write(path, x).map_err(io_err(path))
+}
+
 /// Writes an UnstructuredGrid as `.vtu`.
 pub fn write_vtu(path: &Path, g: &UnstructuredGrid) -> Result<()> {
     let mut d = Doc::default();

@@ -1,4 +1,4 @@
-//! VTKHDF writers: ImageData, PolyData and UnstructuredGrid.
+//! VTKHDF writers: ImageData, PolyData (also as a time series) and UnstructuredGrid.
 //!
 //! Checked against VTK 9.x and ParaView 5.11: the root group `VTKHDF` carries `Version`
 //! (two ints) and `Type` as a fixed-length ASCII string (ParaView 5.11 rejects
@@ -197,6 +197,125 @@ pub fn write_polydata(path: &Path, p: &PolyData) -> Result<()> {
         put_topology(&g, "Strips", &CellArray::new())?;
         put_arrays(&g, "PointData", &p.point_data, &[p.points.len()])?;
         put_arrays(&g, "CellData", &p.cell_data, &[p.n_cells()])?;
+        Ok(())
+    })()
+    .map_err(h5err(path))?;
+    f.close().map_err(h5err(path))
+}
+
+/// Writes a time series of PolyData (`Version` 2.0 with a `Steps` group): frame `i` at
+/// time `times[i]`, for a mesh whose points move. Every frame must have the first one's
+/// cells (stored once; every step's offsets point at them) and the same arrays (names,
+/// types, components); each step's points and arrays are stored one after another.
+pub fn write_polydata_steps(path: &Path, frames: &[PolyData], times: &[f64]) -> Result<()> {
+    let bad = |msg: &str| crate::Error::Invalid(format!("{}: {msg}", path.display()));
+    if frames.is_empty() || frames.len() != times.len() {
+        return Err(bad("one time per frame, at least one frame"));
+    }
+    let same_arrays = |a: &[Attribute], b: &[Attribute]| {
+        a.len() == b.len()
+            && a.iter().zip(b).all(|(x, y)| {
+                x.name == y.name
+                    && x.ncomp == y.ncomp
+                    && std::mem::discriminant(&x.values) == std::mem::discriminant(&y.values)
+            })
+    };
+    let f0 = &frames[0];
+    if frames.iter().any(|f| {
+        !same_arrays(&f.point_data, &f0.point_data)
+            || !same_arrays(&f.cell_data, &f0.cell_data)
+            || f.points.len() != f0.points.len()
+            || f.verts != f0.verts
+            || f.lines != f0.lines
+            || f.polys != f0.polys
+    }) {
+        return Err(bad(
+            "every frame needs the first one's cells, point count and arrays",
+        ));
+    }
+    let ns = frames.len();
+    let (f, g) = root(path, "PolyData", [2, 0])?;
+    (|| -> hdf5::Result<()> {
+        let pts: Vec<[f32; 3]> = frames
+            .iter()
+            .flat_map(|f| f.points.iter().copied())
+            .collect();
+        put_points(&g, &pts)?;
+        put_i64(&g, "NumberOfPoints", &vec![f0.points.len() as i64; ns])?;
+        let strips = CellArray::new();
+        for (name, c) in [
+            ("Vertices", &f0.verts),
+            ("Lines", &f0.lines),
+            ("Polygons", &f0.polys),
+            ("Strips", &strips),
+        ] {
+            let t = g.create_group(name)?;
+            put_i64(&t, "NumberOfCells", &vec![c.len() as i64; ns])?;
+            put_i64(
+                &t,
+                "NumberOfConnectivityIds",
+                &vec![c.connectivity.len() as i64; ns],
+            )?;
+            let offsets = if c.offsets.is_empty() {
+                vec![0]
+            } else {
+                c.offsets.clone()
+            };
+            put_i64(&t, "Offsets", &offsets)?;
+            put_i64(&t, "Connectivity", &c.connectivity)?;
+        }
+        // point and cell data: every step's, one after another
+        for (grp, rows, pick) in [
+            ("PointData", f0.points.len(), 0usize),
+            ("CellData", f0.n_cells(), 1usize),
+        ] {
+            let gg = g.create_group(grp)?;
+            let arrays = |fr: &PolyData| -> Vec<Attribute> {
+                if pick == 0 {
+                    fr.point_data.clone()
+                } else {
+                    fr.cell_data.clone()
+                }
+            };
+            for (ai, a) in arrays(f0).iter().enumerate() {
+                let mut v = a.values.clone();
+                for fr in &frames[1..] {
+                    v.extend(&arrays(fr)[ai].values)
+                        .map_err(hdf5::Error::from)?;
+                }
+                let mut shape = vec![rows * ns];
+                if a.ncomp > 1 {
+                    shape.push(a.ncomp);
+                }
+                put_values(&gg, &a.name, &v, &shape)?;
+            }
+        }
+        let st = g.create_group("Steps")?;
+        st.new_attr_builder()
+            .with_data(&ndarray::arr0(ns as i64))
+            .create("NSteps")?;
+        st.new_dataset_builder()
+            .with_data(&ndarray::arr1(times))
+            .create("Values")?;
+        let every = |n: usize| -> Vec<i64> { (0..ns as i64).map(|i| i * n as i64).collect() };
+        put_i64(&st, "PartOffsets", &vec![0i64; ns])?;
+        put_i64(&st, "NumberOfParts", &vec![1i64; ns])?;
+        put_i64(&st, "PointOffsets", &every(f0.points.len()))?;
+        let zeros = ndarray::Array2::<i64>::zeros((ns, 4));
+        st.new_dataset_builder()
+            .with_data(&zeros)
+            .create("CellOffsets")?;
+        st.new_dataset_builder()
+            .with_data(&zeros)
+            .create("ConnectivityIdOffsets")?;
+        let pdo = st.create_group("PointDataOffsets")?;
+        for a in &f0.point_data {
+            put_i64(&pdo, &a.name, &every(f0.points.len()))?;
+        }
+        let cdo = st.create_group("CellDataOffsets")?;
+        for a in &f0.cell_data {
+            put_i64(&cdo, &a.name, &every(f0.n_cells()))?;
+        }
         Ok(())
     })()
     .map_err(h5err(path))?;
