@@ -83,6 +83,16 @@ pub enum Command {
         #[arg(long)]
         data: Option<PathBuf>,
     },
+    /// Draw a pose's start and last step side by side (PNG): the skin shaded (surface),
+    /// or wireframes of bones, calf and fat (anatomy).
+    Picture {
+        archive: PathBuf,
+        /// The pose (/poses/NAME).
+        pose: String,
+        out: PathBuf,
+        #[arg(long, default_value = "surface")]
+        style: String,
+    },
     /// Run the whole pipeline on the shipped real data into demo/.
     Demo {
         /// Output folder.
@@ -378,6 +388,12 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Run(RunCmd::Skin(a)) => run_skin(&a, q)?,
         Command::Run(RunCmd::Fit(a)) => run_fit(&a, q)?,
         Command::Run(RunCmd::Deform(a)) => run_deform(&a, q)?,
+        Command::Picture {
+            archive,
+            pose,
+            out,
+            style,
+        } => picture(&archive, &pose, &out, &style, q)?,
         Command::Export {
             archive,
             artifact,
@@ -1811,6 +1827,37 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
             t0.elapsed().as_secs_f64()
         ),
     );
+    Ok(())
+}
+
+/// `rangebody picture`: a pose's start and last step side by side, as a PNG.
+pub fn picture(archive: &Path, pose: &str, out: &Path, style: &str, q: bool) -> Result<()> {
+    let style = match style {
+        "surface" => export::PictureStyle::Surface,
+        "anatomy" => export::PictureStyle::Anatomy,
+        _ => {
+            return Err(Error::Param(format!(
+                "--style {style}: expected surface or anatomy"
+            )))
+        }
+    };
+    let a = Archive::open(archive)?;
+    let (net, skin) = a.read_skin()?;
+    let an = a.read_anatomy()?;
+    let p = a.read_pose(pose)?;
+    if p.last().nodes.len() != net.nodes.len() {
+        return Err(Error::Archive {
+            file: archive.to_path_buf(),
+            object: format!("/poses/{pose}"),
+            msg: "made from another skin than the archive now holds".into(),
+        });
+    }
+    let (w, h, rgb) = export::pose_picture(&net, &skin, &an, &p, style).map_err(Error::Param)?;
+    image::RgbImage::from_raw(w as u32, h as u32, rgb)
+        .expect("buffer size")
+        .save_with_format(out, image::ImageFormat::Png)
+        .map_err(|e| Error::bad_input(out, format!("cannot write PNG: {e}")))?;
+    say(q, format!("wrote {}", out.display()));
     Ok(())
 }
 

@@ -929,3 +929,108 @@ pub fn export_decode_png(d: &Decoded, out: &Path, only: Option<&str>) -> Result<
     }
     Ok(written)
 }
+
+/// What a pose picture shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PictureStyle {
+    /// The skin, shaded (the paper's figure 15).
+    Surface,
+    /// Wireframes of the bones, the calf and the fat springs (its figure 16).
+    Anatomy,
+}
+
+/// The rest shape and the pose's last step side by side, seen from the lateral side along
+/// the ankle's axis.
+pub fn pose_picture(
+    net: &crate::skin::SkinNet,
+    skin: &crate::skin::SkinParams,
+    an: &crate::anatomy::Anatomy,
+    pose: &crate::deform::Pose,
+    style: PictureStyle,
+) -> std::result::Result<(usize, usize, Vec<u8>), String> {
+    use crate::render::{Canvas, View};
+    let get = |n: &str| an.joints.iter().find(|j| j.name == n);
+    let ankle = get("ankle").ok_or("the anatomy has no ankle")?;
+    let mut lateral = ankle.axis;
+    lateral[2] = 0.0;
+    let l = (lateral[0].powi(2) + lateral[1].powi(2)).sqrt().max(1e-9);
+    let lateral = lateral.map(|v| v / l);
+    // frame the foot and the lower shin: from the heel to the toes, up to 250 mm above
+    // the ankle
+    let mtp: Vec<[f64; 3]> = an
+        .joints
+        .iter()
+        .filter(|j| j.name.starts_with("mtp"))
+        .map(|j| j.centre)
+        .collect();
+    let fwd = if mtp.is_empty() {
+        [0.0, 1.0]
+    } else {
+        let m = [0, 1].map(|k| mtp.iter().map(|p| p[k]).sum::<f64>() / mtp.len() as f64);
+        let d = [m[0] - ankle.centre[0], m[1] - ankle.centre[1]];
+        let l = d[0].hypot(d[1]).max(1e-9);
+        [d[0] / l, d[1] / l]
+    };
+    let c = [
+        ankle.centre[0] + 45.0 * fwd[0],
+        ankle.centre[1] + 45.0 * fwd[1],
+        ankle.centre[2] + 70.0,
+    ];
+    let view = View {
+        eye: [
+            c[0] + 950.0 * lateral[0],
+            c[1] + 950.0 * lateral[1],
+            c[2] + 40.0,
+        ],
+        target: c,
+        up: [0.0, 0.0, 1.0],
+        fov: 26f64.to_radians(),
+    };
+    let (w, h) = (560, 640);
+    let body = crate::deform::Body::new(net, skin, an, &pose.params)?;
+    let draw = |step: &crate::deform::Step| -> std::result::Result<Canvas, String> {
+        let mut cv = Canvas::new(w, h, &view, [255, 255, 255]);
+        match style {
+            PictureStyle::Surface => cv.mesh(&step.nodes, &net.faces, [0.93, 0.78, 0.66]),
+            PictureStyle::Anatomy => {
+                let posed = crate::deform::posed_anatomy(an, step)?;
+                for (i, (name, s)) in posed.surfaces().iter().enumerate() {
+                    if *name == "groove" {
+                        continue;
+                    }
+                    let is_bone = i < posed.bones.len();
+                    let (rings, around) = (((s.length() / 6.0).ceil() as usize).max(4), 16);
+                    let (v, _) = s.mesh(rings, around);
+                    let v: Vec<[f64; 3]> = v.iter().map(|p| p.map(|c| c as f64)).collect();
+                    let mut segs = Vec::new();
+                    for r in 0..rings {
+                        for j in 0..around {
+                            let id = (r * around + j) as u32;
+                            segs.push([id, (r * around + (j + 1) % around) as u32]);
+                            if r + 1 < rings {
+                                segs.push([id, id + around as u32]);
+                            }
+                        }
+                    }
+                    let colour = if is_bone { [40, 40, 40] } else { [200, 30, 30] };
+                    cv.lines(&v, &segs, colour);
+                }
+                // every sixth fat spring
+                let anchors = body.anchors(step);
+                let mut v = Vec::new();
+                let mut segs = Vec::new();
+                for (f, &node) in an.fat.node.iter().enumerate().step_by(6) {
+                    let b = v.len() as u32;
+                    v.push(step.nodes[node as usize]);
+                    v.push(anchors[f]);
+                    segs.push([b, b + 1]);
+                }
+                cv.lines(&v, &segs, [220, 170, 0]);
+            }
+        }
+        Ok(cv)
+    };
+    let a = draw(&pose.steps[0])?;
+    let b = draw(pose.last())?;
+    Ok(a.beside(&b))
+}

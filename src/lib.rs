@@ -21,6 +21,7 @@ pub mod import;
 pub mod phantom;
 pub mod progress;
 pub mod range;
+pub mod render;
 pub mod rig;
 pub mod schema;
 pub mod skin;
