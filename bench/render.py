@@ -115,3 +115,20 @@ if sw:
     for r in sw:
         print(f"| {r['weight']} | {r['iterations_at_tol']} | {r['iterations'][0]}, {r['iterations'][1]} | {r['apart_max_mm']} | "
               f"{r['from_weakest_max_mm']} / {r['from_weakest_p95_mm']} |")
+
+dv = [r for r in rows if r["bench"] == "deform"]
+if dv:
+    ours = next((r for r in dv if "L-BFGS" in r["impl"]), None)
+    print("\n## Deformation\n")
+    print("The paper's loop on the VHF phantom's skin net at 3.5 mm (the solver case's net, "
+          f"{dv[0]['nodes']} nodes) with the template fitted: the ankle bent 20° in 20 steps, skin, fat and")
+    print("contact settled at each (bench/deform.rs; `deform::DeformParams` defaults: steps to 10⁻³, the last")
+    print("to 10⁻⁴ k̄ h̄). Ours shares one factor across the steps and starts each from the last carried by the")
+    print("parts' motion; the paper's `relax` runs the same loop. Target: ≤ 2 s on 2 cores.\n")
+    print("| method | s | solver iterations | ÷ ours | last step vs ours (mm) |")
+    print("|---|---|---|---|---|")
+    for r in dv:
+        ratio = r["seconds"] / ours["seconds"] if ours else float("nan")
+        gap = r.get("max_mm_from_lbfgs", 0.0)
+        note = "" if r.get("converged", True) else " (not converged)"
+        print(f"| {r['impl']}{note} | {r['seconds']} | {r['iterations']} | {ratio:.1f}× | {gap} |")

@@ -73,9 +73,9 @@ pub struct FitParams {
     /// ICP iterations.
     pub iterations: usize,
     /// The calf's ellipse axes change by these fractions per radian of ankle flexion
-    /// (plantar flexion positive: the calf contracts; along the section's medio-lateral
-    /// and antero-posterior axes), and it shortens so as to keep its volume
-    /// ([`crate::deform::CalfMap`]). Empirical, as the paper says of its own.
+    /// (plantar flexion positive: the calf contracts and swells; along the section's
+    /// medio-lateral and antero-posterior axes; [`crate::deform::CalfMap`]). Empirical, as
+    /// the paper says of its own.
     pub calf_gain: [f64; 2],
 }
 

@@ -1778,6 +1778,23 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         },
         q,
     )?;
+    // the paper's figures 15 (ankle 20°, every toe joint 20°) and 16 (the ankle 20°, the
+    // calf swelling)
+    for (pose, joints) in [
+        ("fig15", vec!["ankle:20".to_string(), "mtp:20".to_string()]),
+        ("fig16", vec!["ankle:20".to_string()]),
+    ] {
+        run_deform(
+            &DeformArgs {
+                stage: args.clone(),
+                pose: pose.into(),
+                joints,
+                steps: 20,
+                from: None,
+            },
+            q,
+        )?;
+    }
     check_valid(&ph)?;
     let a = Archive::open(&ph)?;
     for (art, file) in [
@@ -1794,6 +1811,12 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         ("anatomy", "phantom_anatomy.obj"),
         ("anatomy/joints", "phantom_joints.vtp"),
         ("anatomy/fat", "phantom_fat.vtp"),
+        ("poses/fig15", "phantom_fig15.vtp"),
+        ("poses/fig15", "phantom_fig15.ply"),
+        ("poses/fig15/steps", "phantom_fig15_steps.vtkhdf"),
+        ("poses/fig15/steps", "phantom_fig15_steps.pvd"),
+        ("poses/fig16/anatomy", "phantom_fig16_anatomy.vtp"),
+        ("poses/fig16/fat", "phantom_fig16_fat.vtp"),
     ] {
         export::export(&a, art, &out.join(file), &ExportOptions::default())?;
     }
@@ -1817,6 +1840,21 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         }
     }
     write_phantom_picture(&a, &out.join("phantom.png"))?;
+    drop(a);
+    picture(
+        &ph,
+        "fig15",
+        &out.join("phantom_fig15.png"),
+        "surface",
+        true,
+    )?;
+    picture(
+        &ph,
+        "fig16",
+        &out.join("phantom_fig16.png"),
+        "anatomy",
+        true,
+    )?;
     say(
         q,
         format!(

@@ -8,9 +8,9 @@
 //!    [`parent_joint`]): bending the ankle carries the foot body, the metatarsals and the
 //!    toes; an MTP joint carries its toe's front bone;
 //! 2. the calf muscle deforms for the ankle's angle ([`CalfMap`]): its sections scale by
-//!    `1 + gain·θ` along their medio-lateral and antero-posterior axes, and it shortens
-//!    towards the knee by the product, so its volume stays what it was (a muscle is
-//!    incompressible);
+//!    `1 + gain·θ` along their medio-lateral and antero-posterior axes (the paper's
+//!    swelling elliptic sections; its length is kept, so the skin over it is pushed out,
+//!    not dragged along);
 //! 3. each fat spring's anchor moves with its part (rigidly with a bone, through the calf
 //!    map on the muscle, partly on the groove between tibia and muscle);
 //! 4. skin and fat settle under the new loads: the shared solver ([`crate::solver`]) on
@@ -120,22 +120,51 @@ enum Anchor {
     Groove(f64),
 }
 
-/// The calf muscle's deformation as a map of space (rest coordinates): a point's arc
-/// length along the calf's axis is scaled towards the knee end, its offsets across the
-/// axis along the medio-lateral and antero-posterior directions by the section scales.
+/// The calf muscle's deformation as a map of space (rest coordinates). A contracting
+/// muscle keeps its volume: its belly thickens and its ends thin. So a point's offsets
+/// across the calf's axis, along the medio-lateral and antero-posterior directions, scale
+/// by `1 + (g − 1)·w(u)` (`g` the section scale, `u` the point's arc length along the axis
+/// over its length) with the profile `w(u) = 1 − κ(2u − 1)²`: 1 mid-belly, and `κ` such
+/// that the sections' area-weighted mean of `w` is 0, so the muscle's volume is kept to
+/// first order. Arc lengths are kept: the skin over the calf is pushed out or drawn in,
+/// not dragged along it.
 pub struct CalfMap<'a> {
     sweep: &'a Sweep,
     /// The ankle's axis (medio-lateral).
     lateral: [f64; 3],
     scale: [f64; 3],
+    kappa: f64,
 }
 
-impl CalfMap<'_> {
+impl<'a> CalfMap<'a> {
+    pub fn new(sweep: &'a Sweep, lateral: [f64; 3], scale: [f64; 3]) -> CalfMap<'a> {
+        // κ = ∫A / ∫A(2u − 1)², the section area A from 64 radii at 64 stations
+        let len = sweep.length();
+        let (mut a0, mut a2) = (0.0, 0.0);
+        for i in 0..64 {
+            let u = (i as f64 + 0.5) / 64.0;
+            let area: f64 = (0..64)
+                .map(|j| {
+                    let r = sweep.radius(u * len, 2.0 * std::f64::consts::PI * j as f64 / 64.0);
+                    0.5 * r * r * 2.0 * std::f64::consts::PI / 64.0
+                })
+                .sum();
+            a0 += area;
+            a2 += area * (2.0 * u - 1.0).powi(2);
+        }
+        CalfMap {
+            sweep,
+            lateral,
+            scale,
+            kappa: a0 / a2.max(1e-12),
+        }
+    }
+
     /// The scales for ankle flexion `theta` with `gain` per radian (clamped to ≥ 0.5).
     pub fn scales(gain: [f64; 2], theta: f64) -> [f64; 3] {
         let ml = (1.0 + gain[0] * theta).max(0.5);
         let ap = (1.0 + gain[1] * theta).max(0.5);
-        [ml, ap, 1.0 / (ml * ap)]
+        [ml, ap, 1.0]
     }
 
     /// The frame at `s`, continued straight beyond the axis's ends.
@@ -156,14 +185,12 @@ impl CalfMap<'_> {
         let (s, _) = self.sweep.axis.nearest(p);
         let (o, t, ml, ap) = self.frame(s);
         let d = sub(p, o);
-        let s2 = len - self.scale[2] * (len - s);
-        let (o2, t2, ml2, ap2) = self.frame(s2);
+        let u = (s / len.max(1e-9)).clamp(0.0, 1.0);
+        let w = 1.0 - self.kappa * (2.0 * u - 1.0).powi(2);
+        let g = [0, 1].map(|k| (1.0 + (self.scale[k] - 1.0) * w).max(0.3));
         add(
-            add(o2, scale(t2, dot(d, t))),
-            add(
-                scale(ml2, self.scale[0] * dot(d, ml)),
-                scale(ap2, self.scale[1] * dot(d, ap)),
-            ),
+            add(o, scale(t, dot(d, t))),
+            add(scale(ml, g[0] * dot(d, ml)), scale(ap, g[1] * dot(d, ap))),
         )
     }
 }
@@ -455,11 +482,7 @@ impl<'a> Body<'a> {
     fn calf_map(&self, scale: [f64; 3]) -> Option<CalfMap<'_>> {
         let m = self.anatomy.muscle.as_ref()?;
         let lateral = self.ankle.map(|a| self.axes[a]).unwrap_or([1.0, 0.0, 0.0]);
-        Some(CalfMap {
-            sweep: &m.part.sweep,
-            lateral,
-            scale,
-        })
+        Some(CalfMap::new(&m.part.sweep, lateral, scale))
     }
 
     /// Where every anchor is, and every node's part transform, at `angles`.
@@ -861,11 +884,7 @@ pub fn posed_calf(an: &Anatomy, step: &Step) -> Result<Sweep, String> {
         .map(|a| flexion_axes(an)[a])
         .unwrap_or([1.0, 0.0, 0.0]);
     let rest = &m.part.sweep;
-    let map = CalfMap {
-        sweep: rest,
-        lateral,
-        scale: step.calf,
-    };
+    let map = CalfMap::new(rest, lateral, step.calf);
     let up = knee.rotation * Vector3::from(rest.up);
     crate::anatomy::map_sweep(rest, |p| apply(&knee, map.apply(p)), [up.x, up.y, up.z])
 }

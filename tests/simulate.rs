@@ -181,6 +181,54 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
     ok(&[&"run", &"fit", &a]);
     ok(&[&"validate", &a]);
     common::anatomy::anatomy_against_truth(&a);
+    // bent as the paper's figure 15 (ankle 20°, the five toe joints 20°) on the ~20k-node
+    // skin (the solver benchmark's: the net at 3.5 mm, refitted), and bent back
+    ok(&[
+        &"run",
+        &"skin",
+        &a,
+        &"--spacing",
+        &"3.5",
+        &"--model",
+        &"net",
+    ]);
+    ok(&[&"run", &"fit", &a]);
+    ok(&[
+        &"run",
+        &"deform",
+        &a,
+        &"--pose",
+        &"fig15",
+        &"--joint",
+        &"ankle:20",
+        &"--joint",
+        &"mtp:20",
+        &"--steps",
+        &"20",
+    ]);
+    ok(&[&"validate", &a]);
+    let c = common::deform::check_pose(&a, "fig15");
+    common::deform::assert_pose_properties(&c);
+    ok(&[
+        &"run", &"deform", &a, &"--pose", &"back", &"--from", &"fig15", &"--joint", &"ankle:0",
+        &"--joint", &"mtp:0",
+    ]);
+    let back = common::deform::distance_from_rest(&a, "back");
+    eprintln!("+20° then −20°: {back:.5} mm from the rest skin at most");
+    assert!(back <= 0.1, "{back} mm");
+    // bad input: a joint the anatomy lacks, a pose to start from that is not there
+    fails(
+        &[
+            &"run", &"deform", &a, &"--pose", &"x", &"--joint", &"hip:10",
+        ],
+        &["no joint 'hip'"],
+    );
+    fails(
+        &[
+            &"run", &"deform", &a, &"--pose", &"x", &"--from", &"nope", &"--joint", &"ankle:5",
+        ],
+        &["/poses/nope"],
+    );
 }
 
 /// Fusion of the eight range images at 1 mm: the fused surface points against the true

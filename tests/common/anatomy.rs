@@ -168,6 +168,7 @@ fn check_fat(an: &rangebody::anatomy::Anatomy, nodes: &[[f64; 3]]) {
         })
         .collect();
     let mut worst_anchor: f64 = 0.0;
+    let mut fine: std::collections::HashMap<usize, parry3d::shape::TriMesh> = Default::default();
     for i in (0..nodes.len()).step_by(7) {
         let a = fat.anchor[i];
         let q = parry3d::math::Vector::new(a[0] as f32, a[1] as f32, a[2] as f32);
@@ -175,15 +176,17 @@ fn check_fat(an: &rangebody::anatomy::Anatomy, nodes: &[[f64; 3]]) {
         let mut off = (pr.point - q).length() as f64;
         if off > 0.02 {
             // a finer mesh of that surface (0.1 mm rings, 1024 angles), by triangles
-            let (_, sw) = surf[fat.part[i] as usize];
-            let (v, t) = sw.mesh((sw.length() / 0.1).ceil() as usize + 2, 1024);
-            let m = parry3d::shape::TriMesh::new(
-                v.iter()
-                    .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
-                    .collect(),
-                t,
-            )
-            .unwrap();
+            let m = fine.entry(fat.part[i] as usize).or_insert_with(|| {
+                let (_, sw) = surf[fat.part[i] as usize];
+                let (v, t) = sw.mesh((sw.length() / 0.1).ceil() as usize + 2, 1024);
+                parry3d::shape::TriMesh::new(
+                    v.iter()
+                        .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
+                        .collect(),
+                    t,
+                )
+                .unwrap()
+            });
             off = off.min((m.project_local_point(q, false).point - q).length() as f64);
         }
         worst_anchor = worst_anchor.max(off);

@@ -64,32 +64,10 @@ pub fn check_pose(a: &std::path::Path, name: &str) -> PoseChecks {
     let moved_group: Vec<bool> = (0..n)
         .map(|i| part[i] < nb && moved[part[i]] || part[i] >= nb && last.calf != [1.0; 3])
         .collect();
-    // distance (at rest) from each node to the nearest node that moves with another joint
-    let boundary: Vec<f64> = {
-        use rayon::prelude::*;
-        (0..n)
-            .into_par_iter()
-            .map(|i| {
-                (0..n)
-                    .filter(|&j| group[j] != group[i])
-                    .map(|j| dist(rest[i], rest[j]))
-                    .fold(f64::INFINITY, f64::min)
-            })
-            .collect()
-    };
-    // and from each node to the nearest node whose part moved
-    let to_moved: Vec<f64> = {
-        use rayon::prelude::*;
-        (0..n)
-            .into_par_iter()
-            .map(|i| {
-                (0..n)
-                    .filter(|&j| moved_group[j])
-                    .map(|j| dist(rest[i], rest[j]))
-                    .fold(f64::INFINITY, f64::min)
-            })
-            .collect()
-    };
+    // distance (at rest) from each node to the nearest node that moves with another
+    // joint, and to the nearest node whose part moved (capped at 60 mm)
+    let boundary = nearest_within(rest, 60.0, |i, j| group[i] != group[j]);
+    let to_moved = nearest_within(rest, 60.0, |_, j| moved_group[j]);
     let mut out = PoseChecks::default();
     let mut rows: Vec<(f64, f64, f64)> = Vec::new();
     for i in 0..n {
@@ -101,33 +79,23 @@ pub fn check_pose(a: &std::path::Path, name: &str) -> PoseChecks {
             rows.push((fat_len[i], boundary[i], d));
         }
     }
-    for (lmax, bmin) in [
-        (3.0, 0.0),
-        (3.0, 5.0),
-        (3.0, 10.0),
-        (4.0, 10.0),
-        (5.0, 10.0),
-        (3.0, 20.0),
-    ] {
-        let sel: Vec<f64> = rows
-            .iter()
-            .filter(|r| r.0 <= lmax && r.1 >= bmin)
-            .map(|r| r.2)
-            .collect();
-        let mx = sel.iter().copied().fold(0.0, f64::max);
-        eprintln!("follow: fat ≤ {lmax} mm, ≥ {bmin} mm from another joint's nodes: {} nodes, max {mx:.3} mm", sel.len());
-    }
-    for dmin in [10.0, 20.0, 30.0, 50.0] {
-        let sel: Vec<f64> = (0..n)
-            .filter(|&i| !moved_group[i] && to_moved[i] >= dmin)
-            .map(|i| dist(rest[i], last.nodes[i]))
-            .collect();
-        let mx = sel.iter().copied().fold(0.0, f64::max);
-        eprintln!(
-            "far: ≥ {dmin} mm from a moved part's nodes: {} nodes, max {mx:.3} mm",
-            sel.len()
-        );
-    }
+    // the criteria: short fat = at most min_fat + 1 mm; away from other parts = outside
+    // the blend band; far = twice the band from any moved node
+    let short = an.params.min_fat + 1.0;
+    let band = pose.params.blend;
+    let sel: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.0 <= short && r.1 >= band)
+        .map(|r| r.2)
+        .collect();
+    out.follow_n = sel.len();
+    out.follow_max = sel.iter().copied().fold(0.0, f64::max);
+    let far: Vec<f64> = (0..n)
+        .filter(|&i| !moved_group[i] && to_moved[i] >= 2.0 * band)
+        .map(|i| dist(rest[i], last.nodes[i]))
+        .collect();
+    out.far_n = far.len();
+    out.far_max = far.iter().copied().fold(0.0, f64::max);
     let v0 = rangebody::deform::volume(rest, &net.faces);
     let v1 = rangebody::deform::volume(&last.nodes, &net.faces);
     out.volume_change = v1 / v0 - 1.0;
@@ -160,7 +128,9 @@ pub fn check_pose(a: &std::path::Path, name: &str) -> PoseChecks {
                 .or_default() += 1;
         }
     }
-    eprintln!("inverted faces by nearest joint: {near:?}");
+    if !near.is_empty() {
+        eprintln!("inverted faces by nearest joint (group): {near:?}");
+    }
     let inside = |x: &[[f64; 3]], bones: &[rangebody::anatomy::Part]| -> usize {
         use rayon::prelude::*;
         x.par_iter()
@@ -172,25 +142,68 @@ pub fn check_pose(a: &std::path::Path, name: &str) -> PoseChecks {
             .count()
     };
     out.inside = inside(&last.nodes, &posed.bones);
-    for (i, &q) in last.nodes.iter().enumerate() {
-        for b in &posed.bones {
-            if b.sweep.coarse_distance(q) < 5.0 && b.sweep.contains(q) {
-                eprintln!(
-                    "inside {}: node {i} {:.2} mm deep, fat {:.2} mm on {}, moved {:.2} mm",
-                    b.name,
-                    b.sweep.coarse_distance(q),
-                    fat_len[i],
-                    if part[i] < nb {
-                        an.bones[part[i]].name.as_str()
-                    } else {
-                        "muscle"
-                    },
-                    dist(rest[i], q)
-                );
-            }
-        }
-    }
-    out.inside_rest = inside(rest, &an.bones);
     eprintln!("{out:?}");
     out
+}
+
+/// For each point, the distance to the nearest other point `j` with `keep(i, j)`, if
+/// within `r` (else infinity): a grid of `r`-sized cells.
+fn nearest_within(x: &[[f64; 3]], r: f64, keep: impl Fn(usize, usize) -> bool + Sync) -> Vec<f64> {
+    use rayon::prelude::*;
+    let key = |p: [f64; 3]| p.map(|c| (c / r).floor() as i64);
+    let mut cells: std::collections::HashMap<[i64; 3], Vec<usize>> = Default::default();
+    for (i, &p) in x.iter().enumerate() {
+        cells.entry(key(p)).or_default().push(i);
+    }
+    (0..x.len())
+        .into_par_iter()
+        .map(|i| {
+            let k = key(x[i]);
+            let mut best = f64::INFINITY;
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        if let Some(c) = cells.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                            for &j in c {
+                                if j != i && keep(i, j) {
+                                    best = best.min(dist(x[i], x[j]));
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            if best <= r {
+                best
+            } else {
+                f64::INFINITY
+            }
+        })
+        .collect()
+}
+
+/// The properties of a bent pose (see [`PoseChecks`]).
+pub fn assert_pose_properties(c: &PoseChecks) {
+    assert!(
+        c.follow_n >= 100 && c.follow_max <= 0.5,
+        "rigid follow: {c:?}"
+    );
+    assert!(c.far_n >= 100 && c.far_max <= 0.1, "far nodes: {c:?}");
+    assert!(c.volume_change.abs() <= 0.03, "volume: {c:?}");
+    assert_eq!(c.inverted, 0, "inverted faces: {c:?}");
+    assert_eq!(c.inside, 0, "skin nodes inside a bone: {c:?}");
+    assert_eq!(c.inside_rest, 0, "skin nodes inside a bone at rest: {c:?}");
+}
+
+/// The largest distance between a pose's last step and the rest skin.
+pub fn distance_from_rest(a: &std::path::Path, name: &str) -> f64 {
+    let ar = Archive::open(a).unwrap();
+    let (net, _) = ar.read_skin().unwrap();
+    let p = ar.read_pose(name).unwrap();
+    p.last()
+        .nodes
+        .iter()
+        .zip(&net.nodes)
+        .map(|(x, y)| dist(*x, *y))
+        .fold(0.0, f64::max)
 }

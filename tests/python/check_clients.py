@@ -225,5 +225,52 @@ def phantom_exports():
 
 check("phantom skin, rig and range exports open in pyvista and meshio", phantom_exports)
 
+
+def pose_exports():
+    """The bent poses: the last step's skin, the step series as .pvd and temporal VTKHDF
+    (VTK's own reader, step by step), the posed anatomy and fat, against h5py."""
+    import vtk
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    with h5py.File(demo / "phantom.h5", "r") as f:
+        g = f["poses/fig15"]
+        nodes = g["nodes"][...]
+        faces = f["skin/net/faces"].shape[0]
+        assert g["angles"].attrs["units"] in (b"rad", "rad")
+        joints = json.loads(g.attrs["joints"])
+        ang = g["angles"][...]
+        assert abs(np.degrees(ang[-1, joints.index("ankle")]) - 20) < 1e-9
+        assert all(abs(np.degrees(ang[-1, joints.index(f"mtp{i}")]) - 20) < 1e-9 for i in range(1, 6))
+        assert g["bones"].shape[1:] == (f["anatomy/bones/up"].shape[0], 3, 4)
+        nparts = len(json.loads(f["anatomy/fat"].attrs["parts"]))
+    steps = nodes.shape[0]
+    last = pv.read(demo / "phantom_fig15.vtp")
+    assert last.n_points == nodes.shape[1] and last.n_cells == faces
+    assert np.abs(np.asarray(last.points) - nodes[-1]).max() < 1e-3
+    assert "force" in last.point_data and "displacement" in last.point_data
+    assert meshio.read(demo / "phantom_fig15.ply").points.shape[0] == nodes.shape[1]
+    r = vtk.vtkHDFReader()
+    r.SetFileName(str(demo / "phantom_fig15_steps.vtkhdf"))
+    r.UpdateInformation()
+    assert r.GetNumberOfSteps() == steps, (r.GetNumberOfSteps(), steps)
+    for k in (0, steps // 2, steps - 1):
+        r.SetStep(k)
+        r.Update()
+        pts = vtk_to_numpy(r.GetOutput().GetPoints().GetData())
+        assert np.abs(pts - nodes[k]).max() < 1e-3, k
+    pvd = pv.get_reader(demo / "phantom_fig15_steps.pvd")
+    assert pvd.number_time_points == steps
+    pvd.set_active_time_point(steps - 1)
+    m = pvd.read()[0]
+    assert np.abs(np.asarray(m.points) - nodes[-1]).max() < 1e-3
+    an = pv.read(demo / "phantom_fig16_anatomy.vtp")
+    assert len(np.unique(np.asarray(an.cell_data["part"]))) == nparts - 1
+    assert an.n_open_edges == 0
+    fat = pv.read(demo / "phantom_fig16_fat.vtp")
+    assert fat.n_lines == nodes.shape[1]
+
+
+check("pose exports: skin, .pvd and temporal VTKHDF steps, posed anatomy", pose_exports)
+
 print(f"{passed} passed, {failed} failed")
 sys.exit(1 if failed else 0)
