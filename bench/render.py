@@ -122,9 +122,12 @@ if dv:
     print("\n## Deformation\n")
     print("The paper's loop on the VHF phantom's skin net at 3.5 mm (the solver case's net, "
           f"{dv[0]['nodes']} nodes) with the template fitted: the ankle bent 20° in 20 steps, skin, fat and")
-    print("contact settled at each (bench/deform.rs; `deform::DeformParams` defaults: steps to 10⁻³, the last")
-    print("to 10⁻⁴ k̄ h̄). Ours shares one factor across the steps and starts each from the last carried by the")
-    print("parts' motion; the paper's `relax` runs the same loop. Target: ≤ 2 s on 2 cores.\n")
+    print("contact settled at each (bench/deform.rs; `deform::DeformParams` defaults: steps to 10⁻² k̄ h̄, the")
+    print("last to 10⁻³, which ends 0.006 mm from the equilibrium at 10⁻⁶). Ours shares one factor across the")
+    print("steps and starts each from the last carried by the parts' motion; the paper's `relax` runs the same")
+    print("loop from the same starts. Seconds include building the system. Target: ≤ 2 s on 2 cores. With fat")
+    print("holding every node and each step starting next to its answer, the system is well conditioned and")
+    print("`relax` is nearly as fast: the fast solver's lead is in the hard, unanchored case above.\n")
     print("| method | s | solver iterations | ÷ ours | last step vs ours (mm) |")
     print("|---|---|---|---|---|")
     for r in dv:

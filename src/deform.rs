@@ -33,6 +33,14 @@ use nalgebra::{Isometry3, Point3, Unit, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+/// Rest clearances from a bone are kept up to this (mm); beyond, this bounds them.
+const CLEARANCE_CAP: f64 = 30.0;
+
+/// The inverse of an isometry's inverse: the isometry.
+fn jt_of(inv: &Isometry3<f64>) -> Isometry3<f64> {
+    inv.inverse()
+}
+
 /// A contact spring's constant, relative to the fat's.
 const CONTACT_STIFFNESS: f64 = 25.0;
 
@@ -71,8 +79,8 @@ impl Default for DeformParams {
             fat_shear: 4.0,
             blend: 20.0,
             regularisation: crate::solver::DEFAULT_REGULARISATION,
-            tol: 1e-4,
-            step_tol: 1e-3,
+            tol: 1e-3,
+            step_tol: 1e-2,
             method: Method::Lbfgs,
         }
     }
@@ -224,6 +232,9 @@ pub struct Body<'a> {
     /// Each bone's joint (index) and its rest bounding box.
     bone_joint: Vec<Option<usize>>,
     bone_box: Vec<([f64; 3], [f64; 3])>,
+    /// Per fat spring: the bones its node was within `CLEARANCE_CAP` of at rest, with
+    /// that distance (0 if inside).
+    clearance: Vec<Vec<(u8, f32)>>,
     /// Skin nodes caught inside a bone in the last pose, over all its steps.
     pub contacts: usize,
     /// The skin's spring constant.
@@ -409,9 +420,43 @@ impl<'a> Body<'a> {
                     (lo, hi)
                 })
                 .collect(),
+            clearance: Vec::new(),
             contacts: 0,
             k: skin.k,
-        })
+        }
+        .with_clearances())
+    }
+
+    fn with_clearances(mut self) -> Self {
+        let bones = &self.anatomy.bones;
+        let boxes = &self.bone_box;
+        self.clearance = self
+            .anatomy
+            .fat
+            .node
+            .par_iter()
+            .map(|&node| {
+                let q = self.rest[node as usize];
+                bones
+                    .iter()
+                    .enumerate()
+                    .filter(|(b, _)| {
+                        let (lo, hi) = boxes[*b];
+                        (0..3)
+                            .all(|k| q[k] >= lo[k] - CLEARANCE_CAP && q[k] <= hi[k] + CLEARANCE_CAP)
+                    })
+                    .map(|(b, bone)| {
+                        let d = if bone.sweep.contains(q) {
+                            0.0
+                        } else {
+                            bone.sweep.coarse_distance(q).min(CLEARANCE_CAP)
+                        };
+                        (b as u8, d as f32)
+                    })
+                    .collect()
+            })
+            .collect();
+        self
     }
 
     /// The rest state: every angle zero, the skin as measured.
@@ -706,24 +751,42 @@ impl<'a> Body<'a> {
     /// the bone's surface nearest the node), tested in each bone's rest frame.
     fn inside_bones(&self, x: &[[f64; 3]], jt: &[Isometry3<f64>]) -> Vec<(usize, [f64; 3])> {
         let fat = &self.anatomy.fat;
+        let to_rest: Vec<Isometry3<f64>> = self
+            .bone_joint
+            .iter()
+            .map(|j| {
+                j.map(|j| jt[j].inverse())
+                    .unwrap_or_else(Isometry3::identity)
+            })
+            .collect();
         let found: Vec<Option<(usize, [f64; 3])>> = fat
             .node
             .par_iter()
             .enumerate()
             .map(|(f, &node)| {
                 let q = x[node as usize];
+                let x0 = self.rest[node as usize];
+                let near = &self.clearance[f];
                 for (b, bone) in self.anatomy.bones.iter().enumerate() {
-                    let t = self.bone_joint[b]
-                        .map(|j| jt[j])
-                        .unwrap_or_else(Isometry3::identity);
-                    let y = apply(&t.inverse(), q);
+                    let y = apply(&to_rest[b], q);
+                    // it was this far outside at rest: it cannot be inside having moved less
+                    // (in the bone's frame)
+                    let d0 = near
+                        .iter()
+                        .find(|c| c.0 as usize == b)
+                        .map(|c| c.1 as f64)
+                        .unwrap_or(CLEARANCE_CAP);
+                    let moved = dot(sub(y, x0), sub(y, x0)).sqrt();
+                    if moved < d0 {
+                        continue;
+                    }
                     let (lo, hi) = self.bone_box[b];
                     if (0..3).any(|k| y[k] < lo[k] || y[k] > hi[k]) || !bone.sweep.contains(y) {
                         continue;
                     }
                     let (a, d) = bone.sweep.nearest(y);
                     let out = add(a, scale(sub(a, y), 0.5 / d.max(1e-9)));
-                    return Some((f, apply(&t, out)));
+                    return Some((f, apply(&jt_of(&to_rest[b]), out)));
                 }
                 None
             })
