@@ -84,7 +84,7 @@ pub enum Command {
         data: Option<PathBuf>,
     },
     /// Draw a pose's start and last step side by side (PNG): the skin shaded (surface),
-    /// or wireframes of bones, calf and fat (anatomy).
+    /// or wireframes of bones, calf and about 2 500 fat springs (anatomy).
     Picture {
         archive: PathBuf,
         /// The pose (/poses/NAME).

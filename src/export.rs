@@ -1015,11 +1015,12 @@ pub fn pose_picture(
                     let colour = if is_bone { [40, 40, 40] } else { [200, 30, 30] };
                     cv.lines(&v, &segs, colour);
                 }
-                // every sixth fat spring
+                // about 2 500 fat springs
                 let anchors = body.anchors(step);
                 let mut v = Vec::new();
                 let mut segs = Vec::new();
-                for (f, &node) in an.fat.node.iter().enumerate().step_by(6) {
+                let every = (an.fat.node.len() / 2500).max(1);
+                for (f, &node) in an.fat.node.iter().enumerate().step_by(every) {
                     let b = v.len() as u32;
                     v.push(step.nodes[node as usize]);
                     v.push(anchors[f]);
