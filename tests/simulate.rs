@@ -213,6 +213,25 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
         &"run", &"deform", &a, &"--pose", &"back", &"--from", &"fig15", &"--joint", &"ankle:0",
         &"--joint", &"mtp:0",
     ]);
+    // the same pose on one thread: bit for bit the same
+    let o = std::process::Command::new(bin())
+        .args(["--quiet", "run", "deform"])
+        .arg(&a)
+        .args([
+            "--pose", "fig15_1", "--joint", "ankle:20", "--joint", "mtp:20",
+        ])
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    {
+        let ar = rangebody::archive::Archive::open(&a).unwrap();
+        for ds in ["nodes", "bones", "calf", "muscle_radii", "iterations"] {
+            let one = rangebody::archive::dataset_checksum(&ar, &format!("poses/fig15_1/{ds}"));
+            let two = rangebody::archive::dataset_checksum(&ar, &format!("poses/fig15/{ds}"));
+            assert_eq!(one.unwrap(), two.unwrap(), "/poses/*/{ds}: 1 vs 2 threads");
+        }
+    }
     let back = common::deform::distance_from_rest(&a, "back");
     eprintln!("+20° then −20°: {back:.5} mm from the rest skin at most");
     assert!(back <= 0.1, "{back} mm");
