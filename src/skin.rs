@@ -567,7 +567,11 @@ pub fn spring_system(
             let l = (dx * dx + dy * dy).sqrt().max(1e-12);
             inr = inr.min((a[0] * dy - a[1] * dx).abs() / l);
         }
-        let rho = 0.8 * inr;
+        // a node (nearly) on its ring's polygon has an inradius near 0, and its samples'
+        // constants, which go as 1/ρ², would swamp every other spring: ρ is kept at least a
+        // quarter of the mean distance to the ring
+        let mean = flat.iter().map(|u| u[0].hypot(u[1])).sum::<f64>() / m as f64;
+        let rho = (0.8 * inr).max(0.25 * mean);
         if !(rho > 0.0) {
             continue;
         }
