@@ -149,6 +149,24 @@ impl Anatomy {
         v
     }
 
+    /// The horizontal direction from the ankle towards the MTP joints' centroid (unit;
+    /// +y without them).
+    pub fn forward(&self) -> [f64; 3] {
+        let mtp: Vec<[f64; 3]> = self
+            .joints
+            .iter()
+            .filter(|j| j.name.starts_with("mtp"))
+            .map(|j| j.centre)
+            .collect();
+        match (self.joint("ankle"), mtp.is_empty()) {
+            (Some(a), false) => {
+                let c = centroid(&mtp);
+                unit([c[0] - a.centre[0], c[1] - a.centre[1], 0.0])
+            }
+            _ => [0.0, 1.0, 0.0],
+        }
+    }
+
     pub fn joint(&self, name: &str) -> Option<&Joint> {
         self.joints.iter().find(|j| j.name == name)
     }

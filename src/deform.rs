@@ -26,7 +26,8 @@
 //! equilibrium.
 
 use crate::anatomy::{parent_joint, Anatomy};
-use crate::geometry::Sweep;
+use crate::geometry::cylinder::{add, scale, unit};
+use crate::geometry::{cross, dot, sub, Sweep};
 use crate::skin::{SkinNet, SkinParams};
 use crate::solver::{Method, Prepared, Report, SolveParams, SpringSystem};
 use nalgebra::{Isometry3, Point3, Unit, UnitQuaternion, Vector3};
@@ -857,21 +858,7 @@ fn blend_weights(x: &[[f64; 3]], group: &[usize], band: f64) -> Vec<(u32, f64)> 
 /// Each joint's flexion axis: its axis turned so that a positive rotation moves the part
 /// beyond it towards the sole (ankle, toes) or backwards (knee).
 pub fn flexion_axes(an: &Anatomy) -> Vec<[f64; 3]> {
-    let get = |n: &str| an.joints.iter().find(|j| j.name == n).map(|j| j.centre);
-    let mtp: Vec<[f64; 3]> = an
-        .joints
-        .iter()
-        .filter(|j| j.name.starts_with("mtp"))
-        .map(|j| j.centre)
-        .collect();
-    let ankle = get("ankle");
-    let forward = match (ankle, mtp.is_empty()) {
-        (Some(a), false) => {
-            let c = [0, 1, 2].map(|k| mtp.iter().map(|p| p[k]).sum::<f64>() / mtp.len() as f64);
-            unit([c[0] - a[0], c[1] - a[1], 0.0])
-        }
-        _ => [0.0, 1.0, 0.0],
-    };
+    let forward = an.forward();
     an.joints
         .iter()
         .map(|j| {
@@ -1015,28 +1002,4 @@ pub fn rigid_sweep(s: &Sweep, t: &Isometry3<f64>) -> Result<Sweep, String> {
 fn apply(t: &Isometry3<f64>, p: [f64; 3]) -> [f64; 3] {
     let q = t * Point3::from(p);
     [q.x, q.y, q.z]
-}
-
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-fn unit(a: [f64; 3]) -> [f64; 3] {
-    let l = dot(a, a).sqrt().max(1e-300);
-    scale(a, 1.0 / l)
 }

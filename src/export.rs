@@ -957,20 +957,7 @@ pub fn pose_picture(
     let lateral = lateral.map(|v| v / l);
     // frame the foot and the lower shin: from the heel to the toes, up to 250 mm above
     // the ankle
-    let mtp: Vec<[f64; 3]> = an
-        .joints
-        .iter()
-        .filter(|j| j.name.starts_with("mtp"))
-        .map(|j| j.centre)
-        .collect();
-    let fwd = if mtp.is_empty() {
-        [0.0, 1.0]
-    } else {
-        let m = [0, 1].map(|k| mtp.iter().map(|p| p[k]).sum::<f64>() / mtp.len() as f64);
-        let d = [m[0] - ankle.centre[0], m[1] - ankle.centre[1]];
-        let l = d[0].hypot(d[1]).max(1e-9);
-        [d[0] / l, d[1] / l]
-    };
+    let fwd = an.forward();
     let c = [
         ankle.centre[0] + 45.0 * fwd[0],
         ankle.centre[1] + 45.0 * fwd[1],

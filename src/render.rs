@@ -2,6 +2,9 @@
 //! meshes (Gouraud, two-sided Lambert with a head light and a fill light) and lines, both
 //! depth-tested, through a pinhole camera. No display or GPU needed.
 
+use crate::geometry::cylinder::{add, scale, unit};
+use crate::geometry::{cross, dot, sub};
+
 /// A pinhole camera looking from `eye` at `target`, `up` roughly up in the picture.
 #[derive(Debug, Clone, Copy)]
 pub struct View {
@@ -195,30 +198,6 @@ impl Canvas {
         }
         (w, h, out)
     }
-}
-
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-fn unit(a: [f64; 3]) -> [f64; 3] {
-    let l = dot(a, a).sqrt().max(1e-300);
-    scale(a, 1.0 / l)
 }
 
 #[cfg(test)]
