@@ -37,11 +37,6 @@ use serde::{Deserialize, Serialize};
 /// Rest clearances from a bone are kept up to this (mm); beyond, this bounds them.
 const CLEARANCE_CAP: f64 = 30.0;
 
-/// The inverse of an isometry's inverse: the isometry.
-fn jt_of(inv: &Isometry3<f64>) -> Isometry3<f64> {
-    inv.inverse()
-}
-
 /// A contact spring's constant, relative to the fat's.
 const CONTACT_STIFFNESS: f64 = 25.0;
 
@@ -787,7 +782,10 @@ impl<'a> Body<'a> {
                     }
                     let (a, d) = bone.sweep.nearest(y);
                     let out = add(a, scale(sub(a, y), 0.5 / d.max(1e-9)));
-                    return Some((f, apply(&jt_of(&to_rest[b]), out)));
+                    let t = self.bone_joint[b]
+                        .map(|j| jt[j])
+                        .unwrap_or_else(Isometry3::identity);
+                    return Some((f, apply(&t, out)));
                 }
                 None
             })
@@ -799,12 +797,6 @@ impl<'a> Body<'a> {
     pub fn node_rotations(&self, step: &Step) -> Vec<UnitQuaternion<f64>> {
         let (_, part) = self.anchors_at(&step.angles);
         part.iter().map(|t| t.rotation).collect()
-    }
-
-    /// The anatomy posed as `step` has it: bones moved, the calf deformed, the groove
-    /// rebuilt between them, the joints carried by their parents.
-    pub fn posed_anatomy(&self, step: &Step) -> Result<Anatomy, String> {
-        posed_anatomy(self.anatomy, step)
     }
 }
 
@@ -878,7 +870,8 @@ pub fn flexion_axes(an: &Anatomy) -> Vec<[f64; 3]> {
         .collect()
 }
 
-/// The anatomy at `step` (see [`Body::posed_anatomy`]).
+/// The anatomy posed as `step` has it: bones moved, the calf deformed, the groove rebuilt
+/// between them, the joints carried by their parents.
 pub fn posed_anatomy(an: &Anatomy, step: &Step) -> Result<Anatomy, String> {
     let mut out = an.clone();
     if step.bones.len() != an.bones.len() || step.angles.len() != an.joints.len() {
