@@ -127,7 +127,8 @@ if dv:
     print("steps and starts each from the last carried by the parts' motion; the paper's `relax` runs the same")
     print("loop from the same starts. Seconds include building the system. Target: ≤ 2 s on 2 cores. With fat")
     print("holding every node and each step starting next to its answer, the system is well conditioned and")
-    print("`relax` is nearly as fast: the fast solver's lead is in the hard, unanchored case above.\n")
+    print("`relax` is about as fast (both are mostly building the system): the fast solver's lead is in the")
+    print("hard, unanchored case above.\n")
     print("| method | s | solver iterations | ÷ ours | last step vs ours (mm) |")
     print("|---|---|---|---|---|")
     for r in dv:

@@ -30,7 +30,7 @@ use crate::geometry::cylinder::{add, scale, unit};
 use crate::geometry::{cross, dot, sub, Sweep};
 use crate::skin::{SkinNet, SkinParams};
 use crate::solver::{Method, Prepared, Report, SolveParams, SpringSystem};
-use nalgebra::{Isometry3, Point3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Unit, UnitDualQuaternion, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -199,6 +199,17 @@ impl<'a> CalfMap<'a> {
     }
 }
 
+/// Where the skin hangs at a set of joint angles.
+struct Placement {
+    /// Per fat spring: its anchor (on its bone, the calf or the groove; blended in a band).
+    anchor: Vec<[f64; 3]>,
+    /// Per skin node: its part's rigid motion (identity for calf, groove, no fat).
+    part: Vec<Isometry3<f64>>,
+    /// Per fat spring: how its node's rest neighbourhood moves (the part's motion, the
+    /// anchor's displacement on the calf, or their blend in a band).
+    carry: Vec<Isometry3<f64>>,
+}
+
 /// A skin with its anatomy, ready to be posed: the spring system of skin and fat, the
 /// solver's shared work, and where each anchor goes.
 pub struct Body<'a> {
@@ -217,12 +228,10 @@ pub struct Body<'a> {
     knee: Option<usize>,
     ankle: Option<usize>,
     rest: Vec<[f64; 3]>,
-    /// Per skin node: the nearest node of another motion group within the blend band
-    /// (`u32::MAX` if none) and the weight of its own part's motion.
-    blend: Vec<(u32, f64)>,
-    /// Per skin node in a blend band between two joints' parts: the rest point the
-    /// blended motion turns about (the joint between them), else NaN.
-    pivot: Vec<[f64; 3]>,
+    /// Per skin node within the blend band of other motion groups: for its own group and
+    /// each other one, a node of that group (the nearest) and the weight of that group's
+    /// motion (summing to 1); empty where the node's own part alone moves it.
+    blend: Vec<Vec<(u32, f64)>>,
     /// Where the shear springs start among the system's springs (one per fat spring).
     shear_base: usize,
     /// Each bone's joint (index) and its rest bounding box.
@@ -348,35 +357,16 @@ impl<'a> Body<'a> {
         }
         let group: Vec<usize> = (0..n)
             .map(|i| match fat_of[i] {
-                u32::MAX => usize::MAX - 2,
+                // no fat: no shear spring, not blended
+                u32::MAX => usize::MAX,
                 f => match kind[f as usize] {
                     Anchor::Joint(Some(j)) => j,
                     Anchor::Joint(None) => usize::MAX - 1,
-                    _ => usize::MAX,
+                    _ => usize::MAX - 2,
                 },
             })
             .collect();
         let blend = blend_weights(&net.nodes, &group, params.blend);
-        // the pivot between two joints' parts: the child's centre, or between siblings
-        // the middle of theirs
-        let pivot: Vec<[f64; 3]> = (0..n)
-            .map(|i| {
-                let (gi, gj) = match blend[i] {
-                    (u32::MAX, _) => return [f64::NAN; 3],
-                    (j, _) => (group[i], group[j as usize]),
-                };
-                if gi >= joints.len() || gj >= joints.len() {
-                    return [f64::NAN; 3];
-                }
-                if parents[gi] == Some(gj) {
-                    joints[gi].centre
-                } else if parents[gj] == Some(gi) {
-                    joints[gj].centre
-                } else {
-                    scale(add(joints[gi].centre, joints[gj].centre), 0.5)
-                }
-            })
-            .collect();
         Ok(Body {
             anatomy,
             params: *params,
@@ -392,7 +382,6 @@ impl<'a> Body<'a> {
             ankle: index("ankle"),
             rest: net.nodes.clone(),
             blend,
-            pivot,
             fat_of,
             shear_base,
             bone_joint: anatomy
@@ -526,8 +515,8 @@ impl<'a> Body<'a> {
         Some(CalfMap::new(&m.part.sweep, lateral, scale))
     }
 
-    /// Where every anchor is, and every node's part transform, at `angles`.
-    fn anchors_at(&self, angles: &[f64]) -> (Vec<[f64; 3]>, Vec<Isometry3<f64>>) {
+    /// Where everything the skin hangs on is at `angles`: see [`Placement`].
+    fn placement(&self, angles: &[f64]) -> Placement {
         let jt = self.joint_transforms(angles);
         let knee = self.knee.map(|k| jt[k]).unwrap_or_else(Isometry3::identity);
         let scales = match (&self.anatomy.muscle, self.ankle) {
@@ -558,62 +547,82 @@ impl<'a> Body<'a> {
         for (f, &node) in self.anatomy.fat.node.iter().enumerate() {
             part[node as usize] = moved[f].1;
         }
-        (moved.into_iter().map(|m| m.0).collect(), part)
+        let mut anchor: Vec<[f64; 3]> = moved.into_iter().map(|m| m.0).collect();
+        // each node's own motion: its part's, or (calf, groove) its anchor's displacement
+        let motion = |j: usize| -> Isometry3<f64> {
+            let fj = self.fat_of[j] as usize;
+            match self.kind[fj] {
+                Anchor::Joint(_) => part[j],
+                _ => {
+                    let d = sub(anchor[fj], self.anchors[fj]);
+                    Isometry3::translation(d[0], d[1], d[2])
+                }
+            }
+        };
+        // in a blend band, the dual-quaternion blend of the nearby parts' motions (Kavan
+        // et al. 2008): between two parts turning about one joint that is the turn by the
+        // blended angle about it, so the band keeps its distance from the joint; it stays
+        // continuous where three or more parts meet (toe clefts)
+        let carry: Vec<Isometry3<f64>> = self
+            .anatomy
+            .fat
+            .node
+            .par_iter()
+            .map(|&node| {
+                let i = node as usize;
+                let list = self.blend[i].as_slice();
+                if list.is_empty() {
+                    return motion(i);
+                }
+                let own = UnitDualQuaternion::from_isometry(&motion(i));
+                let mut sum = own.into_inner() * 0.0;
+                for &(j, w) in list {
+                    let q = UnitDualQuaternion::from_isometry(&motion(j as usize)).into_inner();
+                    let w = if q.real.coords.dot(&own.real.coords) < 0.0 {
+                        -w
+                    } else {
+                        w
+                    };
+                    sum += q * w;
+                }
+                UnitDualQuaternion::new_normalize(sum).to_isometry()
+            })
+            .collect();
+        // the fat in a band moves with the blend too: its anchor on one bone and its
+        // shear target blended between two would pull the node two ways (the skin
+        // folded at the heel and under the toes)
+        for (f, &node) in self.anatomy.fat.node.iter().enumerate() {
+            if !self.blend[node as usize].is_empty() {
+                anchor[f] = apply(&carry[f], self.anchors[f]);
+            }
+        }
+        Placement {
+            anchor,
+            part,
+            carry,
+        }
     }
 
-    /// Puts the system in the state of a step: skin nodes at `x`, fat anchors at `anchor`,
-    /// shear springs' ends at the nodes' carried rest positions, the regularisation's rest
-    /// coordinates turned by each node's part.
-    fn load(&mut self, x: &[[f64; 3]], anchor: &[[f64; 3]], part: &[Isometry3<f64>]) {
+    /// Puts the system in the state of a step: skin nodes at `x`, fat anchors where `at`
+    /// puts them, shear springs' ends at the nodes' rest positions carried by `at`, the
+    /// regularisation's rest coordinates turned by each node's part.
+    fn load(&mut self, x: &[[f64; 3]], at: &Placement) {
         let n = self.n;
-        let nf = anchor.len();
+        let nf = at.anchor.len();
         let fat = &self.anatomy.fat;
+        let part = &at.part;
         self.system.positions[..n].copy_from_slice(x);
-        self.system.positions[n..n + nf].copy_from_slice(&anchor);
+        self.system.positions[n..n + nf].copy_from_slice(&at.anchor);
         if self.system.positions.len() > n + nf {
-            // the shear springs' ends: each node's rest position carried by its part
-            let moved = |fi: usize, i: usize| -> [f64; 3] {
-                match self.kind[fi] {
-                    Anchor::Joint(_) => apply(&part[i], self.rest[i]),
-                    _ => add(self.rest[i], sub(anchor[fi], self.anchors[fi])),
-                }
-            };
-            // node i's rest position moved as node j's part moves it
-            let moved_as = |j: usize, i: usize| -> [f64; 3] {
-                let fj = self.fat_of[j] as usize;
-                match self.kind[fj] {
-                    Anchor::Joint(_) => apply(&part[j], self.rest[i]),
-                    _ => add(self.rest[i], sub(anchor[fj], self.anchors[fj])),
-                }
-            };
-            let targets: Vec<[f64; 3]> = fat
+            let rest = &self.rest;
+            let targets = fat
                 .node
-                .par_iter()
-                .enumerate()
-                .map(|(fi, &node)| {
-                    let i = node as usize;
-                    let own = moved(fi, i);
-                    match self.blend[i] {
-                        (u32::MAX, _) => own,
-                        (j, w) if self.pivot[i][0].is_finite() => {
-                            // two rigid motions: blended as one turn about the joint
-                            // between them (slerp), so the band keeps its distance
-                            // from the joint instead of collapsing towards it
-                            let (a, b) = (part[i], part[j as usize]);
-                            let c = self.pivot[i];
-                            let q = a.rotation.slerp(&b.rotation, 1.0 - w);
-                            let p = add(scale(apply(&a, c), w), scale(apply(&b, c), 1.0 - w));
-                            let r = q * Vector3::from(sub(self.rest[i], c));
-                            add(p, [r.x, r.y, r.z])
-                        }
-                        (j, w) => {
-                            let other = moved_as(j as usize, i);
-                            add(scale(own, w), scale(other, 1.0 - w))
-                        }
-                    }
-                })
-                .collect();
-            self.system.positions[n + nf..].copy_from_slice(&targets);
+                .iter()
+                .zip(&at.carry)
+                .map(|(&node, t)| apply(t, rest[node as usize]));
+            for (p, t) in self.system.positions[n + nf..].iter_mut().zip(targets) {
+                *p = t;
+            }
         }
         if let Some(b) = self.system.bending.as_mut() {
             for i in 0..n {
@@ -627,8 +636,8 @@ impl<'a> Body<'a> {
     /// The largest-force check's quantity per skin node at `step`: the norm of the net
     /// force on it (N, for the skin's spring constant in N/mm).
     pub fn forces(&mut self, step: &Step) -> Vec<f64> {
-        let (anchor, part) = self.anchors_at(&step.angles);
-        self.load(&step.nodes, &anchor, &part);
+        let at = self.placement(&step.angles);
+        self.load(&step.nodes, &at);
         let mut g = vec![[0.0; 3]; self.system.positions.len()];
         self.system
             .energy_gradient(&self.system.positions.clone(), &mut g);
@@ -637,7 +646,7 @@ impl<'a> Body<'a> {
 
     /// The fat anchors at `step` (one per fat spring).
     pub fn anchors(&self, step: &Step) -> Vec<[f64; 3]> {
-        self.anchors_at(&step.angles).0
+        self.placement(&step.angles).anchor
     }
 
     /// Bends from `start` to `target` angles (every joint, radians) in the pose's steps.
@@ -656,7 +665,7 @@ impl<'a> Body<'a> {
         let p = self.params;
         self.contacts = 0;
         let mut steps = vec![start.clone()];
-        let (mut prev_anchor, mut prev_part) = self.anchors_at(&start.angles);
+        let mut prev = self.placement(&start.angles);
         let mut x = start.nodes.clone();
         let mut correction = vec![[0.0; 3]; self.n];
         for k in 1..=p.steps {
@@ -664,32 +673,23 @@ impl<'a> Body<'a> {
             let angles: Vec<f64> = (0..nj)
                 .map(|j| start.angles[j] + f * (target[j] - start.angles[j]))
                 .collect();
-            let (anchor, part) = self.anchors_at(&angles);
-            // the start: each node carried by its part's motion since the last step, plus
-            // the last step's correction carried likewise (the steps are equal, so is the
-            // skin's response to each: a secant predictor)
+            let at = self.placement(&angles);
+            // the start: each node carried by its motion since the last step, plus the last
+            // step's correction carried likewise (the steps are equal, so is the skin's
+            // response to each: a secant predictor)
             let fat = &self.anatomy.fat;
             let mut carried = x.clone();
             let mut start_x = x.clone();
             for (fi, &node) in fat.node.iter().enumerate() {
                 let i = node as usize;
-                let c = correction[i];
-                (carried[i], start_x[i]) = match self.kind[fi] {
-                    Anchor::Joint(_) => {
-                        let step = part[i] * prev_part[i].inverse();
-                        let r = step.rotation * Vector3::from(c);
-                        let m = apply(&step, x[i]);
-                        (m, add(m, [r.x, r.y, r.z]))
-                    }
-                    _ => {
-                        let m = add(x[i], sub(anchor[fi], prev_anchor[fi]));
-                        (m, add(m, c))
-                    }
-                };
+                let step = at.carry[fi] * prev.carry[fi].inverse();
+                let r = step.rotation * Vector3::from(correction[i]);
+                let m = apply(&step, x[i]);
+                (carried[i], start_x[i]) = (m, add(m, [r.x, r.y, r.z]));
             }
             let n = self.n;
-            let nf = anchor.len();
-            self.load(&start_x, &anchor, &part);
+            let nf = at.anchor.len();
+            self.load(&start_x, &at);
             let sp = SolveParams {
                 method: p.method,
                 tol: if k == p.steps { p.tol } else { p.step_tol },
@@ -731,8 +731,7 @@ impl<'a> Body<'a> {
                 correction[i] = sub(x[i], carried[i]);
             }
             steps.push(self.kinematics(&angles, x.clone(), Some(rep)));
-            prev_anchor = anchor;
-            prev_part = part;
+            prev = at;
             progress(k);
         }
         Ok(Pose {
@@ -795,18 +794,21 @@ impl<'a> Body<'a> {
 
     /// Each skin node's part rotation at `step` (identity for a node without fat).
     pub fn node_rotations(&self, step: &Step) -> Vec<UnitQuaternion<f64>> {
-        let (_, part) = self.anchors_at(&step.angles);
+        let part = self.placement(&step.angles).part;
         part.iter().map(|t| t.rotation).collect()
     }
 }
 
-/// For each node, the nearest node of another group within `band` mm and the weight of
-/// its own group's motion: ½ at the boundary rising smoothly to 1 at `band` (a uniform
-/// grid of `band`-sized cells; ties to the lower index, so the result is deterministic).
-fn blend_weights(x: &[[f64; 3]], group: &[usize], band: f64) -> Vec<(u32, f64)> {
+/// For each node near other groups (within `band` mm; `usize::MAX`: no group), its own
+/// group's and each other group's nearest node with that group's weight: raw weight 1 for
+/// its own, `1 − s(d/band)` for another at distance `d` (`s` the smoothstep), normalised,
+/// so two groups share ½ and ½ at their boundary and the other's weight fades to 0 at
+/// `band`. Empty lists for nodes with no other group in reach (a uniform grid of
+/// `band`-sized cells; ties to the lower index, so the result is deterministic).
+fn blend_weights(x: &[[f64; 3]], group: &[usize], band: f64) -> Vec<Vec<(u32, f64)>> {
     let n = x.len();
     if !(band > 0.0) || n == 0 {
-        return vec![(u32::MAX, 1.0); n];
+        return vec![Vec::new(); n];
     }
     let key = |p: [f64; 3]| p.map(|c| (c / band).floor() as i64);
     let mut cells: rustc_hash::FxHashMap<[i64; 3], Vec<u32>> = Default::default();
@@ -816,8 +818,12 @@ fn blend_weights(x: &[[f64; 3]], group: &[usize], band: f64) -> Vec<(u32, f64)> 
     (0..n)
         .into_par_iter()
         .map(|i| {
+            if group[i] == usize::MAX {
+                return Vec::new();
+            }
             let k = key(x[i]);
-            let mut best = (u32::MAX, band);
+            // per other group: (group, nearest node, distance)
+            let mut near: Vec<(usize, u32, f64)> = Vec::new();
             for dx in -1..=1 {
                 for dy in -1..=1 {
                     for dz in -1..=1 {
@@ -825,24 +831,39 @@ fn blend_weights(x: &[[f64; 3]], group: &[usize], band: f64) -> Vec<(u32, f64)> 
                             continue;
                         };
                         for &j in c {
-                            if group[j as usize] == group[i] {
+                            let g = group[j as usize];
+                            if g == group[i] || g == usize::MAX {
                                 continue;
                             }
                             let d = dot(sub(x[i], x[j as usize]), sub(x[i], x[j as usize])).sqrt();
-                            if d < best.1 || (d == best.1 && j < best.0) {
-                                best = (j, d);
+                            if d >= band {
+                                continue;
+                            }
+                            match near.iter_mut().find(|e| e.0 == g) {
+                                Some(e) => {
+                                    if d < e.2 || (d == e.2 && j < e.1) {
+                                        (e.1, e.2) = (j, d);
+                                    }
+                                }
+                                None => near.push((g, j, d)),
                             }
                         }
                     }
                 }
             }
-            if best.0 == u32::MAX {
-                return (u32::MAX, 1.0);
+            if near.is_empty() {
+                return Vec::new();
             }
-            // half the distance to the other node is where the boundary is
-            let t = (best.1 / band).clamp(0.0, 1.0);
-            let smooth = t * t * (3.0 - 2.0 * t);
-            (best.0, 0.5 + 0.5 * smooth)
+            // a fixed order (by group) so the sums do not depend on the cells' order
+            near.sort_by_key(|e| e.0);
+            let raw: Vec<(u32, f64)> = std::iter::once((i as u32, 1.0))
+                .chain(near.iter().map(|&(_, j, d)| {
+                    let t = (d / band).clamp(0.0, 1.0);
+                    (j, 1.0 - t * t * (3.0 - 2.0 * t))
+                }))
+                .collect();
+            let total: f64 = raw.iter().map(|e| e.1).sum();
+            raw.into_iter().map(|(j, w)| (j, w / total)).collect()
         })
         .collect()
 }

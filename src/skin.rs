@@ -319,6 +319,7 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
             v.map(|x| (x / l) as f32)
         })
         .collect();
+    let nodes = tangential_relax(nodes, &normals, &faces);
     // springs: 26-neighbour cells with agreeing normals, and every face edge
     let node_of: HashMap<[i32; 3], u32> = order
         .iter()
@@ -362,6 +363,51 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
         spacing,
     })
 }
+
+/// Evens out the net: each node moves half way towards the mean of its face neighbours,
+/// within its tangent plane (so it stays on the surface to second order), twice (Jacobi
+/// sweeps: the result does not depend on the order). Two cells' means can lie arbitrarily
+/// close across their shared face; the slivers this leaves (edges of 0.2 mm in a 2 mm
+/// net) fold over under the smallest differential motion.
+fn tangential_relax(
+    mut x: Vec<[f64; 3]>,
+    normals: &[[f32; 3]],
+    faces: &[[u32; 3]],
+) -> Vec<[f64; 3]> {
+    let n = x.len();
+    let mut edges: Vec<[u32; 2]> = faces
+        .iter()
+        .flat_map(|t| (0..3).map(move |e| [t[e].min(t[(e + 1) % 3]), t[e].max(t[(e + 1) % 3])]))
+        .collect();
+    edges.sort_unstable();
+    edges.dedup();
+    let (off, nbr) = adjacency(n, &edges);
+    for _ in 0..TANGENTIAL_SWEEPS {
+        let prev = x.clone();
+        for i in 0..n {
+            let ring = &nbr[off[i] as usize..off[i + 1] as usize];
+            if ring.is_empty() {
+                continue;
+            }
+            let mut c = [0.0; 3];
+            for &j in ring {
+                for k in 0..3 {
+                    c[k] += prev[j as usize][k];
+                }
+            }
+            let d = [0, 1, 2].map(|k| c[k] / ring.len() as f64 - prev[i][k]);
+            let nn = normals[i].map(|v| v as f64);
+            let along = d[0] * nn[0] + d[1] * nn[1] + d[2] * nn[2];
+            for k in 0..3 {
+                x[i][k] = prev[i][k] + 0.5 * (d[k] - along * nn[k]);
+            }
+        }
+    }
+    x
+}
+
+/// Sweeps of [`tangential_relax`].
+const TANGENTIAL_SWEEPS: usize = 2;
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()

@@ -83,6 +83,17 @@ pub fn check_pose(a: &std::path::Path, name: &str) -> PoseChecks {
     // the blend band; far = twice the band from any moved node
     let short = an.params.min_fat + 1.0;
     let band = pose.params.blend;
+    let mut worst: Vec<&(f64, f64, f64)> = rows
+        .iter()
+        .filter(|r| r.0 <= short && r.1 >= band)
+        .collect();
+    worst.sort_by(|a, b| b.2.total_cmp(&a.2));
+    for r in worst.iter().take(3) {
+        eprintln!(
+            "follow: {:.3} mm off the rigid motion (fat {:.1} mm, {:.1} mm from another part)",
+            r.2, r.0, r.1
+        );
+    }
     let sel: Vec<f64> = rows
         .iter()
         .filter(|r| r.0 <= short && r.1 >= band)
