@@ -524,10 +524,20 @@ pub fn read_range_grid_ply(path: &Path) -> Result<ForeignRange> {
     if !ascii {
         return Err(bad("no format line".into()));
     }
-    if ng != rows * cols {
+    if rows.checked_mul(cols) != Some(ng) {
         return Err(bad(format!(
-            "range_grid has {ng} cells, num_rows × num_cols = {}",
-            rows * cols
+            "range_grid has {ng} cells, num_rows × num_cols = {rows} × {cols}"
+        )));
+    }
+    // each vertex line takes at least 6 bytes ("0 0 0\n"), each cell 2 ("0\n"): a header
+    // claiming more than the file can hold fails here, before anything is allocated
+    let body = text.len() as u64;
+    let need = (nv as u64)
+        .saturating_mul(6)
+        .saturating_add((ng as u64).saturating_mul(2));
+    if need > body {
+        return Err(bad(format!(
+            "the header declares {nv} vertices and {ng} range_grid cells, needing at least {need} bytes; the file has {body}"
         )));
     }
     if vertex_props < 3 {

@@ -9,6 +9,13 @@ use clap::Parser;
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> std::process::ExitCode {
+    // Output piped into a reader that stops early (`| head`) ends the program quietly, as
+    // for any Unix tool, instead of a panic on the failed write (Rust ignores SIGPIPE).
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of one signal before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = rangebody::cli::Cli::parse();
     match rangebody::cli::run(cli) {
         Ok(code) => code,

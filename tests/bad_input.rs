@@ -263,3 +263,32 @@ fn unknown_parameter() {
         );
     });
 }
+
+/// A header claiming 10¹² vertices fails at once with a message, without allocating.
+#[test]
+fn range_ply_header_claiming_huge_counts() {
+    let (dir, a) = setup();
+    let ply = dir.path().join("huge.ply");
+    std::fs::write(
+        &ply,
+        "ply\nformat ascii 1.0\nobj_info num_cols 1000000\nobj_info num_rows 1000000\n\
+         element vertex 1000000000000\nproperty float x\nproperty float y\nproperty float z\n\
+         element range_grid 1000000000000\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n",
+    )
+    .unwrap();
+    unchanged(&a, || {
+        fails(
+            &[&"import", &"range", &a, &ply],
+            &["huge.ply", "1000000000000 vertices"],
+        );
+    });
+    // num_rows × num_cols overflowing is an error too, not a wrap-around
+    std::fs::write(
+        &ply,
+        "ply\nformat ascii 1.0\nobj_info num_cols 18446744073709551615\nobj_info num_rows 2\n\
+         element vertex 1\nproperty float x\nproperty float y\nproperty float z\n\
+         element range_grid 2\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0\n0\n",
+    )
+    .unwrap();
+    fails(&[&"import", &"range", &a, &ply], &["num_rows × num_cols"]);
+}
