@@ -93,6 +93,16 @@ pub enum Command {
         #[arg(long, default_value = "surface")]
         style: String,
     },
+    /// Write a PNG of every artifact (captures' white frames, code maps and masks, range
+    /// images, the fused surface, skin, anatomy and poses) and an index.html laying them
+    /// out with the archive's summary.
+    Preview {
+        archive: PathBuf,
+        out_dir: PathBuf,
+        /// Print what was written as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Run the whole pipeline on the shipped real data into demo/.
     Demo {
         /// Output folder.
@@ -450,6 +460,11 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 print!("{}", crate::schema::SCHEMA_JSON);
             }
         }
+        Command::Preview {
+            archive,
+            out_dir,
+            json,
+        } => preview(&archive, &out_dir, json, q)?,
         Command::Demo { out, data } => demo(&out, data, q)?,
         Command::Template { out, data } => make_template(&out, data, q)?,
         Command::Simulate(a) => simulate(&a, q)?,
@@ -1855,6 +1870,8 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         "anatomy",
         true,
     )?;
+    preview(&arch, &out.join("preview_chessboard"), false, true)?;
+    preview(&ph, &out.join("preview"), false, true)?;
     say(
         q,
         format!(
@@ -1865,6 +1882,28 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
             t0.elapsed().as_secs_f64()
         ),
     );
+    Ok(())
+}
+
+/// `rangebody preview`: a PNG per artifact and an index.html.
+pub fn preview(archive: &Path, out: &Path, json: bool, q: bool) -> Result<()> {
+    let a = Archive::open(archive)?;
+    let bar = crate::progress::spinner("preview", q || json);
+    let p = crate::preview::preview(&a, out, |name| bar.set_message(name.to_string()))?;
+    bar.finish_and_clear();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&p).expect("json"));
+    } else {
+        say(
+            q,
+            format!(
+                "wrote {} pictures and {} to {}",
+                p.pictures.len(),
+                p.index,
+                out.display()
+            ),
+        );
+    }
     Ok(())
 }
 

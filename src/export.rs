@@ -854,8 +854,8 @@ pub fn export_mesh(
     Ok(())
 }
 
-/// Google's Turbo colour map (polynomial approximation), t in 0..1.
-fn turbo(t: f64) -> [u8; 3] {
+/// Google's Turbo colour map (polynomial approximation), t in 0..1 (dark blue … dark red).
+pub fn turbo(t: f64) -> [u8; 3] {
     let t = t.clamp(0.0, 1.0);
     let r = 0.13572138
         + t * (4.61539260

@@ -19,6 +19,7 @@ pub mod fuse;
 pub mod geometry;
 pub mod import;
 pub mod phantom;
+pub mod preview;
 pub mod progress;
 pub mod range;
 pub mod render;

@@ -248,6 +248,63 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
         ],
         &["/poses/nope"],
     );
+    preview_shows_every_artifact(&a);
+}
+
+/// `rangebody preview`: a PNG per capture, decode map, range image, the fused surface,
+/// skin, anatomy and each pose, each of the size it reports and not blank, all linked
+/// from index.html; the archive untouched.
+fn preview_shows_every_artifact(a: &std::path::Path) {
+    let before = common::sha(a);
+    let dir = a.with_file_name("preview");
+    let out = ok(&[&"preview", &a, &dir, &"--json"]);
+    assert_eq!(before, common::sha(a), "preview changed the archive");
+    let p: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let pics = p["pictures"].as_array().unwrap();
+    let ar = rangebody::archive::Archive::open(a).unwrap();
+    let names: Vec<&str> = pics.iter().map(|q| q["file"].as_str().unwrap()).collect();
+    let count = |prefix: &str| names.iter().filter(|n| n.starts_with(prefix)).count();
+    assert_eq!(count("capture_"), ar.pairs("captures").len());
+    assert_eq!(count("range_"), ar.pairs("range").len());
+    assert!(
+        count("decode_") >= 2 * ar.pairs("decode").len(),
+        "{names:?}"
+    );
+    for one in [
+        "fusion.png",
+        "skin.png",
+        "anatomy.png",
+        "pose_fig15.png",
+        "pose_back.png",
+    ] {
+        assert!(names.contains(&one), "{one} missing from {names:?}");
+    }
+    let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
+    for q in pics {
+        let file = q["file"].as_str().unwrap();
+        assert!(
+            html.contains(&format!("src=\"{file}\"")),
+            "{file} not in index.html"
+        );
+        let img = image::open(dir.join(file)).unwrap().to_rgb8();
+        assert_eq!(
+            (img.width() as u64, img.height() as u64),
+            (q["width"].as_u64().unwrap(), q["height"].as_u64().unwrap()),
+            "{file}"
+        );
+        // not blank: a tenth of a percent of the pixels differ from the corner's colour
+        let corner = *img.get_pixel(0, 0);
+        let differ = img.pixels().filter(|&&px| px != corner).count();
+        assert!(
+            differ * 1000 > (img.width() * img.height()) as usize,
+            "{file}: only {differ} pixels drawn"
+        );
+    }
+    eprintln!(
+        "preview: {} pictures, index.html {} bytes",
+        pics.len(),
+        html.len()
+    );
 }
 
 /// Fusion of the eight range images at 1 mm: the fused surface points against the true

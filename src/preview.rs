@@ -1,0 +1,497 @@
+//! `rangebody preview`: pictures a user checks at a glance, one PNG per artifact, and an
+//! `index.html` that lays them out with the archive's summary. Everything is drawn by our
+//! own renderer ([`crate::render`]) or mapped pixel by pixel: no display, no GPU.
+//!
+//! - each capture's white frame (grey, stretched to its own range);
+//! - each decode's code maps (colour map, black where not valid) and its valid mask;
+//! - each range image: depth along its mean viewing direction (colour map);
+//! - the fused surface, the skin and the anatomy shaded, from the lateral side and from
+//!   the front;
+//! - each pose: its start and last step side by side.
+
+use crate::archive::Archive;
+use crate::error::{Error, Result};
+use crate::export::{self, turbo, AnatomyParts};
+use crate::render::{Canvas, View};
+use std::path::Path;
+
+/// One picture written.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Picture {
+    /// The file name inside the output folder.
+    pub file: String,
+    /// The archive path it shows.
+    pub object: String,
+    pub caption: String,
+    pub width: usize,
+    pub height: usize,
+}
+
+/// Everything `preview` wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Preview {
+    pub pictures: Vec<Picture>,
+    pub index: String,
+}
+
+/// Writes the pictures of every artifact in `a` to `out` (created if missing) and the
+/// `index.html`; `progress` is told each picture's name as it is drawn.
+pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Result<Preview> {
+    std::fs::create_dir_all(out).map_err(Error::io(out))?;
+    let mut pics: Vec<Picture> = Vec::new();
+    let mut save = |file: String, object: String, caption: String, (w, h, rgb): Image| {
+        progress(&file);
+        let p = out.join(&file);
+        image::RgbImage::from_raw(w as u32, h as u32, rgb)
+            .expect("buffer size")
+            .save_with_format(&p, image::ImageFormat::Png)
+            .map_err(|e| Error::bad_input(&p, format!("cannot write PNG: {e}")))?;
+        pics.push(Picture {
+            file,
+            object,
+            caption,
+            width: w,
+            height: h,
+        });
+        Ok::<(), Error>(())
+    };
+    for (s, p) in a.pairs("captures") {
+        let cap = a.read_capture(&s, &p)?;
+        let (img, which) = white_frame(&cap);
+        save(
+            format!("capture_{s}_{p}.png"),
+            format!("/captures/{s}/{p}"),
+            format!("{s} {p}: {which}"),
+            img,
+        )?;
+    }
+    for (s, p) in a.pairs("decode") {
+        let d = a.read_decoded(&s, &p)?;
+        for (name, img) in decode_maps(&d) {
+            save(
+                format!("decode_{s}_{p}_{name}.png"),
+                format!("/decode/{s}/{p}"),
+                format!("{s} {p}: {name}"),
+                img,
+            )?;
+        }
+    }
+    for (s, p) in a.pairs("range") {
+        let r = a.read_range(&s, &p)?;
+        // the camera's centre at that stage position, when the rig knows the station
+        let eye = a
+            .read_station(&s)
+            .ok()
+            .map(|st| st.at_position(&p).station_to_world.t)
+            .map(|t| [t.x, t.y, t.z]);
+        let (img, span) = range_depth(&r, eye);
+        save(
+            format!("range_{s}_{p}.png"),
+            format!("/range/{s}/{p}"),
+            format!(
+                "{s} {p}: {} points, depth over {span:.0} mm",
+                r.count_valid()
+            ),
+            img,
+        )?;
+    }
+    if a.exists("fusion") {
+        let f = a.read_fusion()?;
+        let (v, t) = crate::fuse::surface_mesh(&f);
+        let v: Vec<[f64; 3]> = v.iter().map(|p| p.map(|c| c as f64)).collect();
+        save(
+            "fusion.png".into(),
+            "/fusion".into(),
+            format!(
+                "fused surface ({} mm voxels): {} triangles",
+                f.voxel,
+                t.len()
+            ),
+            two_views(&[(&v, &t, SKIN)]),
+        )?;
+    }
+    let skin = if a.exists("skin/net") {
+        Some(a.read_skin()?)
+    } else {
+        None
+    };
+    if let Some((net, params)) = &skin {
+        save(
+            "skin.png".into(),
+            "/skin/net".into(),
+            format!(
+                "skin ({}, {} mm): {} nodes, {} faces",
+                format!("{:?}", params.model).to_lowercase(),
+                net.spacing,
+                net.nodes.len(),
+                net.faces.len()
+            ),
+            two_views(&[(&net.nodes, &net.faces, SKIN)]),
+        )?;
+    }
+    if a.exists("anatomy") {
+        let an = a.read_anatomy()?;
+        let part = |w| {
+            let m = export::anatomy_mesh(&an, w);
+            let v: Vec<[f64; 3]> = m
+                .points
+                .positions
+                .iter()
+                .map(|p| p.map(|c| c as f64))
+                .collect();
+            (v, m.triangles)
+        };
+        let (bv, bt) = part(AnatomyParts::Bones);
+        let (mv, mt) = part(AnatomyParts::Muscles);
+        save(
+            "anatomy.png".into(),
+            "/anatomy".into(),
+            format!(
+                "anatomy: {} bones, {} joints, {} fat springs",
+                an.bones.len(),
+                an.joints.len(),
+                an.fat.node.len()
+            ),
+            two_views(&[(&bv, &bt, BONE), (&mv, &mt, MUSCLE)]),
+        )?;
+        if let Some((net, params)) = &skin {
+            for name in a.poses() {
+                let pose = a.read_pose(&name)?;
+                if pose.last().nodes.len() != net.nodes.len() {
+                    continue;
+                }
+                let img =
+                    export::pose_picture(net, params, &an, &pose, export::PictureStyle::Surface)
+                        .map_err(Error::Param)?;
+                let deg: Vec<String> = an
+                    .joints
+                    .iter()
+                    .zip(&pose.last().angles)
+                    .filter(|(_, &t)| t != 0.0)
+                    .map(|(j, t)| format!("{} {:.0}°", j.name, t.to_degrees()))
+                    .collect();
+                save(
+                    format!("pose_{name}.png"),
+                    format!("/poses/{name}"),
+                    format!("pose {name}: {} (rest left)", deg.join(", ")),
+                    img,
+                )?;
+            }
+        }
+    }
+    let html = index_html(a, &pics)?;
+    let index = out.join("index.html");
+    std::fs::write(&index, html).map_err(Error::io(&index))?;
+    Ok(Preview {
+        pictures: pics,
+        index: "index.html".into(),
+    })
+}
+
+type Image = (usize, usize, Vec<u8>);
+
+const SKIN: [f64; 3] = [0.93, 0.78, 0.66];
+const BONE: [f64; 3] = [0.92, 0.90, 0.82];
+const MUSCLE: [f64; 3] = [0.80, 0.30, 0.28];
+
+/// The capture's white frame (or, without one, its brightest frame), stretched to its
+/// range: what the camera saw under full light.
+fn white_frame(cap: &crate::capture::Capture) -> (Image, &'static str) {
+    use crate::capture::{FrameRole, Frames};
+    let [n, h, w] = cap.frames.shape();
+    let roles = cap.layout.roles();
+    let white = roles.iter().position(|r| matches!(r, FrameRole::White));
+    let frame = |k: usize| -> Vec<f64> {
+        match &cap.frames {
+            Frames::U8(f) => f
+                .index_axis(ndarray::Axis(0), k)
+                .iter()
+                .map(|&v| v as f64)
+                .collect(),
+            Frames::U16(f) => f
+                .index_axis(ndarray::Axis(0), k)
+                .iter()
+                .map(|&v| v as f64)
+                .collect(),
+        }
+    };
+    let (pixels, which) = match white {
+        Some(k) => (frame(k), "white frame"),
+        None => {
+            let best = (0..n)
+                .max_by(|&i, &j| {
+                    let s = |k| frame(k).iter().sum::<f64>();
+                    s(i).total_cmp(&s(j)).then(j.cmp(&i))
+                })
+                .unwrap_or(0);
+            (
+                frame(best),
+                "brightest frame (no white frame in the layout)",
+            )
+        }
+    };
+    let max = pixels.iter().copied().fold(1.0, f64::max);
+    let rgb = pixels
+        .iter()
+        .flat_map(|&v| [(v / max * 255.0).round() as u8; 3])
+        .collect();
+    ((w, h, rgb), which)
+}
+
+/// Each axis's code map (colour map over its codes, black where not valid) and the
+/// decode's valid mask.
+fn decode_maps(d: &crate::decode::Decoded) -> Vec<(String, Image)> {
+    let (h, w) = d.shape();
+    let mut out = Vec::new();
+    for a in &d.axes {
+        let max = a.code.iter().copied().max().unwrap_or(1).max(1) as f64;
+        let rgb = a
+            .code
+            .iter()
+            .zip(a.valid.iter())
+            .flat_map(|(&c, &v)| {
+                if v != 0 {
+                    turbo(c as f64 / max)
+                } else {
+                    [0, 0, 0]
+                }
+            })
+            .collect();
+        out.push((format!("{}_code", a.axis.name()), (w, h, rgb)));
+    }
+    out.push((
+        "valid".into(),
+        (w, h, d.valid.iter().flat_map(|&v| [v * 255; 3]).collect()),
+    ));
+    out
+}
+
+/// Range: each point's distance from the camera's centre `eye` (without one, depth along
+/// the image's mean viewing direction, against its normals, which face the camera), near
+/// red to far blue over the 1st–99th percentile; black where nothing was measured.
+/// Returns the picture and the range's span (mm).
+fn range_depth(r: &crate::range::RangeImage, eye: Option<[f64; 3]>) -> (Image, f64) {
+    let (h, w) = r.shape();
+    let mut dir = [0.0f64; 3];
+    if let (None, Some(n)) = (eye, &r.normals) {
+        for y in 0..h {
+            for x in 0..w {
+                if r.valid[[y, x]] != 0 && n[[y, x, 0]].is_finite() {
+                    for k in 0..3 {
+                        dir[k] -= n[[y, x, k]] as f64;
+                    }
+                }
+            }
+        }
+    }
+    let l = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+    let dir = if l > 0.0 {
+        dir.map(|v| v / l)
+    } else {
+        [0.0, 0.0, -1.0]
+    };
+    let depth = |y: usize, x: usize| -> f64 {
+        let p = [0, 1, 2].map(|k| r.points[[y, x, k]] as f64);
+        match eye {
+            Some(e) => {
+                ((p[0] - e[0]).powi(2) + (p[1] - e[1]).powi(2) + (p[2] - e[2]).powi(2)).sqrt()
+            }
+            None => (0..3).map(|k| p[k] * dir[k]).sum(),
+        }
+    };
+    let mut ds: Vec<f64> = (0..h * w)
+        .filter(|&i| r.valid[[i / w, i % w]] != 0)
+        .map(|i| depth(i / w, i % w))
+        .filter(|d| d.is_finite())
+        .collect();
+    ds.sort_by(f64::total_cmp);
+    let q = |f: f64| {
+        if ds.is_empty() {
+            0.0
+        } else {
+            ds[((ds.len() - 1) as f64 * f).round() as usize]
+        }
+    };
+    let (lo, hi) = (q(0.01), q(0.99));
+    let span = (hi - lo).max(1e-9);
+    let rgb = (0..h * w)
+        .flat_map(|i| {
+            let (y, x) = (i / w, i % w);
+            let d = depth(y, x);
+            if r.valid[[y, x]] != 0 && d.is_finite() {
+                turbo(1.0 - (d - lo) / span)
+            } else {
+                [0, 0, 0]
+            }
+        })
+        .collect();
+    ((w, h, rgb), hi - lo)
+}
+
+/// Meshes shaded from the side (along the bounding box's shorter horizontal axis: across
+/// a foot) and from the front or back (along the longer), side by side.
+fn two_views(meshes: &[(&Vec<[f64; 3]>, &Vec<[u32; 3]>, [f64; 3])]) -> Image {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for (v, _, _) in meshes {
+        for p in v.iter() {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+    }
+    if !lo[0].is_finite() {
+        lo = [0.0; 3];
+        hi = [1.0; 3];
+    }
+    let c = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
+    let size = [0, 1, 2].map(|k| hi[k] - lo[k]);
+    let fov = 30f64.to_radians();
+    let (w, h) = (480, 640);
+    // the side view looks along the box's shorter horizontal axis (across the foot)
+    let across = if size[0] < size[1] { 0 } else { 1 };
+    let along = 1 - across;
+    let view = |axis: usize, sign: f64| {
+        // far enough that the box's extent across the picture fits
+        let extent = size[2].max(size[1 - axis] * h as f64 / w as f64).max(1e-6);
+        let dist = 0.5 * extent / (0.5 * fov).tan() * 1.15 + 0.5 * size[axis];
+        let mut eye = c;
+        eye[axis] += sign * dist;
+        View {
+            eye,
+            target: c,
+            up: [0.0, 0.0, 1.0],
+            fov,
+        }
+    };
+    let draw = |v: &View| {
+        let mut cv = Canvas::new(w, h, v, [255, 255, 255]);
+        for (p, t, col) in meshes {
+            cv.mesh(p, t, *col);
+        }
+        cv
+    };
+    let a = draw(&view(across, 1.0));
+    let b = draw(&view(along, -1.0));
+    a.beside(&b)
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// The page: the archive's summary (root attributes, each stage group with its datasets'
+/// shapes) and the pictures in sections.
+fn index_html(a: &Archive, pics: &[Picture]) -> Result<String> {
+    let tree = a.tree()?;
+    let mut h = String::new();
+    let title = format!("rangebody preview: {}", a.path().display());
+    h.push_str(&format!(
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>{}</title>\n\
+         <style>body{{font-family:sans-serif;margin:1.5em;color:#222}}\
+         figure{{display:inline-block;margin:0.5em;vertical-align:top}}\
+         img{{max-width:560px;max-height:420px;width:auto;height:auto;border:1px solid #ccc}}\
+         figcaption{{font-size:0.85em;max-width:560px}}\
+         table{{border-collapse:collapse;font-size:0.85em}}td,th{{border:1px solid #ccc;padding:2px 6px;text-align:left}}\
+         </style>\n</head>\n<body>\n<h1>{}</h1>\n",
+        escape(&title),
+        escape(&title)
+    ));
+    // summary: root attributes and the datasets of each top-level group
+    h.push_str("<h2>Archive</h2>\n<table>\n");
+    if let Some(attrs) = tree.get("attributes").and_then(|a| a.as_object()) {
+        for (k, v) in attrs {
+            let v = v
+                .as_str()
+                .map(str::to_string)
+                .unwrap_or_else(|| v.to_string());
+            h.push_str(&format!(
+                "<tr><th>{}</th><td>{}</td></tr>\n",
+                escape(k),
+                escape(&v)
+            ));
+        }
+    }
+    h.push_str("</table>\n<h3>Contents</h3>\n<table>\n<tr><th>object</th><th>shape</th><th>dtype</th><th>units</th></tr>\n");
+    let mut rows = Vec::new();
+    summary_rows(&tree, &mut rows, 0);
+    for r in rows.iter().take(400) {
+        h.push_str(&r);
+    }
+    if rows.len() > 400 {
+        h.push_str(&format!(
+            "<tr><td colspan=4>… {} more (rangebody inspect)</td></tr>\n",
+            rows.len() - 400
+        ));
+    }
+    h.push_str("</table>\n");
+    let sections = [
+        ("capture_", "Captures (white frames)"),
+        ("decode_", "Decoded code maps and masks"),
+        ("range_", "Range images (depth)"),
+        ("fusion", "Fused surface"),
+        ("skin", "Skin"),
+        ("anatomy", "Anatomy"),
+        ("pose_", "Poses"),
+    ];
+    for (prefix, heading) in sections {
+        let these: Vec<&Picture> = pics.iter().filter(|p| p.file.starts_with(prefix)).collect();
+        if these.is_empty() {
+            continue;
+        }
+        h.push_str(&format!("<h2>{}</h2>\n", escape(heading)));
+        for p in these {
+            h.push_str(&format!(
+                "<figure><a href=\"{f}\"><img src=\"{f}\" alt=\"{o}\"></a>\
+                 <figcaption>{c} ({w}×{hh}) <code>{o}</code></figcaption></figure>\n",
+                f = escape(&p.file),
+                o = escape(&p.object),
+                c = escape(&p.caption),
+                w = p.width,
+                hh = p.height
+            ));
+        }
+    }
+    h.push_str("</body>\n</html>\n");
+    Ok(h)
+}
+
+/// Rows of the summary table from `Archive::tree`'s JSON (groups with `children` by
+/// name, datasets with `shape`, `dtype` and `attributes.units`).
+fn summary_rows(node: &serde_json::Value, rows: &mut Vec<String>, depth: usize) {
+    let Some(children) = node.get("children").and_then(|c| c.as_object()) else {
+        return;
+    };
+    let pad = "&nbsp;".repeat(3 * depth);
+    for (name, c) in children {
+        if let Some(shape) = c.get("shape") {
+            let dtype = c.get("dtype").and_then(|v| v.as_str()).unwrap_or("");
+            let units = c
+                .get("attributes")
+                .and_then(|a| a.get("units"))
+                .map(|u| {
+                    u.as_str()
+                        .map(str::to_string)
+                        .unwrap_or_else(|| u.to_string())
+                })
+                .unwrap_or_default();
+            rows.push(format!(
+                "<tr><td>{pad}{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
+                escape(name),
+                escape(&shape.to_string()),
+                escape(dtype),
+                escape(&units)
+            ));
+        } else {
+            rows.push(format!(
+                "<tr><td>{pad}<b>{}/</b></td><td></td><td></td><td></td></tr>\n",
+                escape(name)
+            ));
+            summary_rows(c, rows, depth + 1);
+        }
+    }
+}
