@@ -66,6 +66,17 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Check the archive against its provenance: every recorded output's checksum against
+    /// the stored dataset (tampered, missing), every recorded input's (stale), and datasets
+    /// no record covers (unrecorded); non-zero exit when anything is found.
+    Verify {
+        archive: PathBuf,
+        /// Only this stage's records (e.g. fuse, skin, fit).
+        #[arg(long)]
+        stage: Option<String>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Print the archive schema (JSON) or the format document generated from it.
     Schema {
         #[arg(long)]
@@ -423,6 +434,54 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             } else {
                 print!("{}", render_tree("/", &t, 0));
                 print!("{}", render_provenance(&t));
+            }
+        }
+        Command::Verify {
+            archive,
+            stage,
+            json,
+        } => {
+            let a = Archive::open(&archive)?;
+            let v = a.verify(stage.as_deref())?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"file": archive, "verified": v.problems.is_empty(), "records": v.records, "datasets": v.datasets, "problems": v.problems})
+                );
+            } else if v.problems.is_empty() {
+                say(
+                    q,
+                    format!(
+                        "{}: verified: {} datasets of {} records match their checksums{}",
+                        archive.display(),
+                        v.datasets,
+                        v.records,
+                        if stage.is_none() {
+                            "; every dataset is recorded"
+                        } else {
+                            ""
+                        }
+                    ),
+                );
+            } else {
+                for p in &v.problems {
+                    let by = if p.stage.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" ({} → {})", p.stage, p.record)
+                    };
+                    eprintln!(
+                        "{}: {} {}{by}: {}",
+                        archive.display(),
+                        p.kind,
+                        p.object,
+                        p.detail
+                    );
+                }
+                eprintln!("{}: {} problem(s)", archive.display(), v.problems.len());
+            }
+            if !v.problems.is_empty() {
+                return Ok(ExitCode::from(2));
             }
         }
         Command::Validate { archive, json } => {
@@ -2245,6 +2304,17 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
                 )?;
                 pb.inc(1);
             }
+        }
+        // the truth and the designed rig are the simulator's outputs too
+        let what = serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "rig": design, "floor": floor});
+        a.record_provenance("simulate", "truth", what.clone(), &[])?;
+        for st in &stations {
+            a.record_provenance(
+                "simulate",
+                &format!("rig/stations/{}", st.name),
+                what.clone(),
+                &[],
+            )?;
         }
         Ok(())
     })?;

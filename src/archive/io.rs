@@ -1614,21 +1614,36 @@ impl Archive {
             }
             Ok(serde_json::Value::Object(m))
         };
-        let mut outputs = Vec::new();
-        for name in self.children(output_group) {
-            let p = join(output_group, &name);
-            if self.file.dataset(&p).is_ok() {
-                outputs.push(p);
+        let outputs = self.datasets_under(output_group);
+        let key = format!("/{}", output_group.trim_matches('/'));
+        // the group now belongs to this record: earlier records of it, of a group inside
+        // it or of one holding it (by any stage) no longer describe what is stored
+        for other in self.children("provenance") {
+            let og = format!("provenance/{other}");
+            let Ok(mut m) =
+                self.get_json::<serde_json::Map<String, serde_json::Value>>(&og, "records")
+            else {
+                continue;
+            };
+            let before = m.len();
+            m.retain(|k, _| !overlaps(k, &key));
+            if m.len() != before {
+                if other == stage {
+                    records = m;
+                } else {
+                    self.set_str(&og, "records", &serde_json::to_string(&m).expect("json"))?;
+                }
             }
         }
         let now = super::now_iso8601();
         records.insert(
-            format!("/{}", output_group.trim_start_matches('/')),
+            key,
             serde_json::json!({
                 "parameters": parameters,
                 "inputs": sums(inputs)?,
                 "outputs": sums(&outputs)?,
                 "tool_version": env!("CARGO_PKG_VERSION"),
+                "git_commit": option_env!("RANGEBODY_GIT_COMMIT").unwrap_or("unknown"),
                 "time": now,
             }),
         );
@@ -1641,6 +1656,121 @@ impl Archive {
             "records",
             &serde_json::to_string(&records).expect("serialises"),
         )
+    }
+
+    /// Every dataset at or below `group` (paths, sorted; the group itself if it is one).
+    pub fn datasets_under(&self, group: &str) -> Vec<String> {
+        let g = group.trim_matches('/');
+        if !g.is_empty() && self.file.dataset(g).is_ok() {
+            return vec![g.to_string()];
+        }
+        let mut out = Vec::new();
+        for name in self.children(if g.is_empty() { "/" } else { g }) {
+            let p = if g.is_empty() { name } else { join(g, &name) };
+            if self.file.dataset(&p).is_ok() {
+                out.push(p);
+            } else {
+                out.extend(self.datasets_under(&p));
+            }
+        }
+        out.sort();
+        out
+    }
+
+    /// Checks the archive against its provenance (only `stage`'s records with `Some`):
+    /// each recorded output's checksum against the dataset now stored (tampered, or
+    /// missing), each recorded input's against the dataset now stored (the record is
+    /// stale: its input changed after it ran), and, checking every stage, datasets no
+    /// record covers (unrecorded: nothing vouches for them).
+    pub fn verify(&self, stage: Option<&str>) -> Result<Verification> {
+        let mut v = Verification::default();
+        let mut covered = std::collections::BTreeSet::new();
+        let mut sums: BTreeMap<String, Option<String>> = BTreeMap::new();
+        let mut sum = |p: &str| -> Option<String> {
+            let p = p.trim_start_matches('/').to_string();
+            sums.entry(p.clone())
+                .or_insert_with(|| dataset_checksum(self, &p).ok())
+                .clone()
+        };
+        let stages = self.children("provenance");
+        if let Some(s) = stage {
+            if !stages.iter().any(|x| x == s) {
+                return Err(self.err(
+                    "provenance",
+                    format!(
+                        "no records of stage '{s}' (stages recorded: {})",
+                        list_or_none(&stages)
+                    ),
+                ));
+            }
+        }
+        for st in &stages {
+            let records: serde_json::Map<String, serde_json::Value> = self
+                .get_json(&format!("provenance/{st}"), "records")
+                .unwrap_or_default();
+            for (output, rec) in &records {
+                for (p, want) in rec["outputs"].as_object().into_iter().flatten() {
+                    covered.insert(p.trim_start_matches('/').to_string());
+                    if stage.is_some_and(|s| s != st) {
+                        continue;
+                    }
+                    v.datasets += 1;
+                    let kind = match sum(p) {
+                        None => Some("missing"),
+                        Some(got) if Some(got.as_str()) != want.as_str() => Some("tampered"),
+                        _ => None,
+                    };
+                    if let Some(kind) = kind {
+                        v.problems.push(VerifyProblem {
+                            kind: kind.into(),
+                            object: p.clone(),
+                            stage: st.clone(),
+                            record: output.clone(),
+                            detail: match kind {
+                                "missing" => "recorded as an output, not in the archive".into(),
+                                _ => format!(
+                                    "its bytes differ from what {st} wrote (recorded {}…)",
+                                    want.as_str().unwrap_or("?").get(..19).unwrap_or("?")
+                                ),
+                            },
+                        });
+                    }
+                }
+                if stage.is_some_and(|s| s != st) {
+                    continue;
+                }
+                v.records += 1;
+                for (p, want) in rec["inputs"].as_object().into_iter().flatten() {
+                    let now = sum(p);
+                    if now.as_deref() != want.as_str() {
+                        v.problems.push(VerifyProblem {
+                            kind: "stale".into(),
+                            object: output.clone(),
+                            stage: st.clone(),
+                            record: output.clone(),
+                            detail: format!(
+                                "made from {p}, which {} since",
+                                if now.is_some() { "changed" } else { "is gone" }
+                            ),
+                        });
+                    }
+                }
+            }
+        }
+        if stage.is_none() {
+            for p in self.datasets_under("/") {
+                if !covered.contains(&p) {
+                    v.problems.push(VerifyProblem {
+                        kind: "unrecorded".into(),
+                        object: format!("/{p}"),
+                        stage: String::new(),
+                        record: String::new(),
+                        detail: "no stage's record covers it".into(),
+                    });
+                }
+            }
+        }
+        Ok(v)
     }
 
     /// Datasets of a group (paths), for provenance inputs.
@@ -1724,6 +1854,38 @@ fn list_or_none(v: &[String]) -> String {
     } else {
         v.join(", ")
     }
+}
+
+/// Whether two archive paths are the same object or one holds the other.
+fn overlaps(a: &str, b: &str) -> bool {
+    let (a, b) = (a.trim_matches('/'), b.trim_matches('/'));
+    a == b
+        || a.starts_with(&format!("{b}/"))
+        || b.starts_with(&format!("{a}/"))
+        || a.is_empty()
+        || b.is_empty()
+}
+
+/// What [`Archive::verify`] found.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct Verification {
+    /// Records and recorded output datasets checked.
+    pub records: usize,
+    pub datasets: usize,
+    pub problems: Vec<VerifyProblem>,
+}
+
+/// One finding of [`Archive::verify`].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct VerifyProblem {
+    /// `tampered`, `missing`, `stale` or `unrecorded`.
+    pub kind: String,
+    /// The dataset (tampered, missing, unrecorded) or the stale output group.
+    pub object: String,
+    pub stage: String,
+    /// The record's output group.
+    pub record: String,
+    pub detail: String,
 }
 
 /// `sha256:HEX` over the dataset's dtype name, shape and little-endian bytes.

@@ -9,7 +9,7 @@ mod checks;
 mod io;
 
 pub use checks::{validate, Problem};
-pub use io::dataset_checksum;
+pub use io::{dataset_checksum, Verification, VerifyProblem};
 
 use crate::error::{Error, Result};
 use crate::schema::Schema;
