@@ -319,7 +319,7 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
             v.map(|x| (x / l) as f32)
         })
         .collect();
-    let nodes = tangential_relax(nodes, &normals, &faces);
+    let nodes = tangential_relax(nodes, &normals, &faces, spacing);
     // springs: 26-neighbour cells with agreeing normals, and every face edge
     let node_of: HashMap<[i32; 3], u32> = order
         .iter()
@@ -364,15 +364,19 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
     })
 }
 
-/// Evens out the net: each node moves half way towards the mean of its face neighbours,
-/// within its tangent plane (so it stays on the surface to second order), twice (Jacobi
-/// sweeps: the result does not depend on the order). Two cells' means can lie arbitrarily
-/// close across their shared face; the slivers this leaves (edges of 0.2 mm in a 2 mm
-/// net) fold over under the smallest differential motion.
+/// Evens out slivers: a node with a face edge shorter than `SLIVER` × the spacing moves
+/// half way towards the mean of its face neighbours, within its tangent plane (so it stays
+/// on the surface to second order), in Jacobi sweeps (the result does not depend on the
+/// order). Two cells' means can lie arbitrarily close across their shared face; such an
+/// edge (0.24 mm in a 2 mm net) made faces that folded over under the smallest
+/// differential motion when the model was bent. Moving every node instead made other
+/// edges short (on the demo's skin 20 → 54 edges under 0.3 mm) and the cloth's solve
+/// four times slower.
 fn tangential_relax(
     mut x: Vec<[f64; 3]>,
     normals: &[[f32; 3]],
     faces: &[[u32; 3]],
+    spacing: f64,
 ) -> Vec<[f64; 3]> {
     let n = x.len();
     let mut edges: Vec<[u32; 2]> = faces
@@ -382,11 +386,16 @@ fn tangential_relax(
     edges.sort_unstable();
     edges.dedup();
     let (off, nbr) = adjacency(n, &edges);
+    let short = SLIVER * spacing;
     for _ in 0..TANGENTIAL_SWEEPS {
         let prev = x.clone();
         for i in 0..n {
             let ring = &nbr[off[i] as usize..off[i + 1] as usize];
-            if ring.is_empty() {
+            if ring.is_empty()
+                || ring
+                    .iter()
+                    .all(|&j| dist(prev[i], prev[j as usize]) >= short)
+            {
                 continue;
             }
             let mut c = [0.0; 3];
@@ -405,6 +414,9 @@ fn tangential_relax(
     }
     x
 }
+
+/// A face edge shorter than this fraction of the spacing marks a sliver.
+const SLIVER: f64 = 0.25;
 
 /// Sweeps of [`tangential_relax`].
 const TANGENTIAL_SWEEPS: usize = 2;

@@ -272,5 +272,59 @@ def pose_exports():
 
 check("pose exports: skin, .pvd and temporal VTKHDF steps, posed anatomy", pose_exports)
 
+
+def verify_detects_flips():
+    """`rangebody verify` passes on both demo archives; a byte flipped with h5py in one
+    dataset of every group of a copy makes it fail, naming that dataset; restored, it passes."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    exe = ROOT / "target" / "release" / "rangebody"
+
+    def verify(a):
+        r = subprocess.run([str(exe), "verify", str(a), "--json"], capture_output=True, text=True)
+        v = json.loads(r.stdout)
+        assert (r.returncode == 0) == v["verified"], (r.returncode, v)
+        return v
+
+    for a in (demo / "chessboard.h5", demo / "phantom.h5"):
+        v = verify(a)
+        assert v["verified"], (a.name, v["problems"][:5])
+    with tempfile.TemporaryDirectory() as tmp:
+        c = Path(tmp) / "chessboard.h5"
+        shutil.copy(demo / "chessboard.h5", c)
+        with h5py.File(c, "r") as f:
+            paths = []
+            f.visititems(lambda n, o: paths.append(n) if isinstance(o, h5py.Dataset) else None)
+        seen, sample = set(), []
+        for p in paths:
+            parent = p.rsplit("/", 1)[0]
+            if parent not in seen and not p.startswith("provenance"):
+                seen.add(parent)
+                sample.append(p)
+        assert len(sample) >= 5, sample
+        for p in sample:
+            with h5py.File(c, "r+") as f:
+                d = f[p]
+                a = d[...]
+                if a.size == 0:
+                    continue
+                b = a.view(np.uint8).reshape(-1)
+                b[0] ^= 1
+                d[...] = a
+            v = verify(c)
+            tampered = [q["object"] for q in v["problems"] if q["kind"] == "tampered"]
+            assert tampered == ["/" + p], (p, v["problems"][:3])
+            with h5py.File(c, "r+") as f:
+                d = f[p]
+                a = d[...]
+                a.view(np.uint8).reshape(-1)[0] ^= 1
+                d[...] = a
+        assert verify(c)["verified"]
+
+
+check("verify: both archives pass; a byte flipped with h5py in any group is named", verify_detects_flips)
+
 print(f"{passed} passed, {failed} failed")
 sys.exit(1 if failed else 0)
