@@ -257,7 +257,7 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
 fn preview_shows_every_artifact(a: &std::path::Path) {
     let before = common::sha(a);
     let dir = a.with_file_name("preview");
-    let out = ok(&[&"preview", &a, &dir, &"--json"]);
+    let out = common::ok(&[&"preview", &a, &dir, &"--json"]);
     assert_eq!(before, common::sha(a), "preview changed the archive");
     let p: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let pics = p["pictures"].as_array().unwrap();
