@@ -379,13 +379,7 @@ fn tangential_relax(
     spacing: f64,
 ) -> Vec<[f64; 3]> {
     let n = x.len();
-    let mut edges: Vec<[u32; 2]> = faces
-        .iter()
-        .flat_map(|t| (0..3).map(move |e| [t[e].min(t[(e + 1) % 3]), t[e].max(t[(e + 1) % 3])]))
-        .collect();
-    edges.sort_unstable();
-    edges.dedup();
-    let (off, nbr) = adjacency(n, &edges);
+    let (off, nbr) = adjacency(n, &face_edges(faces));
     let short = SLIVER * spacing;
     for _ in 0..TANGENTIAL_SWEEPS {
         let prev = x.clone();
@@ -413,6 +407,17 @@ fn tangential_relax(
         }
     }
     x
+}
+
+/// The faces' edges, each once, as (smaller, larger) index pairs, sorted.
+pub fn face_edges(faces: &[[u32; 3]]) -> Vec<[u32; 2]> {
+    let mut e: Vec<[u32; 2]> = faces
+        .iter()
+        .flat_map(|t| (0..3).map(move |k| [t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3])]))
+        .collect();
+    e.sort_unstable();
+    e.dedup();
+    e
 }
 
 /// A face edge shorter than this fraction of the spacing marks a sliver.

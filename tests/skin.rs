@@ -46,13 +46,7 @@ fn sheet(irregular: bool) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
 }
 
 fn edges(faces: &[[u32; 3]]) -> Vec<[u32; 2]> {
-    let mut e: Vec<[u32; 2]> = faces
-        .iter()
-        .flat_map(|t| (0..3).map(move |k| [t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3])]))
-        .collect();
-    e.sort_unstable();
-    e.dedup();
-    e
+    rangebody::skin::face_edges(faces)
 }
 
 /// Displacement of the sheet when its centre node is pulled 2 mm along (1, 1)/√2, the
