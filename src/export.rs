@@ -877,10 +877,10 @@ fn save_png(path: &Path, w: usize, h: usize, rgb: Vec<u8>) -> Result<()> {
         .map_err(|e| Error::bad_input(path, format!("cannot write PNG: {e}")))
 }
 
-/// Writes PNG previews: code maps in a colour map (black where not valid), masks in
-/// black and white, contrast in grey. With `only`, just that dataset to `out`;
-/// otherwise `STEM_<dataset>.png` beside `out` for each.
-pub fn export_decode_png(d: &Decoded, out: &Path, only: Option<&str>) -> Result<Vec<PathBuf>> {
+/// A decode's pictures, as (name, RGB rows): per axis its code map (turbo over its codes,
+/// black where not valid, named by the axis) and mask (`AXIS_valid`), then `valid`, `lit`
+/// and `contrast` (grey, stretched to its maximum).
+pub fn decode_images(d: &Decoded) -> Vec<(String, Vec<u8>)> {
     let (h, w) = d.shape();
     let mut images: Vec<(String, Vec<u8>)> = Vec::new();
     for a in &d.axes {
@@ -908,6 +908,15 @@ pub fn export_decode_png(d: &Decoded, out: &Path, only: Option<&str>) -> Result<
             .flat_map(|&c| [((c.max(0.0) / cmax) * 255.0) as u8; 3])
             .collect(),
     ));
+    images
+}
+
+/// Writes PNG previews: code maps in a colour map (black where not valid), masks in
+/// black and white, contrast in grey. With `only`, just that dataset to `out`;
+/// otherwise `STEM_<dataset>.png` beside `out` for each.
+pub fn export_decode_png(d: &Decoded, out: &Path, only: Option<&str>) -> Result<Vec<PathBuf>> {
+    let (h, w) = d.shape();
+    let images = decode_images(d);
     let mut written = Vec::new();
     if let Some(name) = only {
         let (_, rgb) = images

@@ -218,11 +218,10 @@ fn white_frame(cap: &crate::capture::Capture) -> (Image, &'static str) {
     let (pixels, which) = match white {
         Some(k) => (frame(k), "white frame"),
         None => {
+            let sums: Vec<f64> = (0..n).map(|k| frame(k).iter().sum()).collect();
+            // the first of the brightest
             let best = (0..n)
-                .max_by(|&i, &j| {
-                    let s = |k| frame(k).iter().sum::<f64>();
-                    s(i).total_cmp(&s(j)).then(j.cmp(&i))
-                })
+                .max_by(|&i, &j| sums[i].total_cmp(&sums[j]).then(j.cmp(&i)))
                 .unwrap_or(0);
             (
                 frame(best),
@@ -238,32 +237,23 @@ fn white_frame(cap: &crate::capture::Capture) -> (Image, &'static str) {
     ((w, h, rgb), which)
 }
 
-/// Each axis's code map (colour map over its codes, black where not valid) and the
-/// decode's valid mask.
+/// Each axis's code map and the decode's valid mask, from the export's decode pictures.
 fn decode_maps(d: &crate::decode::Decoded) -> Vec<(String, Image)> {
     let (h, w) = d.shape();
-    let mut out = Vec::new();
-    for a in &d.axes {
-        let max = a.code.iter().copied().max().unwrap_or(1).max(1) as f64;
-        let rgb = a
-            .code
-            .iter()
-            .zip(a.valid.iter())
-            .flat_map(|(&c, &v)| {
-                if v != 0 {
-                    turbo(c as f64 / max)
-                } else {
-                    [0, 0, 0]
-                }
-            })
-            .collect();
-        out.push((format!("{}_code", a.axis.name()), (w, h, rgb)));
-    }
-    out.push((
-        "valid".into(),
-        (w, h, d.valid.iter().flat_map(|&v| [v * 255; 3]).collect()),
-    ));
-    out
+    let axes: Vec<&str> = d.axes.iter().map(|a| a.axis.name()).collect();
+    export::decode_images(d)
+        .into_iter()
+        .filter_map(|(name, rgb)| {
+            let name = if axes.contains(&name.as_str()) {
+                format!("{name}_code")
+            } else if name == "valid" {
+                name
+            } else {
+                return None;
+            };
+            Some((name, (w, h, rgb)))
+        })
+        .collect()
 }
 
 /// Range: each point's distance from the camera's centre `eye` (without one, depth along
