@@ -67,15 +67,35 @@ pub enum Command {
         json: bool,
     },
     /// Check the archive against its provenance: every recorded output's checksum against
-    /// the stored dataset (tampered, missing), every recorded input's (stale), and datasets
-    /// no record covers (unrecorded); non-zero exit when anything is found.
+    /// the stored dataset (tampered, missing), every record's inputs (stale: an input
+    /// changed since, or was made by a stale record), and datasets no record covers
+    /// (unrecorded); with --recompute, also re-run the stages on a copy and compare their
+    /// outputs bit for bit (not reproduced). Non-zero exit when anything is found.
     Verify {
         archive: PathBuf,
         /// Only this stage's records (e.g. fuse, skin, fit).
         #[arg(long)]
         stage: Option<String>,
+        /// Re-run every recorded stage (or --stage) on a temporary copy of the archive from
+        /// its recorded command, in pipeline order, and compare each output with the stored
+        /// one bit for bit.
+        #[arg(long)]
+        recompute: bool,
         #[arg(long)]
         json: bool,
+    },
+    /// Re-run a stage from its recorded command lines (one per record: decode and
+    /// triangulate per capture, calibrate per station, deform per pose). Refuses stale
+    /// inputs unless --force.
+    Rerun {
+        /// The stage: calibrate, decode, triangulate, fuse, skin, fit or deform.
+        stage: String,
+        archive: PathBuf,
+        /// Only the record of this output group (e.g. /poses/bend, /range/station0/pos0).
+        #[arg(long)]
+        output: Option<String>,
+        #[arg(long)]
+        force: bool,
     },
     /// Print the archive schema (JSON) or the format document generated from it.
     Schema {
@@ -245,6 +265,55 @@ pub struct StageArgs {
     /// Stage parameter, KEY=VALUE (repeatable).
     #[arg(long = "param", value_name = "KEY=VALUE")]
     pub params: Vec<String>,
+    /// Run even when an input was made from data that changed since (a stale input; see
+    /// `inspect` and `verify`).
+    #[arg(long)]
+    pub force: bool,
+}
+
+impl StageArgs {
+    /// These options as the command line `rerun` repeats: `run STAGE` with the selection
+    /// and the parameters (not the archive, not --force), then `extra`.
+    pub fn command(&self, stage: &str, extra: &[String]) -> Vec<String> {
+        let mut v = vec!["run".to_string(), stage.to_string()];
+        if let Some(s) = &self.station {
+            v.extend(["--station".to_string(), s.clone()]);
+        }
+        for p in &self.position {
+            v.extend(["--position".to_string(), p.clone()]);
+        }
+        for kv in &self.params {
+            v.extend(["--param".to_string(), kv.clone()]);
+        }
+        v.extend(extra.iter().cloned());
+        v
+    }
+
+    /// The same options narrowed to one station.
+    fn only_station(&self, station: &str) -> StageArgs {
+        StageArgs {
+            station: Some(station.to_string()),
+            ..self.clone()
+        }
+    }
+
+    /// The same options narrowed to one station and capture.
+    fn only(&self, station: &str, position: &str) -> StageArgs {
+        StageArgs {
+            station: Some(station.to_string()),
+            position: vec![position.to_string()],
+            ..self.clone()
+        }
+    }
+}
+
+/// `--name value` pairs of a command line, leaving out absent options.
+fn opts(pairs: &[(&str, Option<String>)]) -> Vec<String> {
+    pairs
+        .iter()
+        .filter_map(|(k, v)| v.as_ref().map(|v| [format!("--{k}"), v.clone()]))
+        .flatten()
+        .collect()
 }
 
 #[derive(Subcommand, Debug)]
@@ -428,31 +497,60 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Inspect { archive, json } => {
             let a = Archive::open(&archive)?;
-            let t = a.tree()?;
+            let mut t = a.tree()?;
+            let stale: std::collections::BTreeMap<(String, String), String> = a
+                .stale_records()
+                .into_iter()
+                .map(|(r, why)| ((r.stage, r.output), why))
+                .collect();
             if json {
+                t["stale"] = stale
+                    .iter()
+                    .map(|((stage, output), why)| {
+                        serde_json::json!({"stage": stage, "output": output, "why": why})
+                    })
+                    .collect();
                 println!("{}", serde_json::to_string_pretty(&t).expect("json"));
             } else {
                 print!("{}", render_tree("/", &t, 0));
-                print!("{}", render_provenance(&t));
+                print!("{}", render_provenance(&t, &stale));
             }
+        }
+        Command::Rerun {
+            stage,
+            archive,
+            output,
+            force,
+        } => {
+            rerun(&stage, &archive, output.as_deref(), force, q)?;
         }
         Command::Verify {
             archive,
             stage,
+            recompute,
             json,
         } => {
             let a = Archive::open(&archive)?;
-            let v = a.verify(stage.as_deref())?;
+            let mut v = a.verify(stage.as_deref())?;
+            drop(a);
+            if recompute {
+                v.recomputed = Some(recompute_stages(
+                    &archive,
+                    stage.as_deref(),
+                    &mut v,
+                    q || json,
+                )?);
+            }
             if json {
                 println!(
                     "{}",
-                    serde_json::json!({"file": archive, "verified": v.problems.is_empty(), "records": v.records, "datasets": v.datasets, "problems": v.problems})
+                    serde_json::json!({"file": archive, "verified": v.problems.is_empty(), "records": v.records, "datasets": v.datasets, "recomputed": v.recomputed, "sources": v.sources, "problems": v.problems})
                 );
             } else if v.problems.is_empty() {
                 say(
                     q,
                     format!(
-                        "{}: verified: {} datasets of {} records match their checksums{}",
+                        "{}: verified: {} datasets of {} records match their checksums{}{}",
                         archive.display(),
                         v.datasets,
                         v.records,
@@ -460,6 +558,20 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                             "; every dataset is recorded"
                         } else {
                             ""
+                        },
+                        match v.recomputed {
+                            Some(n) => format!(
+                                "; re-running {n} records gave the same bytes{}",
+                                if v.sources > 0 {
+                                    format!(
+                                        " ({} records of imports and simulate are sources, not re-run)",
+                                        v.sources
+                                    )
+                                } else {
+                                    String::new()
+                                }
+                            ),
+                            None => String::new(),
                         }
                     ),
                 );
@@ -531,6 +643,203 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The stages `run` offers, in the order the pipeline runs them (the order
+/// `verify --recompute` re-runs them in).
+pub const PIPELINE: [&str; 7] = [
+    "calibrate",
+    "decode",
+    "triangulate",
+    "fuse",
+    "skin",
+    "fit",
+    "deform",
+];
+
+/// `rangebody rerun`: a stage again from its recorded command lines (each distinct one
+/// once, in record order); returns how many ran.
+pub fn rerun(
+    stage: &str,
+    archive: &Path,
+    output: Option<&str>,
+    force: bool,
+    q: bool,
+) -> Result<usize> {
+    let a = Archive::open(archive)?;
+    let records: Vec<archive::Record> = a
+        .records()
+        .into_iter()
+        .filter(|r| {
+            r.stage == stage
+                && output.is_none_or(|o| r.output.trim_matches('/') == o.trim_matches('/'))
+        })
+        .collect();
+    if records.is_empty() {
+        return Err(Error::MissingInput {
+            file: archive.to_path_buf(),
+            msg: match output {
+                Some(o) => format!("no record of stage '{stage}' for {o} to rerun"),
+                None => format!(
+                    "no records of stage '{stage}' to rerun (stages recorded: {})",
+                    a.children("provenance").join(", ")
+                ),
+            },
+        });
+    }
+    let mut commands: Vec<Vec<String>> = Vec::new();
+    for r in &records {
+        match &r.command {
+            Some(c) if c.len() >= 2 && c[0] == "run" && c[1] == stage => {
+                if !commands.contains(c) {
+                    commands.push(c.clone());
+                }
+            }
+            Some(c) => {
+                return Err(Error::Archive {
+                    file: archive.to_path_buf(),
+                    object: format!("/provenance/{stage}"),
+                    msg: format!(
+                        "the record of {} holds the command `{}`, not `run {stage} …`",
+                        r.output,
+                        c.join(" ")
+                    ),
+                })
+            }
+            None => {
+                return Err(Error::MissingInput {
+                    file: archive.to_path_buf(),
+                    msg: format!(
+                        "{} has no recorded command: {}",
+                        r.output,
+                        if PIPELINE.contains(&stage) {
+                            "it was written before commands were recorded; run the stage by hand"
+                        } else {
+                            "imports and simulate bring data from outside and are not re-run; run their command again"
+                        }
+                    ),
+                })
+            }
+        }
+    }
+    drop(a);
+    for c in &commands {
+        let mut argv: Vec<std::ffi::OsString> = vec!["rangebody".into()];
+        if q {
+            argv.push("--quiet".into());
+        }
+        argv.extend(c.iter().map(std::ffi::OsString::from));
+        argv.push(archive.as_os_str().to_owned());
+        if force {
+            argv.push("--force".into());
+        }
+        say(
+            q,
+            format!("rerun: rangebody {} {}", c.join(" "), archive.display()),
+        );
+        let cli = <Cli as clap::Parser>::try_parse_from(&argv).map_err(|e| Error::Archive {
+            file: archive.to_path_buf(),
+            object: format!("/provenance/{stage}"),
+            msg: format!(
+                "the recorded command `{}` does not parse: {}",
+                c.join(" "),
+                e.to_string().lines().next().unwrap_or("")
+            ),
+        })?;
+        run(cli)?;
+    }
+    Ok(commands.len())
+}
+
+/// Removes a file when dropped (the copy `verify --recompute` works on).
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// `verify --recompute`: re-runs the recorded stages (or `stage`) on a copy of the archive
+/// in pipeline order and adds a `not reproduced` problem for every recorded output whose
+/// recomputed bytes differ; returns how many records were re-run.
+fn recompute_stages(
+    archive: &Path,
+    stage: Option<&str>,
+    v: &mut archive::Verification,
+    q: bool,
+) -> Result<usize> {
+    if let Some(s) = stage {
+        if !PIPELINE.contains(&s) {
+            return Err(Error::Param(format!(
+                "--recompute --stage {s}: only the stages `run` offers are re-run ({}); imports and simulate are sources",
+                PIPELINE.join(", ")
+            )));
+        }
+    }
+    let records = Archive::open(archive)?.records();
+    let chosen = |r: &archive::Record| stage.is_none_or(|s| s == r.stage);
+    v.sources = records
+        .iter()
+        .filter(|r| chosen(r) && !PIPELINE.contains(&r.stage.as_str()))
+        .count();
+    let name = archive
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let copy = RemoveOnDrop(
+        archive.with_file_name(format!(".{name}.recompute-{}.h5", std::process::id())),
+    );
+    std::fs::copy(archive, &copy.0).map_err(Error::io(&copy.0))?;
+    let mut failed = Vec::new();
+    for st in PIPELINE {
+        if !records.iter().any(|r| r.stage == st && chosen(r)) {
+            continue;
+        }
+        say(q, format!("recomputing {st} on a copy"));
+        if let Err(e) = rerun(st, &copy.0, None, true, true) {
+            failed.push(st);
+            v.problems.push(archive::VerifyProblem {
+                kind: "not reproduced".into(),
+                object: format!("/provenance/{st}"),
+                stage: st.into(),
+                record: String::new(),
+                detail: format!("re-running it failed: {e}"),
+            });
+        }
+    }
+    let c = Archive::open(&copy.0)?;
+    let mut n = 0;
+    for r in records
+        .iter()
+        .filter(|r| chosen(r) && PIPELINE.contains(&r.stage.as_str()))
+    {
+        if failed.contains(&r.stage.as_str()) {
+            continue;
+        }
+        n += 1;
+        for (path, want) in &r.outputs {
+            let got = archive::dataset_checksum(&c, path.trim_start_matches('/')).ok();
+            if got.as_deref() != Some(want.as_str()) {
+                v.problems.push(archive::VerifyProblem {
+                    kind: "not reproduced".into(),
+                    object: path.clone(),
+                    stage: r.stage.clone(),
+                    record: r.output.clone(),
+                    detail: match got {
+                        None => "re-running the stage did not write it".into(),
+                        Some(g) => format!(
+                            "re-running `{}` gives other bytes ({}… instead of {}…)",
+                            r.command.as_deref().unwrap_or_default().join(" "),
+                            g.get(..19).unwrap_or("?"),
+                            want.get(..19).unwrap_or("?")
+                        ),
+                    },
+                });
+            }
+        }
+    }
+    Ok(n)
+}
+
 fn file_sha256(path: &Path) -> Result<String> {
     use sha2::Digest;
     let bytes = std::fs::read(path).map_err(Error::io(path))?;
@@ -588,6 +897,7 @@ pub fn import_captures(
             "import_captures",
             &g,
             serde_json::json!({"source": dir.display().to_string(), "layout": cap.layout.name, "files": names}),
+            &[],
             &[],
         )
     })?;
@@ -649,6 +959,7 @@ pub fn import_calibration(
             "import_calibration",
             &format!("rig/stations/{station}"),
             serde_json::json!({"source": file.display().to_string(), "sha256": file_sha256(file)?, "projector_size": size, "coded": coded, "world": world}),
+            &[],
             &[],
         )
     })?;
@@ -751,6 +1062,7 @@ pub fn import_range(
             &gp,
             serde_json::json!({"source": file.display().to_string(), "sha256": sha, "scale": scale, "pose": {"r": pose.r.as_slice(), "t": pose.t.as_slice()}}),
             &[],
+            &[],
         )
     })?;
     say(
@@ -819,6 +1131,21 @@ pub fn run_fuse(args: &FuseArgs, q: bool) -> Result<()> {
             params.voxel
         )));
     }
+    // what fuse_views reads: the range images, their stations, the captures' white and
+    // black frames (for the empty pixels)
+    let mut ds: Vec<String> = Vec::new();
+    for (s, p) in &pairs {
+        ds.extend(a.datasets_of(&format!("range/{s}/{p}")));
+        if a.stations().contains(s) {
+            ds.extend(a.datasets_of(&format!("rig/stations/{s}")));
+        }
+        if empty_level > 0.0 {
+            ds.extend(a.datasets_of(&format!("captures/{s}/{p}")));
+        }
+    }
+    ds.sort();
+    ds.dedup();
+    a.check_fresh("fuse", &ds, args.stage.force)?;
     let pb = crate::progress::bar(pairs.len() as u64 + 1, "fuse", q);
     let (views, inputs, mut zs) = fuse_views(&a, &pairs, empty_level, &pb)?;
     params.floor = match floor.as_str() {
@@ -836,10 +1163,6 @@ pub fn run_fuse(args: &FuseArgs, q: bool) -> Result<()> {
     drop(zs);
     let fused = crate::fuse::fuse(&views, &params).map_err(Error::Param)?;
     pb.finish_and_clear();
-    let ds: Vec<String> = pairs
-        .iter()
-        .flat_map(|(s, p)| a.datasets_of(&format!("range/{s}/{p}")))
-        .collect();
     drop(a);
     drop(views);
     Archive::modify(&args.stage.archive, |a| {
@@ -849,6 +1172,9 @@ pub fn run_fuse(args: &FuseArgs, q: bool) -> Result<()> {
             "fusion",
             serde_json::to_value(params).expect("json"),
             &ds,
+            &args
+                .stage
+                .command("fuse", &opts(&[("voxel", Some(args.voxel.to_string()))])),
         )
     })?;
     let (sparse, dense) = fused.label_bytes();
@@ -989,8 +1315,9 @@ pub fn run_skin(args: &SkinArgs, q: bool) -> Result<()> {
         )));
     }
     let a = Archive::open(&args.stage.archive)?;
-    let fused = a.read_fusion()?;
     let inputs = a.datasets_of("fusion");
+    a.check_fresh("skin", &inputs, args.stage.force)?;
+    let fused = a.read_fusion()?;
     drop(a);
     let pb = crate::progress::bar(1, "skin", q);
     let net = crate::skin::net_from_fusion(&fused, params.spacing).map_err(Error::Param)?;
@@ -1004,6 +1331,13 @@ pub fn run_skin(args: &SkinArgs, q: bool) -> Result<()> {
             "skin/net",
             serde_json::to_value(params).expect("json"),
             &inputs,
+            &args.stage.command(
+                "skin",
+                &opts(&[
+                    ("spacing", Some(args.spacing.to_string())),
+                    ("model", Some(args.model.clone())),
+                ]),
+            ),
         )
     })?;
     say(
@@ -1046,8 +1380,9 @@ pub fn run_fit(args: &FitArgs, q: bool) -> Result<()> {
     let a = Archive::open(&args.stage.archive)?;
     let (net, _) = a.read_skin()?;
     let fused = a.read_fusion()?;
-    let mut inputs = a.datasets_of("skin");
+    let mut inputs = a.datasets_under("skin/net");
     inputs.extend(a.datasets_of("fusion"));
+    a.check_fresh("fit", &inputs, args.stage.force)?;
     drop(a);
     let pb = crate::progress::bar(1, "fit", q);
     let (ev, et) = crate::fuse::surface_mesh(&fused);
@@ -1063,6 +1398,9 @@ pub fn run_fit(args: &FitArgs, q: bool) -> Result<()> {
             "anatomy",
             serde_json::json!({ "template": args.template, "parameters": params }),
             &inputs,
+            &args
+                .stage
+                .command("fit", &opts(&[("template", Some(args.template.clone()))])),
         )
     })?;
     let mut rest = an.fat.rest.clone();
@@ -1145,11 +1483,12 @@ pub fn run_deform(args: &DeformArgs, q: bool) -> Result<()> {
         }
         None => None,
     };
-    let mut inputs = a.datasets_of("skin");
-    inputs.extend(a.datasets_of("anatomy"));
+    let mut inputs = a.datasets_under("skin/net");
+    inputs.extend(a.datasets_under("anatomy"));
     if let Some(f) = &args.from {
-        inputs.extend(a.datasets_of(&format!("poses/{f}")));
+        inputs.extend(a.datasets_under(&format!("poses/{f}")));
     }
+    a.check_fresh("deform", &inputs, args.stage.force)?;
     drop(a);
     let mut body = crate::deform::Body::new(&net, &skin, &an, &params).map_err(Error::Param)?;
     let start = start.unwrap_or_else(|| body.rest_step());
@@ -1241,6 +1580,17 @@ pub fn run_deform(args: &DeformArgs, q: bool) -> Result<()> {
                 "parameters": params,
             }),
             &inputs,
+            &args.stage.command("deform", &{
+                let mut o = opts(&[
+                    ("pose", Some(args.pose.clone())),
+                    ("steps", Some(args.steps.to_string())),
+                    ("from", args.from.clone()),
+                ]);
+                for j in &args.joints {
+                    o.extend(["--joint".to_string(), j.clone()]);
+                }
+                o
+            }),
         )
     })?;
     say(
@@ -1365,6 +1715,7 @@ pub fn run_calibrate(args: &CalibrateArgs, q: bool) -> Result<()> {
             inputs.extend(a.datasets_of(&format!("captures/{s}/{p}")));
             inputs.extend(a.datasets_of(&format!("decode/{s}/{p}")));
         }
+        a.check_fresh("calibrate", &inputs, args.stage.force)?;
         let given = args.projector_size.as_deref().map(parse_size).transpose()?;
         let existing = a
             .read_station(s)
@@ -1427,6 +1778,13 @@ pub fn run_calibrate(args: &CalibrateArgs, q: bool) -> Result<()> {
                 &format!("rig/stations/{}", cal.station.name),
                 serde_json::json!({"parameters": params, "result": cal.report}),
                 inputs,
+                &args.stage.only_station(&cal.station.name).command(
+                    "calibrate",
+                    &opts(&[
+                        ("reference", args.reference.clone()),
+                        ("projector-size", args.projector_size.clone()),
+                    ]),
+                ),
             )?;
         }
         Ok(())
@@ -1487,6 +1845,8 @@ pub fn run_decode(args: &StageArgs, q: bool) -> Result<()> {
     let summaries = Archive::modify(&args.archive, |a| {
         let mut out = Vec::new();
         for (s, p) in &pairs {
+            let inputs = a.datasets_of(&format!("captures/{s}/{p}"));
+            a.check_fresh("decode", &inputs, args.force)?;
             let cap = a.read_capture(s, p)?;
             let depth = cap.frames.bit_depth();
             let mut params = DecodeParams::defaults_for(depth);
@@ -1510,7 +1870,8 @@ pub fn run_decode(args: &StageArgs, q: bool) -> Result<()> {
                 "decode",
                 &g,
                 serde_json::to_value(params).expect("json"),
-                &a.datasets_of(&format!("captures/{s}/{p}")),
+                &inputs,
+                &args.only(s, p).command("decode", &[]),
             )?;
             let n = d.valid.iter().filter(|&&v| v != 0).count();
             out.push(format!(
@@ -1559,19 +1920,21 @@ pub fn run_triangulate(args: &StageArgs, q: bool) -> Result<()> {
     let summaries = Archive::modify(&args.archive, |a| {
         let mut out = Vec::new();
         for (s, p) in &pairs {
+            let mut inputs = a.datasets_of(&format!("decode/{s}/{p}"));
+            inputs.extend(a.datasets_of(&format!("rig/stations/{s}")));
+            a.check_fresh("triangulate", &inputs, args.force)?;
             let station = a.read_station(s)?.at_position(&a.stage_position_of(s, p));
             let layout = a.read_layout(s, p)?;
             let d = a.read_decoded(s, p)?;
             let r = range::triangulate(&station, &layout, &d, &params)
                 .map_err(|m| a.err(format!("/decode/{s}/{p}"), m))?;
             a.write_range(s, p, &r, &params)?;
-            let mut inputs = a.datasets_of(&format!("decode/{s}/{p}"));
-            inputs.extend(a.datasets_of(&format!("rig/stations/{s}")));
             a.record_provenance(
                 "triangulate",
                 &format!("range/{s}/{p}"),
                 serde_json::to_value(params).expect("json"),
                 &inputs,
+                &args.only(s, p).command("triangulate", &[]),
             )?;
             out.push(format!(
                 "triangulated /decode/{s}/{p} ({}): {} points",
@@ -1594,7 +1957,11 @@ pub fn run_triangulate(args: &StageArgs, q: bool) -> Result<()> {
 }
 
 /// A readable summary of `/provenance`: per output, the stage, its parameters and inputs.
-fn render_provenance(t: &serde_json::Value) -> String {
+/// With each record whose output is stale (`stale`: output group → why) marked STALE.
+fn render_provenance(
+    t: &serde_json::Value,
+    stale: &std::collections::BTreeMap<(String, String), String>,
+) -> String {
     let mut s = String::new();
     let Some(stages) = t["children"]["provenance"]["children"].as_object() else {
         return s;
@@ -1613,6 +1980,11 @@ fn render_provenance(t: &serde_json::Value) -> String {
                 r["time"].as_str().unwrap_or("?"),
                 r["parameters"]
             ));
+            if let Some(why) = stale.get(&(stage.clone(), output.clone())) {
+                s.push_str(&format!(
+                    "    STALE: {why} (`rangebody rerun {stage} ARCHIVE`)\n"
+                ));
+            }
         }
     }
     s
@@ -1749,6 +2121,7 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         station: None,
         position: vec![],
         params: vec![],
+        force: false,
     };
     run_decode(&args, q)?;
     run_calibrate(
@@ -1811,6 +2184,7 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         station: None,
         position: vec![],
         params: vec![],
+        force: false,
     };
     run_decode(&args, q)?;
     // the rig calibrated from its reference captures replaces the true one in /rig (the
@@ -2269,6 +2643,7 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
                     &format!("captures/{}/{pos}", st.name),
                     serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "rig": design, "render": params, "floor": floor}),
                     &[],
+                    &[],
                 )?;
                 pb.inc(1);
             }
@@ -2301,18 +2676,20 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
                     &format!("captures/{}/{}", st.name, shot.name),
                     serde_json::json!({"calibration": plan.reference.name, "stage_position": shot.stage_position, "rig": design, "render": params}),
                     &[],
+                    &[],
                 )?;
                 pb.inc(1);
             }
         }
         // the truth and the designed rig are the simulator's outputs too
         let what = serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "rig": design, "floor": floor});
-        a.record_provenance("simulate", "truth", what.clone(), &[])?;
+        a.record_provenance("simulate", "truth", what.clone(), &[], &[])?;
         for st in &stations {
             a.record_provenance(
                 "simulate",
                 &format!("rig/stations/{}", st.name),
                 what.clone(),
+                &[],
                 &[],
             )?;
         }

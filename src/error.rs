@@ -25,6 +25,9 @@ pub enum Error {
     /// A stage run before its inputs exist.
     #[error("{file}: {msg}")]
     MissingInput { file: PathBuf, msg: String },
+    /// A stage asked to read what was made from data that changed since.
+    #[error("{file}: {msg}")]
+    Stale { file: PathBuf, msg: String },
     /// A bad parameter or option.
     #[error("{0}")]
     Param(String),

@@ -1,6 +1,8 @@
 //! Provenance: `verify` checks every dataset against the checksums its stage recorded.
 //! A small simulated pipeline verifies; one flipped bit in any dataset fails it, naming
-//! that dataset; changing a stage's input marks the later records stale.
+//! that dataset; changing a stage's input marks the later records stale, which `run`
+//! refuses and `rerun` cures; recomputing every stage gives the stored bytes, and catches a
+//! forgery the checksums cannot.
 
 mod common;
 use common::*;
@@ -118,26 +120,228 @@ fn verify_names_any_tampered_dataset() {
 fn rerunning_a_stage_marks_the_later_ones_stale() {
     let d = tempfile::tempdir().unwrap();
     let a = pipeline(d.path());
-    // fuse again at another voxel size: the skin was made from the old fusion
-    ok(&[&"run", &"fuse", &a, &"--voxel", &"3"]);
+    let stations = rangebody::archive::Archive::open(&a).unwrap().stations();
+    let st = &stations[0];
+    // decode one capture again with other parameters: its range image was made from the
+    // old codes (stale), the fusion from that range image (stale through it), the skin
+    // from the fusion (stale through that)
+    ok(&[
+        &"run",
+        &"decode",
+        &a,
+        &"--station",
+        st,
+        &"--position",
+        &"pos0",
+        &"--param",
+        &"stripe_smooth=1",
+    ]);
     let (passed, v) = verify(&a);
     assert!(!passed);
-    let problems = v["problems"].as_array().unwrap();
-    assert!(!problems.is_empty());
-    for q in problems {
-        assert_eq!(q["kind"], "stale", "{q}");
-        assert_eq!(q["object"], "/skin/net", "{q}");
+    let stale: std::collections::BTreeMap<String, String> = v["problems"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|q| {
+            assert_eq!(q["kind"], "stale", "{q}");
+            (
+                q["object"].as_str().unwrap().to_string(),
+                q["detail"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    let range = format!("/range/{st}/pos0");
+    assert_eq!(
+        stale.keys().cloned().collect::<Vec<_>>(),
+        ["/fusion".to_string(), range.clone(), "/skin/net".into()],
+        "{v}"
+    );
+    assert!(stale[&range].contains(&format!("made from /decode/{st}/pos0/")));
+    assert!(stale[&range].ends_with("which changed since"), "{stale:?}");
+    assert!(stale["/fusion"].contains(&format!("written by triangulate → {range}, which is stale")));
+    assert!(stale["/skin/net"].contains("written by fuse → /fusion, which is stale"));
+    // inspect shows the same, in text and JSON
+    let o = ok(&[&"inspect", &a]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(text.matches("    STALE: ").count(), 3, "{text}");
+    assert!(text.contains("`rangebody rerun fuse ARCHIVE`"), "{text}");
+    let o = ok(&[&"inspect", &a, &"--json"]);
+    let t: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let listed: Vec<&str> = t["stale"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x["output"].as_str().unwrap())
+        .collect();
+    assert_eq!(listed.len(), 3, "{listed:?}");
+    // a stage refuses to read a stale record's outputs, says why, and leaves the archive be
+    let before = std::fs::read(&a).unwrap();
+    let err = fails(
+        &[&"run", &"skin", &a, &"--spacing", &"4", &"--model", &"net"],
+        &[
+            "skin would read /fusion/",
+            "written by fuse → /fusion, which is stale",
+            "rangebody rerun fuse",
+            "--force",
+        ],
+    );
+    assert!(err.contains(&format!("{}", a.display())), "{err}");
+    assert_eq!(
+        std::fs::read(&a).unwrap(),
+        before,
+        "a refused run changed the archive"
+    );
+    // rerun repeats the recorded commands in order; the decode keeps its new parameter
+    let o = ok(&[
+        &"rerun",
+        &"decode",
+        &a,
+        &"--output",
+        &format!("/decode/{st}/pos0"),
+    ]);
+    drop(o);
+    let rec = rangebody::archive::Archive::open(&a)
+        .unwrap()
+        .records()
+        .into_iter()
+        .find(|r| r.output == format!("/decode/{st}/pos0"))
+        .unwrap();
+    assert_eq!(
+        rec.command.unwrap().join(" "),
+        format!("run decode --station {st} --position pos0 --param stripe_smooth=1")
+    );
+    fails(
+        &[&"run", &"fuse", &a, &"--voxel", &"2"],
+        &["fuse would read /range/", "stale"],
+    );
+    for stage in ["triangulate", "fuse", "skin"] {
+        ok(&[&"rerun", &stage, &a]);
     }
-    // running the skin again brings the archive back to verified
-    ok(&[&"run", &"skin", &a, &"--spacing", &"4", &"--model", &"net"]);
     let (passed, v) = verify(&a);
     assert!(passed, "{v}");
-    // a stage that never ran is an error, not a pass
+    // --force runs on a stale input, and the new record stays stale through it
+    ok(&[
+        &"run",
+        &"triangulate",
+        &a,
+        &"--station",
+        st,
+        &"--position",
+        &"pos0",
+        &"--param",
+        &"normal_step=3",
+    ]);
+    fails(&[&"rerun", &"skin", &a], &["stale"]);
+    ok(&[&"rerun", &"skin", &a, &"--force"]);
+    let (passed, v) = verify(&a);
+    assert!(!passed);
+    assert!(
+        v["problems"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|q| q["object"] == "/skin/net"
+                && q["detail"]
+                    .as_str()
+                    .unwrap()
+                    .contains("written by fuse → /fusion, which is stale")),
+        "{v}"
+    );
+    // a stage re-run on fresh inputs is not stale, whatever ran after it
+    ok(&[&"rerun", &"fuse", &a]);
+    ok(&[&"rerun", &"skin", &a]);
+    let (passed, v) = verify(&a);
+    assert!(passed, "{v}");
+    // a stage that never ran is an error, not a pass; sources are not re-run
     fails(
         &[&"verify", &a, &"--stage", &"deform"],
         &["no records of stage 'deform'"],
     );
+    fails(
+        &[&"rerun", &"deform", &a],
+        &["no records of stage 'deform'"],
+    );
+    fails(
+        &[&"rerun", &"simulate", &a],
+        &["no recorded command", "not re-run"],
+    );
     let o = ok(&[&"verify", &a, &"--stage", &"fuse", &"--json"]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["records"], 1);
+}
+
+/// Rewrites a dataset's first element and the checksum its stage recorded, as a careful
+/// forger would: the checksums then agree and only recomputing tells.
+fn forge(a: &Path, stage: &str, path: &str) {
+    assert!(flip(a, path));
+    let sum = {
+        let ar = rangebody::archive::Archive::open(a).unwrap();
+        rangebody::archive::dataset_checksum(&ar, path).unwrap()
+    };
+    let f = hdf5::File::open_rw(a).unwrap();
+    let g = f.group(&format!("provenance/{stage}")).unwrap();
+    let text: hdf5::types::VarLenUnicode = g.attr("records").unwrap().read_scalar().unwrap();
+    let mut records: serde_json::Value = serde_json::from_str(text.as_str()).unwrap();
+    let mut n = 0;
+    for rec in records.as_object_mut().unwrap().values_mut() {
+        if let Some(v) = rec["outputs"].get_mut(format!("/{path}")) {
+            *v = serde_json::Value::String(sum.clone());
+            n += 1;
+        }
+    }
+    assert_eq!(n, 1, "{path} in no record of {stage}");
+    g.delete_attr("records").unwrap();
+    let text: hdf5::types::VarLenUnicode = records.to_string().parse().unwrap();
+    g.new_attr::<hdf5::types::VarLenUnicode>()
+        .create("records")
+        .unwrap()
+        .write_scalar(&text)
+        .unwrap();
+}
+
+#[test]
+fn recomputing_every_stage_gives_the_stored_bytes() {
+    let d = tempfile::tempdir().unwrap();
+    let a = pipeline(d.path());
+    let o = ok(&[&"verify", &a, &"--recompute", &"--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["verified"], true, "{v}");
+    // two decodes, two triangulations, the fusion, the skin; the simulated captures, rig
+    // and truth are sources
+    assert_eq!(v["recomputed"], 6, "{v}");
+    assert!(v["sources"].as_u64().unwrap() >= 3, "{v}");
+    // no copy is left beside the archive
+    let left: Vec<_> = std::fs::read_dir(d.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(left.len(), 1, "{left:?}");
+    // a forged dataset whose recorded checksum was forged to match passes the checksums
+    // but not the recomputation, which names it
+    forge(&a, "skin", "skin/net/nodes");
+    let (passed, v) = verify(&a);
+    assert!(passed, "the checksums were forged to agree: {v}");
+    let o = run(&[
+        &"verify",
+        &a,
+        &"--recompute",
+        &"--stage",
+        &"skin",
+        &"--json",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let problems = v["problems"].as_array().unwrap();
+    assert_eq!(problems.len(), 1, "{v}");
+    assert_eq!(problems[0]["kind"], "not reproduced");
+    assert_eq!(problems[0]["object"], "/skin/net/nodes");
+    assert!(problems[0]["detail"]
+        .as_str()
+        .unwrap()
+        .contains("run skin --spacing 4 --model net"));
+    // sources cannot be recomputed
+    fails(
+        &[&"verify", &a, &"--recompute", &"--stage", &"simulate"],
+        &["only the stages `run` offers"],
+    );
 }

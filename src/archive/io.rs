@@ -12,7 +12,6 @@ use hdf5::H5Type;
 use hdf5_metno as hdf5;
 use nalgebra::{Matrix3, Matrix4, Vector3};
 use ndarray::{Array, Array1, Array2, Array3, ArrayView, Dimension};
-use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::str::FromStr;
 
@@ -156,7 +155,7 @@ pub(crate) fn attr_json(a: &hdf5::Attribute) -> serde_json::Value {
     ))
 }
 
-fn join(group: &str, name: &str) -> String {
+pub(super) fn join(group: &str, name: &str) -> String {
     format!("{}/{}", group.trim_end_matches('/'), name)
 }
 
@@ -216,7 +215,7 @@ impl Archive {
         })
     }
 
-    fn ensure_group(&self, group: &str) -> Result<hdf5::Group> {
+    pub(super) fn ensure_group(&self, group: &str) -> Result<hdf5::Group> {
         if self.exists(group) {
             self.file.group(group).map_err(self.h5(group))
         } else {
@@ -1589,199 +1588,6 @@ impl Archive {
         })
     }
 
-    // ---- provenance ----
-
-    /// Records how `output_group` was made: parameters, and checksums of the input and
-    /// output datasets. Records of other outputs of the same stage are kept.
-    pub fn record_provenance(
-        &self,
-        stage: &str,
-        output_group: &str,
-        parameters: serde_json::Value,
-        inputs: &[String],
-    ) -> Result<()> {
-        let g = format!("provenance/{stage}");
-        self.ensure_group(&g)?;
-        let mut records: serde_json::Map<String, serde_json::Value> =
-            self.get_json(&g, "records").unwrap_or_default();
-        let sums = |paths: &[String]| -> Result<serde_json::Value> {
-            let mut m = serde_json::Map::new();
-            for p in paths {
-                m.insert(
-                    format!("/{}", p.trim_start_matches('/')),
-                    serde_json::Value::String(dataset_checksum(self, p)?),
-                );
-            }
-            Ok(serde_json::Value::Object(m))
-        };
-        let outputs = self.datasets_under(output_group);
-        let key = format!("/{}", output_group.trim_matches('/'));
-        // the group now belongs to this record: earlier records of it, of a group inside
-        // it or of one holding it (by any stage) no longer describe what is stored
-        for other in self.children("provenance") {
-            let og = format!("provenance/{other}");
-            let Ok(mut m) =
-                self.get_json::<serde_json::Map<String, serde_json::Value>>(&og, "records")
-            else {
-                continue;
-            };
-            let before = m.len();
-            m.retain(|k, _| !overlaps(k, &key));
-            if m.len() != before {
-                if other == stage {
-                    records = m;
-                } else {
-                    self.set_str(&og, "records", &serde_json::to_string(&m).expect("json"))?;
-                }
-            }
-        }
-        let now = super::now_iso8601();
-        records.insert(
-            key,
-            serde_json::json!({
-                "parameters": parameters,
-                "inputs": sums(inputs)?,
-                "outputs": sums(&outputs)?,
-                "tool_version": env!("CARGO_PKG_VERSION"),
-                "git_commit": option_env!("RANGEBODY_GIT_COMMIT").unwrap_or("unknown"),
-                "time": now,
-            }),
-        );
-        self.set_str(&g, "kind", "provenance")?;
-        self.set_str(&g, "stage", stage)?;
-        self.set_str(&g, "tool_version", env!("CARGO_PKG_VERSION"))?;
-        self.set_str(&g, "time", &now)?;
-        self.set_str(
-            &g,
-            "records",
-            &serde_json::to_string(&records).expect("serialises"),
-        )
-    }
-
-    /// Every dataset at or below `group` (paths, sorted; the group itself if it is one).
-    pub fn datasets_under(&self, group: &str) -> Vec<String> {
-        let g = group.trim_matches('/');
-        if !g.is_empty() && self.file.dataset(g).is_ok() {
-            return vec![g.to_string()];
-        }
-        let mut out = Vec::new();
-        for name in self.children(if g.is_empty() { "/" } else { g }) {
-            let p = if g.is_empty() { name } else { join(g, &name) };
-            if self.file.dataset(&p).is_ok() {
-                out.push(p);
-            } else {
-                out.extend(self.datasets_under(&p));
-            }
-        }
-        out.sort();
-        out
-    }
-
-    /// Checks the archive against its provenance (only `stage`'s records with `Some`):
-    /// each recorded output's checksum against the dataset now stored (tampered, or
-    /// missing), each recorded input's against the dataset now stored (the record is
-    /// stale: its input changed after it ran), and, checking every stage, datasets no
-    /// record covers (unrecorded: nothing vouches for them).
-    pub fn verify(&self, stage: Option<&str>) -> Result<Verification> {
-        let mut v = Verification::default();
-        let mut covered = std::collections::BTreeSet::new();
-        let mut sums: BTreeMap<String, Option<String>> = BTreeMap::new();
-        let mut sum = |p: &str| -> Option<String> {
-            let p = p.trim_start_matches('/').to_string();
-            sums.entry(p.clone())
-                .or_insert_with(|| dataset_checksum(self, &p).ok())
-                .clone()
-        };
-        let stages = self.children("provenance");
-        if let Some(s) = stage {
-            if !stages.iter().any(|x| x == s) {
-                return Err(self.err(
-                    "provenance",
-                    format!(
-                        "no records of stage '{s}' (stages recorded: {})",
-                        list_or_none(&stages)
-                    ),
-                ));
-            }
-        }
-        for st in &stages {
-            let records: serde_json::Map<String, serde_json::Value> = self
-                .get_json(&format!("provenance/{st}"), "records")
-                .unwrap_or_default();
-            for (output, rec) in &records {
-                for (p, want) in rec["outputs"].as_object().into_iter().flatten() {
-                    covered.insert(p.trim_start_matches('/').to_string());
-                    if stage.is_some_and(|s| s != st) {
-                        continue;
-                    }
-                    v.datasets += 1;
-                    let kind = match sum(p) {
-                        None => Some("missing"),
-                        Some(got) if Some(got.as_str()) != want.as_str() => Some("tampered"),
-                        _ => None,
-                    };
-                    if let Some(kind) = kind {
-                        v.problems.push(VerifyProblem {
-                            kind: kind.into(),
-                            object: p.clone(),
-                            stage: st.clone(),
-                            record: output.clone(),
-                            detail: match kind {
-                                "missing" => "recorded as an output, not in the archive".into(),
-                                _ => format!(
-                                    "its bytes differ from what {st} wrote (recorded {}…)",
-                                    want.as_str().unwrap_or("?").get(..19).unwrap_or("?")
-                                ),
-                            },
-                        });
-                    }
-                }
-                if stage.is_some_and(|s| s != st) {
-                    continue;
-                }
-                v.records += 1;
-                for (p, want) in rec["inputs"].as_object().into_iter().flatten() {
-                    let now = sum(p);
-                    if now.as_deref() != want.as_str() {
-                        v.problems.push(VerifyProblem {
-                            kind: "stale".into(),
-                            object: output.clone(),
-                            stage: st.clone(),
-                            record: output.clone(),
-                            detail: format!(
-                                "made from {p}, which {} since",
-                                if now.is_some() { "changed" } else { "is gone" }
-                            ),
-                        });
-                    }
-                }
-            }
-        }
-        if stage.is_none() {
-            for p in self.datasets_under("/") {
-                if !covered.contains(&p) {
-                    v.problems.push(VerifyProblem {
-                        kind: "unrecorded".into(),
-                        object: format!("/{p}"),
-                        stage: String::new(),
-                        record: String::new(),
-                        detail: "no stage's record covers it".into(),
-                    });
-                }
-            }
-        }
-        Ok(v)
-    }
-
-    /// Datasets of a group (paths), for provenance inputs.
-    pub fn datasets_of(&self, group: &str) -> Vec<String> {
-        self.children(group)
-            .into_iter()
-            .map(|n| join(group, &n))
-            .filter(|p| self.file.dataset(p).is_ok())
-            .collect()
-    }
-
     // ---- inspect ----
 
     /// The whole tree as JSON: groups with attributes and children; datasets with
@@ -1848,81 +1654,10 @@ impl Archive {
     }
 }
 
-fn list_or_none(v: &[String]) -> String {
+pub(super) fn list_or_none(v: &[String]) -> String {
     if v.is_empty() {
         "none".into()
     } else {
         v.join(", ")
     }
-}
-
-/// Whether two archive paths are the same object or one holds the other.
-fn overlaps(a: &str, b: &str) -> bool {
-    let (a, b) = (a.trim_matches('/'), b.trim_matches('/'));
-    a == b
-        || a.starts_with(&format!("{b}/"))
-        || b.starts_with(&format!("{a}/"))
-        || a.is_empty()
-        || b.is_empty()
-}
-
-/// What [`Archive::verify`] found.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct Verification {
-    /// Records and recorded output datasets checked.
-    pub records: usize,
-    pub datasets: usize,
-    pub problems: Vec<VerifyProblem>,
-}
-
-/// One finding of [`Archive::verify`].
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct VerifyProblem {
-    /// `tampered`, `missing`, `stale` or `unrecorded`.
-    pub kind: String,
-    /// The dataset (tampered, missing, unrecorded) or the stale output group.
-    pub object: String,
-    pub stage: String,
-    /// The record's output group.
-    pub record: String,
-    pub detail: String,
-}
-
-/// `sha256:HEX` over the dataset's dtype name, shape and little-endian bytes.
-pub fn dataset_checksum(a: &Archive, path: &str) -> Result<String> {
-    let ds = a
-        .file
-        .dataset(path)
-        .map_err(|_| a.err(path, "missing dataset"))?;
-    let dt = dtype_name(&ds);
-    let mut h = Sha256::new();
-    h.update(format!("{dt};{:?};", ds.shape()).as_bytes());
-    macro_rules! feed {
-        ($t:ty) => {{
-            let v: Vec<$t> = ds.read_raw::<$t>().map_err(a.h5(path))?;
-            let mut buf = Vec::with_capacity(v.len() * std::mem::size_of::<$t>());
-            for x in v {
-                buf.extend_from_slice(&x.to_le_bytes());
-            }
-            h.update(&buf);
-        }};
-    }
-    match dt.as_str() {
-        "uint8" => feed!(u8),
-        "uint16" => feed!(u16),
-        "uint32" => feed!(u32),
-        "uint64" => feed!(u64),
-        "int8" => feed!(i8),
-        "int16" => feed!(i16),
-        "int32" => feed!(i32),
-        "int64" => feed!(i64),
-        "float32" => feed!(f32),
-        "float64" => feed!(f64),
-        other => return Err(a.err(path, format!("cannot checksum dtype {other}"))),
-    }
-    let d = h.finalize();
-    Ok(format!(
-        "sha256:{}",
-        d.iter().map(|b| format!("{b:02x}")).collect::<String>()
-    ))
 }

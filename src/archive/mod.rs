@@ -7,9 +7,10 @@
 
 mod checks;
 mod io;
+mod provenance;
 
 pub use checks::{validate, Problem};
-pub use io::{dataset_checksum, Verification, VerifyProblem};
+pub use provenance::{dataset_checksum, Record, Verification, VerifyProblem};
 
 use crate::error::{Error, Result};
 use crate::schema::Schema;
