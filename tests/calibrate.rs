@@ -259,6 +259,8 @@ fn calibrated_from_three_captures_the_board_is_metric_and_flat() {
     ]);
     ok(&[&"run", &"triangulate", &ours]);
     ok(&[&"validate", &ours]);
+    // decode, calibrate and triangulate again on one thread: the same bytes
+    assert_eq!(recomputes_on_one_thread(&ours), 7);
     let prov = String::from_utf8(ok(&[&"inspect", &ours]).stdout).unwrap();
     assert!(
         prov.contains("calibrate") && prov.contains("projector_rms_px"),

@@ -1,4 +1,6 @@
-//! Same inputs and parameters give identical outputs whatever the thread count.
+//! Same inputs and parameters give identical outputs whatever the thread count: every
+//! stage of a small pipeline run on two threads, then re-run on one by `verify --recompute`
+//! (calibrate is checked the same way in tests/calibrate.rs).
 
 mod common;
 use common::*;
@@ -67,4 +69,55 @@ fn simulate_is_identical_with_one_and_two_threads() {
     }
     assert_eq!(sums[0].len(), 3);
     assert_eq!(sums[0], sums[1]);
+}
+
+#[test]
+fn every_stage_recomputed_on_one_thread_gives_the_bytes_of_two() {
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("p.h5");
+    let two = |args: &[&dyn AsRef<std::ffi::OsStr>]| {
+        let mut c = Command::new(bin());
+        c.arg("--quiet").env("RAYON_NUM_THREADS", "2");
+        for x in args {
+            c.arg(x);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    two(&[
+        &"simulate",
+        &a,
+        &"--phantom",
+        &"analytic",
+        &"--stations",
+        &"2",
+        &"--positions",
+        &"1",
+    ]);
+    two(&[&"run", &"decode", &a]);
+    two(&[&"run", &"triangulate", &a]);
+    two(&[&"run", &"fuse", &a, &"--voxel", &"2"]);
+    two(&[
+        &"run",
+        &"skin",
+        &a,
+        &"--spacing",
+        &"4",
+        &"--model",
+        &"cloth",
+    ]);
+    two(&[&"run", &"fit", &a]);
+    two(&[
+        &"run",
+        &"deform",
+        &a,
+        &"--pose",
+        &"bend",
+        &"--joint",
+        &"ankle:10",
+        &"--steps",
+        &"2",
+    ]);
+    // 2 decodes, 2 triangulations, fuse, skin, fit, deform
+    assert_eq!(recomputes_on_one_thread(&a), 8);
 }

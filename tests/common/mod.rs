@@ -34,6 +34,23 @@ pub fn run(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
     c.output().expect("run rangebody")
 }
 
+/// `verify --recompute` on one thread: every recorded stage re-run on a copy must give
+/// the stored bytes (made with the default thread count, 2 on the CI machine). Returns how
+/// many records were re-run.
+pub fn recomputes_on_one_thread(a: &Path) -> u64 {
+    let o = Command::new(bin())
+        .args(["--quiet", "verify"])
+        .arg(a)
+        .args(["--recompute", "--json"])
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .expect("run rangebody");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&o.stderr)));
+    assert!(o.status.success() && v["verified"] == true, "{v}");
+    v["recomputed"].as_u64().unwrap()
+}
+
 pub fn ok(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
     let o = run(args);
     assert!(
