@@ -136,3 +136,33 @@ if dv:
         gap = r.get("max_mm_from_lbfgs", 0.0)
         note = "" if r.get("converged", True) else " (not converged)"
         print(f"| {r['impl']}{note} | {r['seconds']} | {r['iterations']} | {ratio:.1f}× | {gap} |")
+
+ex = [r for r in rows if r["bench"] == "export"]
+if ex:
+    first = ex[0]
+    print("\n## Mesh export\n")
+    print(f"The VHF phantom's true skin ({first['vertices']} vertices, {first['triangles']} triangles) read from the")
+    print("archive and written to a file, median of repeated runs (bench/export.rs, bench/peers_export.py). Ours are")
+    print("the converters crate's writers; the peers read the same arrays with h5py and write with meshio and")
+    print("trimesh, each file then read back by its own library to check the counts. Binary PLY and STL,")
+    print("uncompressed binary VTU/VTP (ours: raw appended; meshio: base64 inline), gzip-compressed VTKHDF.\n")
+    print("| format | implementation | s | MB | s ÷ rangebody |")
+    print("|---|---|---|---|---|")
+    ours = {r["format"]: r for r in ex if r["impl"] == "rangebody"}
+    order = ["ply", "obj", "stl", "vtu", "vtp", "vtkhdf"]
+    for r in sorted(ex, key=lambda r: (order.index(r["format"]) if r["format"] in order else 99, r["impl"] != "rangebody", r["impl"])):
+        base = ours.get(r["format"])
+        ratio = r["seconds"] / base["seconds"] if base and base["seconds"] > 0 else float("nan")
+        print(f"| {r['format']} | {r['impl']} | {r['seconds']} | {r['bytes'] / 1e6:.1f} | {ratio:.1f}× |")
+
+e2e = [r for r in rows if r["bench"] == "demo"]
+if e2e:
+    print("\n## End to end\n")
+    print("`cargo run --release -- demo` (already built): the real chessboard captures calibrated from themselves,")
+    print("then the VHF phantom simulated with calibration captures, calibrated, decoded, triangulated, fused at")
+    print("1 mm, sampled (2 mm cloth), fitted, bent as the paper's figures 15 and 16, exported and previewed. No")
+    print("peer does this pipeline; the figure is absolute.\n")
+    print("| run | s |")
+    print("|---|---|")
+    for r in e2e:
+        print(f"| demo | {r['seconds']} |")

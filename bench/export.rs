@@ -1,0 +1,78 @@
+//! Mesh export benchmark (run by bench/run): the VHF phantom's true skin (about 300k
+//! vertices, 600k triangles) read from an archive and written by our converters as binary
+//! PLY, OBJ, binary STL, VTU and VTP (raw appended data) and VTKHDF, median of BENCH_REPS
+//! runs each. The peers (bench/peers_export.py: meshio and trimesh) read the same arrays
+//! from the same archive with h5py and write the formats they have. Prints one JSON object
+//! per line.
+//!
+//! Usage: cargo bench --bench export -- ARCHIVE OUT_DIR
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+use converters::ply::PlyEncoding;
+use converters::{PolyData, TriMesh, UnstructuredGrid};
+use rangebody::archive::Archive;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+fn main() {
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with("--"))
+        .collect();
+    let (archive, out) = match args.as_slice() {
+        [a, o, ..] => (PathBuf::from(a), PathBuf::from(o)),
+        _ => {
+            eprintln!("usage: cargo bench --bench export -- ARCHIVE OUT_DIR");
+            std::process::exit(2);
+        }
+    };
+    let reps: usize = std::env::var("BENCH_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5)
+        .max(1);
+    std::fs::create_dir_all(&out).unwrap();
+    let mesh: TriMesh = Archive::open(&archive)
+        .unwrap()
+        .read_truth_mesh("skin")
+        .unwrap();
+    type Writer = fn(&Path, &TriMesh) -> converters::Result<()>;
+    let writers: [(&str, Writer); 6] = [
+        ("ply", |p, m| {
+            converters::ply::write_mesh(p, m, PlyEncoding::BinaryLittleEndian)
+        }),
+        ("obj", |p, m| converters::obj::write(p, m)),
+        ("stl", |p, m| converters::stl::write(p, m)),
+        ("vtu", |p, m| {
+            converters::vtk_xml::write_vtu(p, &UnstructuredGrid::from(&PolyData::from(m)))
+        }),
+        ("vtp", |p, m| {
+            converters::vtk_xml::write_vtp(p, &PolyData::from(m))
+        }),
+        ("vtkhdf", |p, m| {
+            converters::vtkhdf::write_polydata(p, &PolyData::from(m))
+        }),
+    ];
+    for (ext, write) in writers {
+        let path = out.join(format!("rangebody.{ext}"));
+        let mut times = Vec::new();
+        for _ in 0..reps {
+            let _ = std::fs::remove_file(&path);
+            let t = Instant::now();
+            write(&path, &mesh).unwrap();
+            times.push(t.elapsed().as_secs_f64());
+        }
+        times.sort_by(f64::total_cmp);
+        let bytes = std::fs::metadata(&path).unwrap().len();
+        println!(
+            "{}",
+            serde_json::json!({
+                "bench": "export", "impl": "rangebody", "format": ext,
+                "vertices": mesh.points.positions.len(), "triangles": mesh.triangles.len(),
+                "seconds": (times[times.len() / 2] * 1e4).round() / 1e4, "bytes": bytes,
+            })
+        );
+    }
+}
