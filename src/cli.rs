@@ -2152,6 +2152,18 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
             &ExportOptions::default(),
         )?;
     }
+    // the first capture as image stacks and back out as a PNG folder
+    for f in [
+        "capture_pos0.vti",
+        "capture_pos0.vtkhdf",
+        "capture_pos0_png",
+    ] {
+        let f = out.join(f);
+        if f.is_dir() {
+            std::fs::remove_dir_all(&f).map_err(Error::io(&f))?;
+        }
+        export::export(&a, "captures/station0/pos0", &f, &ExportOptions::default())?;
+    }
     drop(a);
     // 2. the simulated rig around the Visible Human phantom
     let ph = out.join("phantom.h5");

@@ -6,6 +6,7 @@
 //! | `decode` | `.png` previews of the code maps and masks |
 
 use crate::archive::Archive;
+use crate::capture::{Capture, Frames};
 use crate::decode::Decoded;
 use crate::error::{Error, Result};
 use crate::range::RangeImage;
@@ -186,12 +187,16 @@ pub fn export(
         return Ok(vec![out.to_path_buf()]);
     }
     let (top, station, position) = split3(art)
-        .filter(|(t, _, _)| matches!(*t, "range" | "decode"))
+        .filter(|(t, _, _)| matches!(*t, "range" | "decode" | "captures"))
         .ok_or_else(|| {
             Error::Param(format!(
-                "cannot export '{artifact}': expected range/STATION/POSITION or decode/STATION/POSITION[/DATASET]"
+                "cannot export '{artifact}': expected range/STATION/POSITION, decode/STATION/POSITION[/DATASET] or captures/STATION/POSITION"
             ))
         })?;
+    if top == "captures" {
+        let cap = a.read_capture(station, position)?;
+        return export_capture(&cap, out, &ext);
+    }
     match top {
         "range" => {
             let r = a.read_range(station, position)?;
@@ -208,6 +213,104 @@ pub fn export(
             let only = art.split('/').nth(3);
             export_decode_png(&d, out, only)
         }
+    }
+}
+
+/// A capture's frames as an image stack: `.vti`, `.vtkhdf` or legacy `.vtk` ImageData of
+/// width × height × frames points (x = column, y = up the image, so frames show upright,
+/// z = frame index; one `intensity` array, uint8 or uint16 as captured); or, when `out` has
+/// no extension, a folder of PNG frames (`frame_000.png`, …, 8 or 16 bit as captured) with
+/// the layout as `layout.json`: what `import captures DIR --layout DIR/layout.json` reads
+/// back into the same frames.
+pub fn export_capture(cap: &Capture, out: &Path, ext: &str) -> Result<Vec<PathBuf>> {
+    let [n, h, w] = cap.frames.shape();
+    match ext {
+        "vti" | "vtkhdf" | "hdf" | "vtk" => {
+            // rows reversed: VTK's y points up, an image's rows go down
+            fn upright<T: Copy>(f: &ndarray::Array3<T>) -> Vec<T> {
+                let mut v = Vec::with_capacity(f.len());
+                for frame in f.outer_iter() {
+                    for row in frame.outer_iter().rev() {
+                        v.extend(row.iter().copied());
+                    }
+                }
+                v
+            }
+            let values = match &cap.frames {
+                Frames::U8(f) => Values::U8(upright(f)),
+                Frames::U16(f) => Values::U16(upright(f)),
+            };
+            let g = converters::ImageGrid {
+                dims: [w, h, n],
+                origin: [0.0; 3],
+                spacing: [1.0; 3],
+                point_data: vec![Attribute::scalars("intensity", values)],
+                cell_data: vec![],
+            };
+            match ext {
+                "vti" => converters::vtk_xml::write_vti(out, &g)?,
+                "vtk" => converters::vtk_legacy::write_image(out, &g)?,
+                _ => converters::vtkhdf::write_image(out, &g)?,
+            }
+            Ok(vec![out.to_path_buf()])
+        }
+        "" => {
+            if out.exists() {
+                let busy = std::fs::read_dir(out)
+                    .map_err(Error::io(out))?
+                    .next()
+                    .is_some();
+                if busy {
+                    return Err(Error::bad_input(
+                        out,
+                        "the folder for the PNG frames exists and is not empty",
+                    ));
+                }
+            }
+            std::fs::create_dir_all(out).map_err(Error::io(out))?;
+            let digits = n.saturating_sub(1).to_string().len().max(3);
+            let mut written = Vec::with_capacity(n + 1);
+            let names: Vec<PathBuf> = (0..n)
+                .map(|k| out.join(format!("frame_{k:0digits$}.png")))
+                .collect();
+            let save = |k: usize| -> Result<()> {
+                let path = &names[k];
+                let r = match &cap.frames {
+                    Frames::U8(f) => image::GrayImage::from_raw(
+                        w as u32,
+                        h as u32,
+                        f.index_axis(ndarray::Axis(0), k).iter().copied().collect(),
+                    )
+                    .expect("sizes")
+                    .save_with_format(path, image::ImageFormat::Png),
+                    Frames::U16(f) => image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
+                        w as u32,
+                        h as u32,
+                        f.index_axis(ndarray::Axis(0), k).iter().copied().collect(),
+                    )
+                    .expect("sizes")
+                    .save_with_format(path, image::ImageFormat::Png),
+                };
+                r.map_err(|e| Error::bad_input(path, format!("cannot write PNG: {e}")))
+            };
+            {
+                use rayon::prelude::*;
+                (0..n).into_par_iter().try_for_each(save)?;
+            }
+            written.extend(names);
+            let layout = out.join("layout.json");
+            std::fs::write(
+                &layout,
+                serde_json::to_string_pretty(&cap.layout).expect("json") + "\n",
+            )
+            .map_err(Error::io(&layout))?;
+            written.push(layout);
+            Ok(written)
+        }
+        _ => Err(Error::Param(format!(
+            "{}: captures export to .vti, .vtkhdf or .vtk image stacks, or to a folder of PNG frames (a path without an extension), not '.{ext}'",
+            out.display()
+        ))),
     }
 }
 

@@ -148,6 +148,31 @@ for k in range(3):
     for ext in ("ply", "vtk", "vtu"):
         check(f"meshio reads range_pos{k}.{ext}", meshio_reads(k, ext))
 
+def capture_stacks():
+    """The first capture as .vti and .vtkhdf image stacks (pyvista) and as a PNG folder (PIL):
+    every frame equal to the archive's, rows upright in VTK's y-up frame."""
+    with h5py.File(archive, "r") as f:
+        ref = f["captures/station0/pos0/frames"][()]
+    n, h, w = ref.shape
+    for ext in ("vti", "vtkhdf"):
+        m = pv.read(demo / f"capture_pos0.{ext}")
+        assert tuple(m.dimensions) == (w, h, n), (ext, m.dimensions)
+        v = np.asarray(m.point_data["intensity"])
+        assert v.dtype == ref.dtype, (ext, v.dtype)
+        assert np.array_equal(v.reshape(n, h, w)[:, ::-1, :], ref), ext
+    from PIL import Image
+    folder = demo / "capture_pos0_png"
+    files = sorted(folder.glob("frame_*.png"))
+    assert len(files) == n, len(files)
+    for i in (0, 7, n - 1):
+        assert np.array_equal(np.asarray(Image.open(files[i])), ref[i]), i
+    layout = json.loads((folder / "layout.json").read_text())
+    assert layout["frames"] == n
+
+
+check("pyvista reads the capture as .vti and .vtkhdf stacks, PIL its PNG folder", capture_stacks)
+
+
 def phantom_exports():
     with h5py.File(demo / "phantom.h5", "r") as f:
         nv = f["truth/skin/vertices"].shape[0]
