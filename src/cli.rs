@@ -236,6 +236,31 @@ pub enum ImportCmd {
         #[arg(long)]
         position: Option<String>,
     },
+    /// A mesh or point cloud from another tool (.ply, .obj, .stl) as ground truth
+    /// (/truth/NAME, for scoring) or as range data (/range/S/P, points only, for fusion),
+    /// scaled to millimetres and placed by --pose.
+    Mesh {
+        archive: PathBuf,
+        file: PathBuf,
+        /// truth or range.
+        #[arg(long = "as", value_name = "truth|range")]
+        as_: String,
+        /// The truth mesh's name (/truth/NAME; default: the file's stem).
+        #[arg(long)]
+        name: Option<String>,
+        /// Millimetres per file unit (1000 for metres).
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// tx,ty,tz,qx,qy,qz,qw (world = scale·(R(q)ᵀ·v + t), file units).
+        #[arg(long)]
+        pose: Option<String>,
+        /// Range data: the station it is filed under.
+        #[arg(long, default_value = "imported")]
+        station: String,
+        /// Range data: the position (default: the file's stem).
+        #[arg(long)]
+        position: Option<String>,
+    },
     /// An OpenCV FileStorage calibration (XML or YAML) as written by procam-calibration.
     Calibration {
         archive: PathBuf,
@@ -449,6 +474,26 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             conf.as_deref(),
             pose.as_deref(),
             scale,
+            &station,
+            position.as_deref(),
+            q,
+        )?,
+        Command::Import(ImportCmd::Mesh {
+            archive,
+            file,
+            as_,
+            name,
+            scale,
+            pose,
+            station,
+            position,
+        }) => import_mesh(
+            &archive,
+            &file,
+            &as_,
+            name.as_deref(),
+            scale,
+            pose.as_deref(),
             &station,
             position.as_deref(),
             q,
@@ -991,6 +1036,138 @@ fn split_param(kv: &str) -> Result<(&str, &str)> {
 /// `rangebody import range`: a foreign range image into /range/S/P (no station: it
 /// fuses as points, without carving).
 #[allow(clippy::too_many_arguments)]
+/// `--pose tx,ty,tz,qx,qy,qz,qw` (identity without one).
+fn parse_pose(pose: Option<&str>) -> Result<crate::rig::Pose> {
+    let Some(p) = pose else {
+        return Ok(crate::rig::Pose::identity());
+    };
+    let v: Vec<f64> = p.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+    if v.len() != 7 || v.iter().any(|c| !c.is_finite()) {
+        return Err(Error::Param(format!(
+            "--pose {p}: expected tx,ty,tz,qx,qy,qz,qw"
+        )));
+    }
+    Ok(import::stanford_pose(&v))
+}
+
+/// `rangebody import mesh`: a foreign mesh or point cloud as /truth/NAME or /range/S/P.
+#[allow(clippy::too_many_arguments)]
+pub fn import_mesh(
+    archive: &Path,
+    file: &Path,
+    as_: &str,
+    name: Option<&str>,
+    scale: f64,
+    pose: Option<&str>,
+    station: &str,
+    position: Option<&str>,
+    q: bool,
+) -> Result<()> {
+    if !(scale > 0.0 && scale.is_finite()) {
+        return Err(Error::Param(format!("--scale {scale}: must be positive")));
+    }
+    let pose = parse_pose(pose)?;
+    let stem = file
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let mut m = import::read_points_or_mesh(file, as_ == "truth")?;
+    let identity = pose == crate::rig::Pose::identity() && scale == 1.0;
+    if !identity {
+        for v in &mut m.points.positions {
+            let w = pose.apply(&nalgebra::Vector3::new(
+                v[0] as f64,
+                v[1] as f64,
+                v[2] as f64,
+            )) * scale;
+            *v = [w.x as f32, w.y as f32, w.z as f32];
+        }
+        if let Some(ns) = &mut m.points.normals {
+            for n in ns {
+                let w = pose.r * nalgebra::Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+                *n = [w.x as f32, w.y as f32, w.z as f32];
+            }
+        }
+    }
+    let sha = file_sha256(file)?;
+    let record = serde_json::json!({"source": file.display().to_string(), "sha256": sha, "scale": scale, "pose": {"r": pose.r.as_slice(), "t": pose.t.as_slice()}});
+    match as_ {
+        "truth" => {
+            let name = name.unwrap_or(&stem);
+            if name.is_empty()
+                || name.contains('/')
+                || ["rig", "joints", "landmarks"].contains(&name)
+            {
+                return Err(Error::Param(format!(
+                    "--name '{name}': a truth mesh needs a plain name other than rig, joints, landmarks"
+                )));
+            }
+            Archive::modify(archive, |a| {
+                a.write_truth_mesh(name, &m, &file.display().to_string(), "imported")?;
+                a.record_provenance("import_mesh", &format!("truth/{name}"), record, &[], &[])
+            })?;
+            say(
+                q,
+                format!(
+                    "imported {} ({} vertices, {} triangles) as /truth/{name}",
+                    file.display(),
+                    m.points.positions.len(),
+                    m.triangles.len()
+                ),
+            );
+        }
+        "range" => {
+            let n = m.points.positions.len();
+            let mut points = ndarray::Array3::<f32>::from_elem((1, n, 3), f32::NAN);
+            let mut valid = ndarray::Array2::<u8>::zeros((1, n));
+            for (i, v) in m.points.positions.iter().enumerate() {
+                if v.iter().all(|c| c.is_finite()) {
+                    for k in 0..3 {
+                        points[(0, i, k)] = v[k];
+                    }
+                    valid[(0, i)] = 1;
+                }
+            }
+            let normals = m
+                .points
+                .normals
+                .as_ref()
+                .map(|ns| ndarray::Array3::from_shape_fn((1, n, 3), |(_, i, k)| ns[i][k]));
+            let range = crate::range::RangeImage {
+                points,
+                valid,
+                normals,
+                axes_used: vec![],
+            };
+            let position = position.map(str::to_string).unwrap_or(stem);
+            Archive::modify(archive, |a| {
+                a.write_range(
+                    station,
+                    &position,
+                    &range,
+                    &crate::range::TriangulateParams::default(),
+                )?;
+                let gp = format!("range/{station}/{position}");
+                a.set_str(&gp, "input", &file.display().to_string())?;
+                a.record_provenance("import_mesh", &gp, record, &[], &[])
+            })?;
+            say(
+                q,
+                format!(
+                    "imported {} ({n} points) to /range/{station}/{position} (a 1 × {n} grid)",
+                    file.display()
+                ),
+            );
+        }
+        other => {
+            return Err(Error::Param(format!(
+                "--as {other}: expected truth or range"
+            )))
+        }
+    }
+    Ok(())
+}
+
 pub fn import_range(
     archive: &Path,
     file: &Path,
@@ -1010,16 +1187,7 @@ pub fn import_range(
         .unwrap_or_default();
     let pose = match (conf, pose) {
         (Some(c), None) => import::stanford_conf_pose(c, &name)?,
-        (None, Some(p)) => {
-            let v: Vec<f64> = p.split(',').filter_map(|x| x.trim().parse().ok()).collect();
-            if v.len() != 7 || v.iter().any(|c| !c.is_finite()) {
-                return Err(Error::Param(format!(
-                    "--pose {p}: expected tx,ty,tz,qx,qy,qz,qw"
-                )));
-            }
-            import::stanford_pose(&v)
-        }
-        (None, None) => crate::rig::Pose::identity(),
+        (None, p) => parse_pose(p)?,
         (Some(_), Some(_)) => return Err(Error::Param("give --conf or --pose, not both".into())),
     };
     let g = import::read_range_grid_ply(file)?;

@@ -445,6 +445,24 @@ pub fn read_procam_calibration(path: &Path, opt: &CalibrationOptions) -> Result<
     station.checked(path)
 }
 
+/// Reads a mesh from PLY, OBJ or STL (by extension); with `need_triangles` false a PLY
+/// may be a bare point cloud (its normals kept).
+pub fn read_points_or_mesh(path: &Path, need_triangles: bool) -> Result<converters::TriMesh> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    if need_triangles || ext != "ply" {
+        return read_mesh(path);
+    }
+    let m = converters::ply::read(path)?.to_trimesh();
+    if m.points.positions.is_empty() {
+        return Err(Error::bad_input(path, "the file has no vertices"));
+    }
+    Ok(m)
+}
+
 /// Reads a triangle mesh from PLY, OBJ or STL (by extension).
 pub fn read_mesh(path: &Path) -> Result<converters::TriMesh> {
     let ext = path

@@ -142,3 +142,162 @@ fn sixteen_bit_capture_round_trips_bit_exact() {
     );
     round_trip(d.path(), &a);
 }
+
+/// A mesh or point cloud from elsewhere: the simulated skin exported as binary PLY, OBJ and
+/// STL and a range image as PLY points come back through `import mesh` as truth and as range
+/// data with the same numbers (bit for bit through the binary formats, to printed precision
+/// through OBJ); --scale and --pose place it; the archive still verifies.
+#[test]
+fn meshes_and_point_clouds_import_as_truth_and_as_range_data() {
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("a.h5");
+    ok(&[
+        &"simulate",
+        &a,
+        &"--phantom",
+        &"analytic",
+        &"--stations",
+        &"1",
+        &"--positions",
+        &"1",
+    ]);
+    ok(&[&"run", &"decode", &a]);
+    ok(&[&"run", &"triangulate", &a]);
+    let ar = Archive::open(&a).unwrap();
+    let skin = ar.read_truth_mesh("skin").unwrap();
+    let (st, pos) = ar.pairs("range")[0].clone();
+    let range = ar.read_range(&st, &pos).unwrap();
+    drop(ar);
+    for ext in ["ply", "obj", "stl"] {
+        let f = d.path().join(format!("skin.{ext}"));
+        ok(&[&"export", &a, &"truth/skin", &f]);
+        ok(&[
+            &"import",
+            &"mesh",
+            &a,
+            &f,
+            &"--as",
+            &"truth",
+            &"--name",
+            &format!("skin_{ext}"),
+        ]);
+        let back = Archive::open(&a)
+            .unwrap()
+            .read_truth_mesh(&format!("skin_{ext}"))
+            .unwrap();
+        assert_eq!(back.triangles.len(), skin.triangles.len(), "{ext}");
+        // STL keeps each triangle's corners (a reader may merge shared ones): compare corners
+        for (tb, ts) in back.triangles.iter().zip(&skin.triangles) {
+            for k in 0..3 {
+                let (p, q) = (
+                    back.points.positions[tb[k] as usize],
+                    skin.points.positions[ts[k] as usize],
+                );
+                if ext == "obj" {
+                    for c in 0..3 {
+                        assert!(
+                            (p[c] - q[c]).abs() <= 1e-4 * q[c].abs().max(1.0),
+                            "{ext}: {p:?} vs {q:?}"
+                        );
+                    }
+                } else {
+                    assert_eq!(p, q, "{ext}");
+                }
+            }
+        }
+        if ext == "ply" {
+            assert_eq!(back, skin, "binary PLY: the same vertices and triangles");
+        }
+    }
+    // scaled and moved: world = scale·(v + t) with the identity rotation
+    let f = d.path().join("skin.ply");
+    ok(&[
+        &"import",
+        &"mesh",
+        &a,
+        &f,
+        &"--as",
+        &"truth",
+        &"--name",
+        &"moved",
+        &"--scale",
+        &"2",
+        &"--pose",
+        &"1,2,3,0,0,0,1",
+    ]);
+    let moved = Archive::open(&a).unwrap().read_truth_mesh("moved").unwrap();
+    for (p, q) in moved.points.positions.iter().zip(&skin.points.positions) {
+        for (c, t) in [1.0f64, 2.0, 3.0].iter().enumerate() {
+            let want = 2.0 * (q[c] as f64 + t);
+            assert!(
+                (p[c] as f64 - want).abs() <= 1e-4 * want.abs().max(1.0),
+                "{p:?} vs {q:?}"
+            );
+        }
+    }
+    // a range image's points as PLY, back as range data (a 1 × N grid of the valid points)
+    let f = d.path().join("points.ply");
+    ok(&[&"export", &a, &format!("range/{st}/{pos}"), &f]);
+    ok(&[
+        &"import",
+        &"mesh",
+        &a,
+        &f,
+        &"--as",
+        &"range",
+        &"--station",
+        &"other",
+        &"--position",
+        &"p",
+    ]);
+    let back = Archive::open(&a).unwrap().read_range("other", "p").unwrap();
+    let want: Vec<[f32; 3]> = range
+        .points
+        .outer_iter()
+        .zip(range.valid.outer_iter())
+        .flat_map(|(pr, vr)| {
+            pr.outer_iter()
+                .zip(vr.iter())
+                .filter(|(_, &v)| v != 0)
+                .map(|(p, _)| [p[0], p[1], p[2]])
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    assert_eq!(back.shape(), (1, want.len()));
+    let got: Vec<[f32; 3]> = back
+        .points
+        .outer_iter()
+        .next()
+        .unwrap()
+        .outer_iter()
+        .map(|p| [p[0], p[1], p[2]])
+        .collect();
+    assert_eq!(got, want, "range points through binary PLY");
+    // the fusion takes it, and every record still vouches for what it wrote
+    ok(&[
+        &"run",
+        &"fuse",
+        &a,
+        &"--voxel",
+        &"2",
+        &"--station",
+        &"other",
+    ]);
+    let o = run(&[&"verify", &a]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    fails(
+        &[&"import", &"mesh", &a, &f, &"--as", &"skin"],
+        &["--as skin", "truth or range"],
+    );
+    fails(
+        &[
+            &"import",
+            &"mesh",
+            &a,
+            &d.path().join("none.ply"),
+            &"--as",
+            &"truth",
+        ],
+        &["none.ply"],
+    );
+}

@@ -38,8 +38,11 @@ impl Archive {
         };
         let outputs = self.datasets_under(output_group);
         let key = format!("/{}", output_group.trim_matches('/'));
-        // the group now belongs to this record: earlier records of it, of a group inside
-        // it or of one holding it (by any stage) no longer describe what is stored
+        // the group now belongs to this record: earlier records of it or of a group inside
+        // it (by any stage) no longer describe what is stored; a record of a group holding
+        // it keeps its other outputs and gives up those inside this group (a mesh imported
+        // as /truth/scan leaves simulate's record of the rest of /truth standing)
+        let inside = format!("{key}/");
         for other in self.children("provenance") {
             let og = format!("provenance/{other}");
             let Ok(mut m) =
@@ -47,9 +50,23 @@ impl Archive {
             else {
                 continue;
             };
-            let before = m.len();
-            m.retain(|k, _| !overlaps(k, &key));
-            if m.len() != before {
+            let mut changed = false;
+            m.retain(|k, rec| {
+                if !overlaps(k, &key) {
+                    return true;
+                }
+                changed = true;
+                if *k == key || k.starts_with(&inside) || key == "/" {
+                    return false;
+                }
+                if let Some(outs) = rec.get_mut("outputs").and_then(|o| o.as_object_mut()) {
+                    outs.retain(|p, _| !p.starts_with(&inside));
+                    !outs.is_empty()
+                } else {
+                    false
+                }
+            });
+            if changed {
                 if other == stage {
                     records = m;
                 } else {
