@@ -8,6 +8,8 @@
 //!
 //! Usage: cargo bench --bench deform -- ARCHIVE
 
+mod common;
+
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -17,19 +19,9 @@ use rangebody::solver::Method;
 use std::time::Instant;
 
 fn main() {
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with("--"))
-        .collect();
-    let Some(archive) = args.first() else {
-        eprintln!("usage: cargo bench --bench deform -- ARCHIVE");
-        std::process::exit(2);
-    };
-    let reps: usize = std::env::var("BENCH_REPS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(3)
-        .max(1);
+    let args = common::positional(1, "cargo bench --bench deform -- ARCHIVE");
+    let archive = &args[0];
+    let reps = common::reps(3);
     let a = Archive::open(std::path::Path::new(archive)).unwrap();
     let (net, skin) = a.read_skin().unwrap();
     let an = a.read_anatomy().unwrap();

@@ -8,32 +8,20 @@
 //!
 //! Usage: cargo bench --bench fuse -- ARCHIVE OUT_DIR
 
+mod common;
+
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 use rangebody::archive::Archive;
 use rangebody::fuse::{fuse, FuseParams};
 use std::io::Write;
-use std::path::PathBuf;
 use std::time::Instant;
 
 fn main() {
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with("--"))
-        .collect();
-    let (archive, out) = match args.as_slice() {
-        [a, o, ..] => (PathBuf::from(a), PathBuf::from(o)),
-        _ => {
-            eprintln!("usage: cargo bench --bench fuse -- ARCHIVE OUT_DIR");
-            std::process::exit(2);
-        }
-    };
-    let reps: usize = std::env::var("BENCH_REPS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(3)
-        .max(1);
+    let args = common::positional(2, "cargo bench --bench fuse -- ARCHIVE OUT_DIR");
+    let (archive, out) = (args[0].clone(), args[1].clone());
+    let reps = common::reps(3);
     std::fs::create_dir_all(&out).unwrap();
     let a = Archive::open(&archive).unwrap();
     let pairs: Vec<(String, String)> = a

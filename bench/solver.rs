@@ -16,6 +16,8 @@
 //!
 //! Usage: cargo bench --bench solver -- ARCHIVE OUT_DIR
 
+mod common;
+
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -23,29 +25,15 @@ use rangebody::archive::Archive;
 use rangebody::skin::{adjacency, spring_system, Model};
 use rangebody::solver::{Method, SolveParams, SpringSystem, DEFAULT_REGULARISATION};
 use std::io::Write;
-use std::path::PathBuf;
 use std::time::Instant;
 
 const TOL: f64 = 1e-3;
 const PUSH: f64 = 20.0;
 
 fn main() {
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with("--"))
-        .collect();
-    let (archive, out) = match args.as_slice() {
-        [a, o, ..] => (PathBuf::from(a), PathBuf::from(o)),
-        _ => {
-            eprintln!("usage: cargo bench --bench solver -- ARCHIVE OUT_DIR");
-            std::process::exit(2);
-        }
-    };
-    let reps: usize = std::env::var("BENCH_REPS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(3)
-        .max(1);
+    let args = common::positional(2, "cargo bench --bench solver -- ARCHIVE OUT_DIR");
+    let (archive, out) = (args[0].clone(), args[1].clone());
+    let reps = common::reps(3);
     let relax_too = std::env::var("BENCH_RELAX")
         .map(|v| v != "0")
         .unwrap_or(true);

@@ -1036,6 +1036,30 @@ fn split_param(kv: &str) -> Result<(&str, &str)> {
 /// `rangebody import range`: a foreign range image into /range/S/P (no station: it
 /// fuses as points, without carving).
 #[allow(clippy::too_many_arguments)]
+/// Stores range data from another tool as /range/STATION/POSITION, naming its file, with
+/// the import's record.
+fn write_foreign_range(
+    archive: &Path,
+    station: &str,
+    position: &str,
+    range: &crate::range::RangeImage,
+    file: &Path,
+    stage: &str,
+    record: serde_json::Value,
+) -> Result<()> {
+    Archive::modify(archive, |a| {
+        a.write_range(
+            station,
+            position,
+            range,
+            &crate::range::TriangulateParams::default(),
+        )?;
+        let gp = format!("range/{station}/{position}");
+        a.set_str(&gp, "input", &file.display().to_string())?;
+        a.record_provenance(stage, &gp, record, &[], &[])
+    })
+}
+
 /// `--pose tx,ty,tz,qx,qy,qz,qw` (identity without one).
 fn parse_pose(pose: Option<&str>) -> Result<crate::rig::Pose> {
     let Some(p) = pose else {
@@ -1140,17 +1164,15 @@ pub fn import_mesh(
                 axes_used: vec![],
             };
             let position = position.map(str::to_string).unwrap_or(stem);
-            Archive::modify(archive, |a| {
-                a.write_range(
-                    station,
-                    &position,
-                    &range,
-                    &crate::range::TriangulateParams::default(),
-                )?;
-                let gp = format!("range/{station}/{position}");
-                a.set_str(&gp, "input", &file.display().to_string())?;
-                a.record_provenance("import_mesh", &gp, record, &[], &[])
-            })?;
+            write_foreign_range(
+                archive,
+                station,
+                &position,
+                &range,
+                file,
+                "import_mesh",
+                record,
+            )?;
             say(
                 q,
                 format!(
@@ -1216,23 +1238,15 @@ pub fn import_range(
             .unwrap_or_default()
     });
     let sha = file_sha256(file)?;
-    Archive::modify(archive, |a| {
-        a.write_range(
-            station,
-            &position,
-            &range,
-            &crate::range::TriangulateParams::default(),
-        )?;
-        let gp = format!("range/{station}/{position}");
-        a.set_str(&gp, "input", &file.display().to_string())?;
-        a.record_provenance(
-            "import_range",
-            &gp,
-            serde_json::json!({"source": file.display().to_string(), "sha256": sha, "scale": scale, "pose": {"r": pose.r.as_slice(), "t": pose.t.as_slice()}}),
-            &[],
-            &[],
-        )
-    })?;
+    write_foreign_range(
+        archive,
+        station,
+        &position,
+        &range,
+        file,
+        "import_range",
+        serde_json::json!({"source": file.display().to_string(), "sha256": sha, "scale": scale, "pose": {"r": pose.r.as_slice(), "t": pose.t.as_slice()}}),
+    )?;
     say(
         q,
         format!(

@@ -1,0 +1,25 @@
+//! What every benchmark binary parses: its positional arguments and BENCH_REPS.
+
+/// The positional arguments (cargo's own `--bench` flags left out), exiting with `usage`
+/// when there are fewer than `n`.
+pub fn positional(n: usize, usage: &str) -> Vec<std::path::PathBuf> {
+    let args: Vec<std::path::PathBuf> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with("--"))
+        .map(std::path::PathBuf::from)
+        .collect();
+    if args.len() < n {
+        eprintln!("usage: {usage}");
+        std::process::exit(2);
+    }
+    args
+}
+
+/// Repetitions: BENCH_REPS, or `default`; at least one.
+pub fn reps(default: usize) -> usize {
+    std::env::var("BENCH_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+        .max(1)
+}
