@@ -1060,6 +1060,15 @@ fn write_foreign_range(
     })
 }
 
+/// `--scale`: millimetres per file unit, positive.
+fn check_scale(scale: f64) -> Result<()> {
+    if scale > 0.0 && scale.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::Param(format!("--scale {scale}: must be positive")))
+    }
+}
+
 /// `--pose tx,ty,tz,qx,qy,qz,qw` (identity without one).
 fn parse_pose(pose: Option<&str>) -> Result<crate::rig::Pose> {
     let Some(p) = pose else {
@@ -1087,9 +1096,7 @@ pub fn import_mesh(
     position: Option<&str>,
     q: bool,
 ) -> Result<()> {
-    if !(scale > 0.0 && scale.is_finite()) {
-        return Err(Error::Param(format!("--scale {scale}: must be positive")));
-    }
+    check_scale(scale)?;
     let pose = parse_pose(pose)?;
     let stem = file
         .file_stem()
@@ -1200,9 +1207,7 @@ pub fn import_range(
     position: Option<&str>,
     q: bool,
 ) -> Result<()> {
-    if !(scale > 0.0 && scale.is_finite()) {
-        return Err(Error::Param(format!("--scale {scale}: must be positive")));
-    }
+    check_scale(scale)?;
     let name = file
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())

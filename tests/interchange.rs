@@ -151,18 +151,7 @@ fn sixteen_bit_capture_round_trips_bit_exact() {
 fn meshes_and_point_clouds_import_as_truth_and_as_range_data() {
     let d = tempfile::tempdir().unwrap();
     let a = d.path().join("a.h5");
-    ok(&[
-        &"simulate",
-        &a,
-        &"--phantom",
-        &"analytic",
-        &"--stations",
-        &"1",
-        &"--positions",
-        &"1",
-    ]);
-    ok(&[&"run", &"decode", &a]);
-    ok(&[&"run", &"triangulate", &a]);
+    analytic_ranges(&a, 1);
     let ar = Archive::open(&a).unwrap();
     let skin = ar.read_truth_mesh("skin").unwrap();
     let (st, pos) = ar.pairs("range")[0].clone();

@@ -12,18 +12,7 @@ use std::path::Path;
 /// simulate (analytic phantom, two stations) → decode → triangulate → fuse → skin.
 fn pipeline(dir: &Path) -> std::path::PathBuf {
     let a = dir.join("p.h5");
-    ok(&[
-        &"simulate",
-        &a,
-        &"--phantom",
-        &"analytic",
-        &"--stations",
-        &"2",
-        &"--positions",
-        &"1",
-    ]);
-    ok(&[&"run", &"decode", &a]);
-    ok(&[&"run", &"triangulate", &a]);
+    analytic_ranges(&a, 2);
     ok(&[&"run", &"fuse", &a, &"--voxel", &"2"]);
     ok(&[&"run", &"skin", &a, &"--spacing", &"4", &"--model", &"net"]);
     a

@@ -326,3 +326,20 @@ pub fn percentile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 pub mod deform;
+
+/// The analytic phantom simulated at `stations` stations (one position each), decoded and
+/// triangulated into `a`.
+pub fn analytic_ranges(a: &Path, stations: usize) {
+    ok(&[
+        &"simulate",
+        &a,
+        &"--phantom",
+        &"analytic",
+        &"--stations",
+        &stations.to_string(),
+        &"--positions",
+        &"1",
+    ]);
+    ok(&[&"run", &"decode", &a]);
+    ok(&[&"run", &"triangulate", &a]);
+}
