@@ -14,8 +14,8 @@
 //! * [`Method::Relax`], the paper's: compute all forces, move each free node by its force
 //!   (scaled by the inverse of its stiffness, a Jacobi step), repeat;
 //! * [`Method::Lbfgs`] (default, chosen by measurement, docs/pipeline.md): L-BFGS on the
-//!   energy with the rest-state stiffness matrix `Σ k AᵀA + w LᵀL` as its initial inverse
-//!   Hessian (prefactored once by a sparse Cholesky, faer; Liu et al. 2017), and a
+//!   energy with the springs' rest-state stiffness matrix `Σ k AᵀA` as its initial
+//!   inverse Hessian (prefactored once by a sparse Cholesky, faer; Liu et al. 2017), and a
 //!   backtracking line search.
 //!
 //! Both stop when the largest force on a free node is below `tol · k̄ · h̄` (mean spring
