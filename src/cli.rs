@@ -237,14 +237,18 @@ pub enum ImportCmd {
         position: Option<String>,
     },
     /// A mesh or point cloud from another tool (.ply, .obj, .stl) as ground truth
-    /// (/truth/NAME, for scoring) or as range data (/range/S/P, points only, for fusion),
-    /// scaled to millimetres and placed by --pose.
+    /// (/truth/NAME, for scoring), as range data (/range/S/P, points only, for fusion) or
+    /// as the skin (/skin/net, its vertices the nodes, for fit and deform), scaled to
+    /// millimetres and placed by --pose.
     Mesh {
         archive: PathBuf,
         file: PathBuf,
-        /// truth or range.
-        #[arg(long = "as", value_name = "truth|range")]
+        /// truth, range or skin.
+        #[arg(long = "as", value_name = "truth|range|skin")]
         as_: String,
+        /// Skin: the spring model, net or cloth.
+        #[arg(long, default_value = "cloth")]
+        model: String,
         /// The truth mesh's name (/truth/NAME; default: the file's stem).
         #[arg(long)]
         name: Option<String>,
@@ -482,6 +486,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             archive,
             file,
             as_,
+            model,
             name,
             scale,
             pose,
@@ -491,6 +496,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             &archive,
             &file,
             &as_,
+            &model,
             name.as_deref(),
             scale,
             pose.as_deref(),
@@ -1083,12 +1089,14 @@ fn parse_pose(pose: Option<&str>) -> Result<crate::rig::Pose> {
     Ok(import::stanford_pose(&v))
 }
 
-/// `rangebody import mesh`: a foreign mesh or point cloud as /truth/NAME or /range/S/P.
+/// `rangebody import mesh`: a foreign mesh or point cloud as /truth/NAME, /range/S/P or
+/// /skin/net.
 #[allow(clippy::too_many_arguments)]
 pub fn import_mesh(
     archive: &Path,
     file: &Path,
     as_: &str,
+    model: &str,
     name: Option<&str>,
     scale: f64,
     pose: Option<&str>,
@@ -1102,7 +1110,13 @@ pub fn import_mesh(
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let mut m = import::read_points_or_mesh(file, as_ == "truth")?;
+    if !["truth", "range", "skin"].contains(&as_) {
+        return Err(Error::Param(format!(
+            "--as {as_}: expected truth, range or skin"
+        )));
+    }
+    let model: crate::skin::Model = model.parse().map_err(Error::Param)?;
+    let mut m = import::read_points_or_mesh(file, as_ != "range")?;
     let identity = pose == crate::rig::Pose::identity() && scale == 1.0;
     if !identity {
         for v in &mut m.points.positions {
@@ -1188,10 +1202,43 @@ pub fn import_mesh(
                 ),
             );
         }
-        other => {
-            return Err(Error::Param(format!(
-                "--as {other}: expected truth or range"
-            )))
+        _ => {
+            let vertices: Vec<[f64; 3]> = m
+                .points
+                .positions
+                .iter()
+                .map(|v| v.map(f64::from))
+                .collect();
+            let (net, dropped) =
+                crate::skin::net_from_mesh(&vertices, m.points.normals.as_deref(), &m.triangles)
+                    .map_err(|e| Error::bad_input(file, format!("not usable as a skin: {e}")))?;
+            let params = crate::skin::SkinParams {
+                spacing: net.spacing,
+                model,
+                ..Default::default()
+            };
+            Archive::modify(archive, |a| {
+                a.write_skin(&net, &params, &file.display().to_string())?;
+                a.record_provenance("import_mesh", "skin/net", record, &[], &[])
+            })?;
+            let (two, other) = crate::geometry::edge_sharing(&net.faces);
+            say(
+                q,
+                format!(
+                    "imported {} as /skin/net ({:?}): {} nodes{}, {} springs, {} faces ({:.2}% of edges shared by two faces), median edge {:.3} mm",
+                    file.display(),
+                    model,
+                    net.nodes.len(),
+                    match dropped {
+                        [0, 0] => String::new(),
+                        [v, t] => format!(" ({v} vertices on no triangle and {t} triangles repeating a vertex dropped)"),
+                    },
+                    net.springs.len(),
+                    net.faces.len(),
+                    100.0 * two as f64 / (two + other).max(1) as f64,
+                    net.spacing
+                ),
+            );
         }
     }
     Ok(())
@@ -1566,20 +1613,38 @@ pub fn run_fit(args: &FitArgs, q: bool) -> Result<()> {
     let template = crate::anatomy::Template::load(&args.template).map_err(Error::Param)?;
     let a = Archive::open(&args.stage.archive)?;
     let (net, _) = a.read_skin()?;
-    let fused = a.read_fusion()?;
+    // the envelope the bones must stay inside: the fused surface, or, for a skin imported
+    // without a fusion (`import mesh --as skin`), the skin's own faces
+    let fused = if a.exists("fusion") {
+        Some(a.read_fusion()?)
+    } else {
+        None
+    };
     let mut inputs = a.datasets_under("skin/net");
     inputs.extend(a.datasets_of("fusion"));
     a.check_fresh("fit", &inputs, args.stage.force)?;
     drop(a);
     let pb = crate::progress::bar(1, "fit", q);
-    let (ev, et) = crate::fuse::surface_mesh(&fused);
-    drop(fused);
-    let envelope = crate::anatomy::SkinQuery::from_f32(&ev, &et).map_err(Error::Param)?;
+    let (envelope, source) = match fused {
+        Some(fused) => {
+            let (ev, et) = crate::fuse::surface_mesh(&fused);
+            drop(fused);
+            (
+                crate::anatomy::SkinQuery::from_f32(&ev, &et),
+                "/skin/net, /fusion",
+            )
+        }
+        None => (
+            crate::anatomy::SkinQuery::new(&net.nodes, &net.faces),
+            "/skin/net",
+        ),
+    };
+    let envelope = envelope.map_err(Error::Param)?;
     let an =
         crate::anatomy::fit(&net.nodes, &envelope, &template, &params).map_err(Error::Param)?;
     pb.finish_and_clear();
     Archive::modify(&args.stage.archive, |a| {
-        a.write_anatomy(&an, "/skin/net, /fusion")?;
+        a.write_anatomy(&an, source)?;
         a.record_provenance(
             "fit",
             "anatomy",

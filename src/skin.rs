@@ -25,7 +25,12 @@
 //! uniform strain a node stores the energy of an isotropic sheet over its area. (A closed
 //! Catmull–Rom spline through the ring nodes themselves, tried first, keeps the ring's
 //! shape and reduced the layout dependence only 1.4×.) Nodes without a single ring keep
-//! their net springs.
+//! their net springs, and so do nodes whose circle does not lie in their ring's sectors
+//! all the way round (the ring folds over in the tangent plane, or a sector's two ring
+//! nodes are in line with the node, which would give unbounded sample weights).
+//!
+//! **Imported skins** ([`net_from_mesh`]): a triangle mesh from another tool, its vertices
+//! the nodes.
 
 use crate::fuse::Fused;
 use crate::solver::SpringSystem;
@@ -95,6 +100,141 @@ impl SkinNet {
         }
         d
     }
+}
+
+/// A skin net from a triangle mesh made by another tool (`import mesh --as skin`): its
+/// vertices are the nodes (vertices on no triangle dropped, the rest kept in order), its
+/// triangles the faces; springs join the ends of every edge and, across every edge shared
+/// by two triangles, the two opposite vertices (the diagonal a quad of the sampled net
+/// would have), rest length the initial distance. Normals: `normals` if given (one per
+/// vertex, normalised), else the area-weighted face normals. `spacing` is the median edge
+/// length. Triangles that repeat a vertex (a zero-area sliver, as an STL reader's merged
+/// corners can make) are dropped. Returns the net and how many vertices and triangles were
+/// dropped.
+pub fn net_from_mesh(
+    vertices: &[[f64; 3]],
+    normals: Option<&[[f32; 3]]>,
+    triangles: &[[u32; 3]],
+) -> Result<(SkinNet, [usize; 2]), String> {
+    let n = vertices.len();
+    let n_triangles = triangles.len();
+    if triangles.is_empty() {
+        return Err("the mesh has no triangles".into());
+    }
+    if let Some(ns) = normals {
+        if ns.len() != n {
+            return Err(format!("{} normals for {n} vertices", ns.len()));
+        }
+    }
+    for (t, tri) in triangles.iter().enumerate() {
+        if let Some(&v) = tri.iter().find(|&&v| v as usize >= n) {
+            return Err(format!(
+                "triangle {t} names vertex {v}, but there are {n} vertices"
+            ));
+        }
+    }
+    let triangles: Vec<[u32; 3]> = triangles
+        .iter()
+        .filter(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2])
+        .copied()
+        .collect();
+    let slivers = triangles.len().abs_diff(n_triangles);
+    if triangles.is_empty() {
+        return Err("every triangle repeats a vertex".into());
+    }
+    if let Some(i) = vertices
+        .iter()
+        .position(|v| v.iter().any(|c| !c.is_finite()))
+    {
+        return Err(format!("vertex {i} is NaN or infinite"));
+    }
+    let mut used = vec![u32::MAX; n];
+    for tri in &triangles {
+        for &v in tri {
+            used[v as usize] = 0;
+        }
+    }
+    let mut kept = Vec::new();
+    for (i, u) in used.iter_mut().enumerate() {
+        if *u == 0 {
+            *u = kept.len() as u32;
+            kept.push(i);
+        }
+    }
+    let faces: Vec<[u32; 3]> = triangles
+        .iter()
+        .map(|t| t.map(|v| used[v as usize]))
+        .collect();
+    let nodes: Vec<[f64; 3]> = kept.iter().map(|&i| vertices[i]).collect();
+    let mut acc = vec![[0.0f64; 3]; nodes.len()];
+    for t in &faces {
+        let [a, b, c] = t.map(|i| nodes[i as usize]);
+        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+        let nn = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        for &i in t {
+            for k in 0..3 {
+                acc[i as usize][k] += nn[k];
+            }
+        }
+    }
+    let normals: Vec<[f32; 3]> = kept
+        .iter()
+        .zip(&acc)
+        .map(|(&i, fv)| {
+            let v = match normals {
+                Some(ns) => ns[i].map(f64::from),
+                None => *fv,
+            };
+            let l = (v.iter().map(|x| x * x).sum::<f64>()).sqrt().max(1e-12);
+            v.map(|x| (x / l) as f32)
+        })
+        .collect();
+    // each edge's ends, and the vertices opposite it
+    let mut opposite: HashMap<[u32; 2], Vec<u32>> = HashMap::default();
+    for t in &faces {
+        for k in 0..3 {
+            let (a, b, c) = (t[k], t[(k + 1) % 3], t[(k + 2) % 3]);
+            opposite.entry([a.min(b), a.max(b)]).or_default().push(c);
+        }
+    }
+    let mut springs: Vec<[u32; 2]> = Vec::with_capacity(2 * opposite.len());
+    let mut lengths = Vec::with_capacity(opposite.len());
+    for (e, opp) in &opposite {
+        springs.push(*e);
+        lengths.push(dist(nodes[e[0] as usize], nodes[e[1] as usize]));
+        if let [c, d] = opp[..] {
+            if c != d {
+                springs.push([c.min(d), c.max(d)]);
+            }
+        }
+    }
+    springs.sort_unstable();
+    springs.dedup();
+    let rest = springs
+        .iter()
+        .map(|s| dist(nodes[s[0] as usize], nodes[s[1] as usize]))
+        .collect();
+    lengths.sort_by(f64::total_cmp);
+    let spacing = lengths[lengths.len() / 2];
+    if !(spacing > 0.0) {
+        return Err("the mesh's edges have zero length".into());
+    }
+    Ok((
+        SkinNet {
+            nodes,
+            normals,
+            springs,
+            rest,
+            faces,
+            spacing,
+        },
+        [n - kept.len(), slivers],
+    ))
 }
 
 /// Samples the fused surface into a skin net (see the module docs).
@@ -572,6 +712,7 @@ pub fn spring_system(
         }
     }
     let step = cloth_step.max(1e-3);
+    let mut clothed = vec![false; nodes.len()];
     let mut degree_of = vec![0usize; nodes.len()];
     for sp in springs {
         degree_of[sp[0] as usize] += 1;
@@ -644,6 +785,7 @@ pub fn spring_system(
         // an isotropic sheet over its area, whatever ρ and the ring's shape
         let area = ln / 6.0;
         let angle = |v: [f64; 2]| v[1].atan2(v[0]);
+        let mut samples = Vec::with_capacity(count);
         for c in 0..count {
             let th = 2.0 * std::f64::consts::PI * (c as f64 + 0.5) / count as f64;
             let th = if th > std::f64::consts::PI {
@@ -664,14 +806,20 @@ pub fn spring_system(
                     break;
                 }
             }
-            let Some(i) = found else { continue };
+            let Some(i) = found else { break };
             let (a, b) = (flat[i], flat[(i + 1) % m]);
+            // a sector whose two ring nodes are (nearly) in line with the node gives the
+            // sample weights that grow without bound: no cloth there
             let det = a[0] * b[1] - a[1] * b[0];
-            if det.abs() < 1e-12 {
-                continue;
+            // (or a ring node on top of the node: zero lengths fail this too)
+            if !(det.abs() > 1e-3 * a[0].hypot(a[1]) * b[0].hypot(b[1])) {
+                break;
             }
             let wa = (q[0] * b[1] - q[1] * b[0]) / det;
             let wb = (a[0] * q[1] - a[1] * q[0]) / det;
+            if !(wa.abs() + wb.abs() <= 4.0) {
+                break;
+            }
             let terms = [(p as u32, 1.0 - wa - wb), (r[i], wa), (r[(i + 1) % m], wb)];
             let at = [0, 1, 2].map(|k| {
                 terms
@@ -679,13 +827,33 @@ pub fn spring_system(
                     .map(|&(n, w)| w * nodes[n as usize][k])
                     .sum::<f64>()
             });
-            let rest = dist(pp, at);
+            samples.push((terms, dist(pp, at)));
+        }
+        // the circle must lie in the ring's sectors all the way round; where it does not
+        // (the ring folds over in the tangent plane, as at a sharp rim), the node keeps its
+        // net springs instead
+        if samples.len() < count {
+            continue;
+        }
+        clothed[p] = true;
+        for (terms, rest) in samples {
             s.add_spring(
                 p as u32,
                 &terms,
                 k * 4.0 * area / (rho * rho * count as f64),
                 rest,
             );
+        }
+    }
+    // springs between two ring nodes, one of which could not be clothed
+    for sp in springs {
+        let (a, b) = (sp[0] as usize, sp[1] as usize);
+        if ring[a].is_some() && ring[b].is_some() && !(clothed[a] && clothed[b]) {
+            if clothed[a] {
+                s.link(sp[1], sp[0], k)
+            } else {
+                s.link(sp[0], sp[1], k)
+            }
         }
     }
     s

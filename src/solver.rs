@@ -330,7 +330,7 @@ impl SpringSystem {
         if self.fixed.len() != self.positions.len() {
             return Err("spring system: one fixed flag per node expected".into());
         }
-        for s in &self.springs {
+        for (i, s) in self.springs.iter().enumerate() {
             let ok = (s.a as usize) < self.positions.len()
                 && self.terms[s.b.0 as usize..s.b.1 as usize]
                     .iter()
@@ -339,7 +339,14 @@ impl SpringSystem {
                 && s.k >= 0.0
                 && s.rest.is_finite();
             if !ok {
-                return Err("spring system: a spring names a missing node or is not finite".into());
+                return Err(format!(
+                    "spring system: spring {i} of {} names a missing node or is not finite (node {}, k {}, rest {}, terms {:?})",
+                    self.springs.len(),
+                    s.a,
+                    s.k,
+                    s.rest,
+                    self.terms.get(s.b.0 as usize..s.b.1 as usize)
+                ));
             }
         }
         let n = self.positions.len();

@@ -275,8 +275,13 @@ fn meshes_and_point_clouds_import_as_truth_and_as_range_data() {
     let o = run(&[&"verify", &a]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     fails(
+        &[&"import", &"mesh", &a, &f, &"--as", &"bone"],
+        &["--as bone", "truth, range or skin"],
+    );
+    // points without triangles are no skin
+    fails(
         &[&"import", &"mesh", &a, &f, &"--as", &"skin"],
-        &["--as skin", "truth or range"],
+        &["points.ply", "no triangles"],
     );
     fails(
         &[
@@ -288,5 +293,179 @@ fn meshes_and_point_clouds_import_as_truth_and_as_range_data() {
             &"truth",
         ],
         &["none.ply"],
+    );
+}
+
+#[test]
+fn a_mesh_imports_as_the_skin_and_exports_back_bit_for_bit() {
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("a.h5");
+    analytic_ranges(&a, 1);
+    let truth = Archive::open(&a).unwrap().read_truth_mesh("skin").unwrap();
+    let f = d.path().join("truth.ply");
+    ok(&[&"export", &a, &"truth/skin", &f]);
+    ok(&[
+        &"import", &"mesh", &a, &f, &"--as", &"skin", &"--model", &"net",
+    ]);
+    let (net, params) = Archive::open(&a).unwrap().read_skin().unwrap();
+    assert_eq!(params.model, rangebody::skin::Model::Net);
+    // the vertices are the nodes, the triangles the faces
+    let want: Vec<[f64; 3]> = truth
+        .points
+        .positions
+        .iter()
+        .map(|v| v.map(f64::from))
+        .collect();
+    assert_eq!(net.nodes, want);
+    assert_eq!(net.faces, truth.triangles);
+    // springs: every edge, and the two vertices across every edge between two triangles
+    let mut edges = std::collections::BTreeMap::<[u32; 2], Vec<u32>>::new();
+    for t in &truth.triangles {
+        for k in 0..3 {
+            let (p, q) = (t[k], t[(k + 1) % 3]);
+            edges
+                .entry([p.min(q), p.max(q)])
+                .or_default()
+                .push(t[(k + 2) % 3]);
+        }
+    }
+    let mut springs: Vec<[u32; 2]> = edges.keys().copied().collect();
+    for opp in edges.values() {
+        if let [c, e] = opp[..] {
+            springs.push([c.min(e), c.max(e)]);
+        }
+    }
+    springs.sort_unstable();
+    springs.dedup();
+    assert_eq!(net.springs, springs);
+    for (s, r) in net.springs.iter().zip(&net.rest) {
+        let (p, q) = (net.nodes[s[0] as usize], net.nodes[s[1] as usize]);
+        let l = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+        assert_eq!(*r, l, "rest length is the initial distance");
+    }
+    assert!(
+        net.degrees().iter().all(|&k| k >= 3),
+        "every node has 3 or more springs"
+    );
+    // the phantom's skin is closed and outward (positive enclosed volume), and each node's
+    // normal agrees with the faces around it, so points outward too
+    let tri = |t: &[u32; 3]| t.map(|i| net.nodes[i as usize]);
+    let cross = |u: [f64; 3], v: [f64; 3]| {
+        [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ]
+    };
+    let sub = |p: [f64; 3], q: [f64; 3]| [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
+    let volume: f64 = net
+        .faces
+        .iter()
+        .map(|t| {
+            let [p, q, r] = tri(t);
+            let c = cross(q, r);
+            (p[0] * c[0] + p[1] * c[1] + p[2] * c[2]) / 6.0
+        })
+        .sum();
+    assert!(volume > 0.0, "enclosed volume {volume}");
+    // (area-weighted: the normal agrees with the sum of its faces' area vectors)
+    let mut agree = vec![0f64; net.nodes.len()];
+    for t in &net.faces {
+        let [p, q, r] = tri(t);
+        let fnm = cross(sub(q, p), sub(r, p));
+        for &i in t {
+            let n = net.normals[i as usize];
+            let dot: f64 = (0..3).map(|k| n[k] as f64 * fnm[k]).sum();
+            agree[i as usize] += dot;
+        }
+    }
+    let bad = agree.iter().filter(|&&v| v <= 0.0).count();
+    match &truth.points.normals {
+        // the file's normals are kept (normalised): the phantom's own, which at the rim of
+        // its caps need not agree with the faces
+        Some(ns) => {
+            for (n, m) in net.normals.iter().zip(ns) {
+                let l = (m.iter().map(|&v| v as f64 * v as f64).sum::<f64>()).sqrt();
+                for k in 0..3 {
+                    assert!(
+                        (n[k] as f64 - m[k] as f64 / l).abs() < 1e-6,
+                        "{n:?} vs {m:?}"
+                    );
+                }
+            }
+            assert!(
+                bad * 100 < net.nodes.len(),
+                "{bad} normals disagree with their faces"
+            );
+        }
+        None => assert_eq!(bad, 0, "{bad} normals disagree with their faces"),
+    }
+    // back out: the same vertices and triangles through binary PLY
+    let g = d.path().join("skin.ply");
+    ok(&[&"export", &a, &"skin", &g]);
+    let back = converters::ply::read(&g).unwrap().to_trimesh();
+    assert_eq!(back.points.positions, truth.points.positions);
+    assert_eq!(back.triangles, truth.triangles);
+    // STL and OBJ give the same net (STL's corners merged again; OBJ to printed precision)
+    for ext in ["stl", "obj"] {
+        let h = d.path().join(format!("truth.{ext}"));
+        ok(&[&"export", &a, &"truth/skin", &h]);
+        ok(&[&"import", &"mesh", &a, &h, &"--as", &"skin"]);
+        let (n2, p2) = Archive::open(&a).unwrap().read_skin().unwrap();
+        assert_eq!(p2.model, rangebody::skin::Model::Cloth, "the default model");
+        // STL merges corners at the same position: triangles that then repeat a corner
+        // are dropped
+        let distinct = |t: &&[u32; 3]| {
+            let p = t.map(|i| truth.points.positions[i as usize].map(f32::to_bits));
+            p[0] != p[1] && p[1] != p[2] && p[0] != p[2]
+        };
+        let want = if ext == "stl" {
+            truth.triangles.iter().filter(distinct).count()
+        } else {
+            truth.triangles.len()
+        };
+        assert_eq!(n2.faces.len(), want, "{ext}");
+        let positions: std::collections::HashSet<[u32; 3]> = truth
+            .points
+            .positions
+            .iter()
+            .map(|p| p.map(f32::to_bits))
+            .collect();
+        let nodes = if ext == "stl" {
+            positions.len()
+        } else {
+            truth.points.positions.len()
+        };
+        assert_eq!(n2.nodes.len(), nodes, "{ext}");
+        assert!(
+            (n2.spacing - net.spacing).abs() <= 1e-3 * net.spacing,
+            "{ext}"
+        );
+    }
+    // the later stages take it: the fit (its envelope the skin's own faces, as there is no
+    // fusion here) and a bend
+    ok(&[&"run", &"fit", &a]);
+    ok(&[
+        &"run",
+        &"deform",
+        &a,
+        &"--pose",
+        &"bend",
+        &"--joint",
+        &"ankle:10",
+        &"--steps",
+        &"2",
+    ]);
+    let an = Archive::open(&a).unwrap();
+    assert!(an.exists("anatomy") && an.exists("poses/bend"));
+    drop(an);
+    let o = run(&[&"verify", &a]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // a triangle naming a missing vertex is refused, naming the file and the triangle
+    let bad = d.path().join("bad.obj");
+    std::fs::write(&bad, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 4\n").unwrap();
+    fails(
+        &[&"import", &"mesh", &a, &bad, &"--as", &"skin"],
+        &["bad.obj"],
     );
 }
