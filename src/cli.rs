@@ -2529,6 +2529,7 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         ("poses/fig15/steps", "phantom_fig15_steps.pvd"),
         ("poses/fig16/anatomy", "phantom_fig16_anatomy.vtp"),
         ("poses/fig16/fat", "phantom_fig16_fat.vtp"),
+        ("subject", "phantom_subject.vtkhdf"),
     ] {
         export::export(&a, art, &out.join(file), &ExportOptions::default())?;
     }

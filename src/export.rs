@@ -46,6 +46,16 @@ pub fn export(
 ) -> Result<Vec<PathBuf>> {
     let art = artifact.trim_matches('/');
     let ext = ext_of(out);
+    if art == "subject" {
+        if !matches!(ext.as_str(), "vtkhdf" | "hdf") {
+            return Err(Error::Param(format!(
+                "{}: the whole subject exports to one .vtkhdf MultiBlockDataSet, not '.{ext}'",
+                out.display()
+            )));
+        }
+        converters::vtkhdf::write_multiblock(out, &subject_blocks(a)?)?;
+        return Ok(vec![out.to_path_buf()]);
+    }
     if art == "rig" || art == "rig/stations" {
         let lines = rig_lines(a)?;
         match ext.as_str() {
@@ -214,6 +224,106 @@ pub fn export(
             export_decode_png(&d, out, only)
         }
     }
+}
+
+/// Every stage the archive holds as the blocks of one MultiBlockDataSet, grouped by stage:
+/// `rig/rig` (lines), `truth/truth_NAME` (meshes), `range/range_S_P` (each range image's
+/// valid points, world mm), `fusion/fusion_points`, `fusion/fusion_mesh`,
+/// `fusion/fusion_labels` (ImageData), `skin/skin` (mesh + `degree`), `skin/skin_springs`,
+/// `anatomy/anatomy` (mesh + `part`), `anatomy/joints`, `anatomy/fat`, and
+/// `poses/pose_NAME` (each pose's last step + `displacement`). A stage not run yet has no
+/// blocks; names have `.` replaced by `_` (VTKHDF names cannot hold it).
+pub fn subject_blocks(a: &Archive) -> Result<Vec<(String, converters::vtkhdf::Block)>> {
+    use converters::vtkhdf::Block;
+    let clean = |s: &str| s.replace(['.', '/'], "_");
+    let mut blocks = Vec::new();
+    if a.exists("rig") {
+        blocks.push((
+            "rig/rig".into(),
+            Block::Poly(PolyData::from(&rig_lines(a)?)),
+        ));
+    }
+    if a.exists("truth") {
+        for name in a.children("truth") {
+            if ["rig", "joints", "landmarks", "stations"].contains(&name.as_str()) {
+                continue;
+            }
+            if let Ok(m) = a.read_truth_mesh(&name) {
+                blocks.push((
+                    format!("truth/truth_{}", clean(&name)),
+                    Block::Poly(PolyData::from(&m)),
+                ));
+            }
+        }
+    }
+    for (st, pos) in a.pairs("range") {
+        let r = a.read_range(&st, &pos)?;
+        blocks.push((
+            format!("range/range_{}_{}", clean(&st), clean(&pos)),
+            Block::Poly(PolyData::from(&range_cloud(&r))),
+        ));
+    }
+    if a.exists("fusion") {
+        let f = a.read_fusion()?;
+        blocks.push((
+            "fusion/fusion_points".into(),
+            Block::Poly(PolyData::from(&fusion_cloud(&f))),
+        ));
+        let (v, t) = crate::fuse::surface_mesh(&f);
+        let m = converters::TriMesh {
+            points: PointCloud {
+                positions: v,
+                ..Default::default()
+            },
+            triangles: t,
+            cell_data: vec![],
+        };
+        blocks.push(("fusion/fusion_mesh".into(), Block::Poly(PolyData::from(&m))));
+        blocks.push((
+            "fusion/fusion_labels".into(),
+            Block::Image(fusion_labels(&f, false)),
+        ));
+    }
+    let skin = if a.exists("skin/net") {
+        let (net, _) = a.read_skin()?;
+        blocks.push((
+            "skin/skin".into(),
+            Block::Poly(PolyData::from(&skin_mesh(&net))),
+        ));
+        blocks.push(("skin/skin_springs".into(), Block::Poly(skin_springs(&net))));
+        Some(net)
+    } else {
+        None
+    };
+    if let (true, Some(net)) = (a.exists("anatomy"), &skin) {
+        let an = a.read_anatomy()?;
+        blocks.push((
+            "anatomy/anatomy".into(),
+            Block::Poly(PolyData::from(&anatomy_mesh(&an, AnatomyParts::All))),
+        ));
+        blocks.push(("anatomy/joints".into(), Block::Poly(anatomy_joints(&an))));
+        blocks.push(("anatomy/fat".into(), Block::Poly(anatomy_fat(&an, net))));
+    }
+    if let Some(net) = &skin {
+        for name in a.poses() {
+            let pose = a.read_pose(&name)?;
+            if pose.last().nodes.len() != net.nodes.len() {
+                continue; // made from another skin (export poses/NAME says so)
+            }
+            blocks.push((
+                format!("poses/pose_{}", clean(&name)),
+                Block::Poly(PolyData::from(&pose_mesh(net, pose.last(), None))),
+            ));
+        }
+    }
+    if blocks.is_empty() {
+        return Err(Error::MissingInput {
+            file: a.path().to_path_buf(),
+            msg: "nothing to export yet: no rig, truth, range, fusion, skin, anatomy or pose"
+                .into(),
+        });
+    }
+    Ok(blocks)
 }
 
 /// A capture's frames as an image stack: `.vti`, `.vtkhdf` or legacy `.vtk` ImageData of

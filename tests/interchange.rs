@@ -459,6 +459,48 @@ fn a_mesh_imports_as_the_skin_and_exports_back_bit_for_bit() {
     let an = Archive::open(&a).unwrap();
     assert!(an.exists("anatomy") && an.exists("poses/bend"));
     drop(an);
+    // the whole subject as one MultiBlockDataSet: a block per artifact, nested per stage in
+    // the assembly, each block the bytes of that artifact's own .vtkhdf export
+    let sub = d.path().join("subject.vtkhdf");
+    ok(&[&"export", &a, &"subject", &sub]);
+    let f = hdf5::File::open(&sub).unwrap();
+    let root = f.group("VTKHDF").unwrap();
+    let ty: hdf5::types::FixedAscii<64> = root.attr("Type").unwrap().read_scalar().unwrap();
+    assert_eq!(ty.as_str(), "MultiBlockDataSet");
+    let asm = root.group("Assembly").unwrap();
+    let mut stages = asm.member_names().unwrap();
+    stages.sort();
+    // no fusion here: the skin was imported
+    assert_eq!(
+        stages,
+        ["anatomy", "poses", "range", "rig", "skin", "truth"]
+    );
+    for (stage, block, single) in [
+        ("skin", "skin", "skin"),
+        ("skin", "skin_springs", "skin/springs"),
+        ("anatomy", "fat", "anatomy/fat"),
+        ("truth", "truth_skin", "truth/skin"),
+    ] {
+        assert!(
+            asm.group(stage).unwrap().link_exists(block),
+            "{stage}/{block}"
+        );
+        let one = d.path().join(format!("{block}.vtkhdf"));
+        ok(&[&"export", &a, &single, &one]);
+        let g = hdf5::File::open(&one).unwrap().group("VTKHDF").unwrap();
+        let b = root.group(block).unwrap();
+        for ds in [
+            "Points",
+            "NumberOfPoints",
+            "Polygons/Connectivity",
+            "Lines/Connectivity",
+        ] {
+            let want: Vec<u8> = g.dataset(ds).unwrap().read_raw::<u8>().unwrap_or_default();
+            let got: Vec<u8> = b.dataset(ds).unwrap().read_raw::<u8>().unwrap_or_default();
+            assert_eq!(got, want, "{block}/{ds}");
+        }
+    }
+    drop(f);
     let o = run(&[&"verify", &a]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // a triangle naming a missing vertex is refused, naming the file and the triangle

@@ -6,7 +6,9 @@
 //! Strips even when empty; ImageData arrays are stored (z, y, x[, components]).
 //! Datasets are gzip + shuffle compressed (VTK cannot read LZF).
 
-use crate::{Attribute, CellArray, ImageGrid, PolyData, Result, UnstructuredGrid, Values};
+use crate::{
+    format_err, Attribute, CellArray, ImageGrid, PolyData, Result, UnstructuredGrid, Values,
+};
 use hdf5::types::FixedAscii;
 use hdf5_metno as hdf5;
 use std::path::Path;
@@ -103,8 +105,14 @@ fn put_arrays(
 }
 
 fn root(path: &Path, kind: &str, version: [i64; 2]) -> Result<(hdf5::File, hdf5::Group)> {
+    use hdf5::plist::group_create::LinkCreationOrder;
     let f = hdf5::File::create(path).map_err(h5err(path))?;
-    let g = f.create_group("VTKHDF").map_err(h5err(path))?;
+    // VTK's reader lists a composite's blocks in creation order
+    let g = f
+        .create_group_builder()
+        .with_gcpl(|p| p.link_creation_order(LinkCreationOrder::Indexed))
+        .create("VTKHDF")
+        .map_err(h5err(path))?;
     (|| -> hdf5::Result<()> {
         g.new_attr_builder()
             .with_data(&ndarray::arr1(&version))
@@ -119,13 +127,19 @@ fn root(path: &Path, kind: &str, version: [i64; 2]) -> Result<(hdf5::File, hdf5:
 pub fn write_image(path: &Path, img: &ImageGrid) -> Result<()> {
     img.check()?;
     let (f, g) = root(path, "ImageData", [1, 0])?;
+    fill_image(&g, img).map_err(h5err(path))?;
+    f.close().map_err(h5err(path))
+}
+
+/// ImageData's attributes and arrays, into `g`.
+fn fill_image(g: &hdf5::Group, img: &ImageGrid) -> hdf5::Result<()> {
     let [nx, ny, nz] = img.dims;
     let cells = [
         nz.saturating_sub(1).max(1),
         ny.saturating_sub(1).max(1),
         nx.saturating_sub(1).max(1),
     ];
-    (|| -> hdf5::Result<()> {
+    {
         let ext = [0, nx as i64 - 1, 0, ny as i64 - 1, 0, nz as i64 - 1];
         g.new_attr_builder()
             .with_data(&ndarray::arr1(&ext))
@@ -160,12 +174,10 @@ pub fn write_image(path: &Path, img: &ImageGrid) -> Result<()> {
         } else {
             cells.to_vec()
         };
-        put_arrays(&g, "PointData", &img.point_data, &pshape)?;
-        put_arrays(&g, "CellData", &img.cell_data, &cshape)?;
+        put_arrays(g, "PointData", &img.point_data, &pshape)?;
+        put_arrays(g, "CellData", &img.cell_data, &cshape)?;
         Ok(())
-    })()
-    .map_err(h5err(path))?;
-    f.close().map_err(h5err(path))
+    }
 }
 
 fn put_topology(g: &hdf5::Group, name: &str, c: &CellArray) -> hdf5::Result<()> {
@@ -188,15 +200,89 @@ fn put_topology(g: &hdf5::Group, name: &str, c: &CellArray) -> hdf5::Result<()> 
 /// Writes PolyData (`Type` = "PolyData", `Version` 2.0).
 pub fn write_polydata(path: &Path, p: &PolyData) -> Result<()> {
     let (f, g) = root(path, "PolyData", [2, 0])?;
+    fill_polydata(&g, p).map_err(h5err(path))?;
+    f.close().map_err(h5err(path))
+}
+
+/// PolyData's points, cells and arrays, into `g`.
+fn fill_polydata(g: &hdf5::Group, p: &PolyData) -> hdf5::Result<()> {
+    put_i64(g, "NumberOfPoints", &[p.points.len() as i64])?;
+    put_points(g, &p.points)?;
+    put_topology(g, "Vertices", &p.verts)?;
+    put_topology(g, "Lines", &p.lines)?;
+    put_topology(g, "Polygons", &p.polys)?;
+    put_topology(g, "Strips", &CellArray::new())?;
+    put_arrays(g, "PointData", &p.point_data, &[p.points.len()])?;
+    put_arrays(g, "CellData", &p.cell_data, &[p.n_cells()])
+}
+
+/// One block of a [`write_multiblock`] file.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Block {
+    Poly(PolyData),
+    Image(ImageGrid),
+}
+
+/// Writes a MultiBlockDataSet (`Type` = "MultiBlockDataSet", `Version` 2.2): each block a
+/// PolyData or ImageData group directly under `/VTKHDF`, and `/VTKHDF/Assembly` holding
+/// the tree: a path `a/b/name` puts the block `name` in the nested multiblock `a/b`
+/// (groups created in order, their order tracked as the format asks, and a soft link
+/// per block). Block names must be unique, without `.`, and not `Assembly`.
+pub fn write_multiblock(path: &Path, blocks: &[(String, Block)]) -> Result<()> {
+    use hdf5::plist::group_create::LinkCreationOrder;
+    let mut names = std::collections::HashSet::new();
+    for (tree, b) in blocks {
+        let name = tree.rsplit('/').next().unwrap_or(tree);
+        if name.is_empty() || name.contains('.') || name == "Assembly" || !names.insert(name) {
+            return Err(format_err(
+                path,
+                format!(
+                    "block '{tree}': names must be unique, non-empty, without '.', not Assembly"
+                ),
+            ));
+        }
+        if let Block::Image(img) = b {
+            img.check()?;
+        }
+    }
+    let (f, g) = root(path, "MultiBlockDataSet", [2, 2])?;
     (|| -> hdf5::Result<()> {
-        put_i64(&g, "NumberOfPoints", &[p.points.len() as i64])?;
-        put_points(&g, &p.points)?;
-        put_topology(&g, "Vertices", &p.verts)?;
-        put_topology(&g, "Lines", &p.lines)?;
-        put_topology(&g, "Polygons", &p.polys)?;
-        put_topology(&g, "Strips", &CellArray::new())?;
-        put_arrays(&g, "PointData", &p.point_data, &[p.points.len()])?;
-        put_arrays(&g, "CellData", &p.cell_data, &[p.n_cells()])?;
+        let ordered = |parent: &hdf5::Group, name: &str| {
+            parent
+                .create_group_builder()
+                .with_gcpl(|p| p.link_creation_order(LinkCreationOrder::Indexed))
+                .create(name)
+        };
+        let assembly = ordered(&g, "Assembly")?;
+        for (tree, b) in blocks {
+            let mut parts: Vec<&str> = tree.split('/').collect();
+            let name = parts.pop().expect("split gives one part");
+            let bg = g.create_group(name)?;
+            match b {
+                Block::Poly(p) => {
+                    bg.new_attr_builder()
+                        .with_data(&ndarray::arr1(&[2i64, 0]))
+                        .create("Version")?;
+                    fixed_ascii(&bg, "Type", "PolyData")?;
+                    fill_polydata(&bg, p)?;
+                }
+                Block::Image(img) => {
+                    bg.new_attr_builder()
+                        .with_data(&ndarray::arr1(&[1i64, 0]))
+                        .create("Version")?;
+                    fixed_ascii(&bg, "Type", "ImageData")?;
+                    fill_image(&bg, img)?;
+                }
+            }
+            let mut node = assembly.clone();
+            for part in parts {
+                node = match node.group(part) {
+                    Ok(n) => n,
+                    Err(_) => ordered(&node, part)?,
+                };
+            }
+            node.link_soft(&format!("/VTKHDF/{name}"), name)?;
+        }
         Ok(())
     })()
     .map_err(h5err(path))?;

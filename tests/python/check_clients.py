@@ -298,6 +298,39 @@ def pose_exports():
 check("pose exports: skin, .pvd and temporal VTKHDF steps, posed anatomy", pose_exports)
 
 
+def subject_multiblock():
+    """The whole subject as one VTKHDF MultiBlockDataSet: pyvista's reader finds a nested
+    multiblock per stage, and each block's counts and points match the archive (h5py)."""
+    m = pv.read(demo / "phantom_subject.vtkhdf")
+    assert isinstance(m, pv.MultiBlock), type(m)
+    with h5py.File(demo / "phantom.h5", "r") as f:
+        want_stages = [g for g in ("rig", "truth", "range", "fusion", "skin", "anatomy", "poses") if g in f]
+        assert list(m.keys()) == want_stages, (list(m.keys()), want_stages)
+        nodes = f["skin/net/nodes"][...]
+        skin = m["skin"]["skin"]
+        assert skin.n_points == nodes.shape[0] and skin.n_cells == f["skin/net/faces"].shape[0]
+        assert np.abs(np.asarray(skin.points) - nodes).max() < 1e-3
+        assert m["skin"]["skin_springs"].n_lines == f["skin/net/springs"].shape[0]
+        assert m["fusion"]["fusion_points"].n_points == f["fusion/surface_points"].shape[0]
+        lab = m["fusion"]["fusion_labels"]
+        assert int((np.asarray(lab.cell_data["label"]) == 2).sum()) == f["fusion/surface_points"].shape[0]
+        for s in f["range"]:
+            for p in f[f"range/{s}"]:
+                n = int(f[f"range/{s}/{p}/valid"][()].astype(bool).sum())
+                assert m["range"][f"range_{s}_{p}"].n_points == n, (s, p)
+        assert m["truth"]["truth_skin"].n_points == f["truth/skin/vertices"].shape[0]
+        assert m["anatomy"]["fat"].n_lines == f["anatomy/fat/node"].shape[0]
+        assert m["anatomy"]["joints"].n_points == f["anatomy/joints/centres"].shape[0]
+        poses = sorted(f["poses"])
+        assert sorted(m["poses"].keys()) == [f"pose_{p}" for p in poses], list(m["poses"].keys())
+        for p in poses:
+            last = f[f"poses/{p}/nodes"][-1]
+            assert np.abs(np.asarray(m["poses"][f"pose_{p}"].points) - last).max() < 1e-3, p
+
+
+check("the whole subject as a VTKHDF MultiBlockDataSet opens in pyvista, block by block", subject_multiblock)
+
+
 def verify_detects_flips():
     """`rangebody verify` passes on both demo archives; a byte flipped with h5py in one
     dataset of every group of a copy makes it fail, naming that dataset; restored, it passes."""
