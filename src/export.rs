@@ -102,15 +102,7 @@ pub fn export(
     }
     if art == "fusion/mesh" {
         let f = a.read_fusion()?;
-        let (v, t) = crate::fuse::surface_mesh(&f);
-        let m = converters::TriMesh {
-            points: PointCloud {
-                positions: v,
-                ..Default::default()
-            },
-            triangles: t,
-            cell_data: vec![],
-        };
+        let m = fusion_mesh(&f);
         export_mesh(&m, out, &ext, opt)?;
         return Ok(vec![out.to_path_buf()]);
     }
@@ -269,15 +261,7 @@ pub fn subject_blocks(a: &Archive) -> Result<Vec<(String, converters::vtkhdf::Bl
             "fusion/fusion_points".into(),
             Block::Poly(PolyData::from(&fusion_cloud(&f))),
         ));
-        let (v, t) = crate::fuse::surface_mesh(&f);
-        let m = converters::TriMesh {
-            points: PointCloud {
-                positions: v,
-                ..Default::default()
-            },
-            triangles: t,
-            cell_data: vec![],
-        };
+        let m = fusion_mesh(&f);
         blocks.push(("fusion/fusion_mesh".into(), Block::Poly(PolyData::from(&m))));
         blocks.push((
             "fusion/fusion_labels".into(),
@@ -447,6 +431,19 @@ pub fn fusion_cloud(f: &crate::fuse::Fused) -> PointCloud {
 /// The labels as ImageData cell data (0 unseen, 1 space, 2 surface, 3 object): one cell
 /// per voxel, or per block (`blocks`: a split block shows as surface when it holds
 /// surface voxels, else as its most common label).
+/// The fused solid's closed surface mesh (`fuse::surface_mesh`).
+pub fn fusion_mesh(f: &crate::fuse::Fused) -> converters::TriMesh {
+    let (v, t) = crate::fuse::surface_mesh(f);
+    converters::TriMesh {
+        points: PointCloud {
+            positions: v,
+            ..Default::default()
+        },
+        triangles: t,
+        cell_data: vec![],
+    }
+}
+
 pub fn fusion_labels(f: &crate::fuse::Fused, blocks: bool) -> converters::ImageGrid {
     let b = crate::fuse::B;
     let scale = if blocks { 1 } else { b };

@@ -166,22 +166,7 @@ pub fn net_from_mesh(
         .map(|t| t.map(|v| used[v as usize]))
         .collect();
     let nodes: Vec<[f64; 3]> = kept.iter().map(|&i| vertices[i]).collect();
-    let mut acc = vec![[0.0f64; 3]; nodes.len()];
-    for t in &faces {
-        let [a, b, c] = t.map(|i| nodes[i as usize]);
-        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-        let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-        let nn = [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ];
-        for &i in t {
-            for k in 0..3 {
-                acc[i as usize][k] += nn[k];
-            }
-        }
-    }
+    let acc = face_normal_sums(&nodes, &faces);
     let normals: Vec<[f32; 3]> = kept
         .iter()
         .zip(&acc)
@@ -213,12 +198,7 @@ pub fn net_from_mesh(
             }
         }
     }
-    springs.sort_unstable();
-    springs.dedup();
-    let rest = springs
-        .iter()
-        .map(|s| dist(nodes[s[0] as usize], nodes[s[1] as usize]))
-        .collect();
+    let (springs, rest) = sorted_springs(springs, &nodes);
     lengths.sort_by(f64::total_cmp);
     let spacing = lengths[lengths.len() / 2];
     if !(spacing > 0.0) {
@@ -433,22 +413,7 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
     let faces: Vec<[u32; 3]> = faces.iter().map(|t| t.map(|c| used[c as usize])).collect();
     let nodes: Vec<[f64; 3]> = order.iter().map(|&c| nodes_all[c as usize]).collect();
     // normals: the measured ones, else from the faces
-    let mut fnorm = vec![[0.0f64; 3]; nodes.len()];
-    for t in &faces {
-        let [a, b, c] = t.map(|i| nodes[i as usize]);
-        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-        let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-        let nn = [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ];
-        for &i in t {
-            for k in 0..3 {
-                fnorm[i as usize][k] += nn[k];
-            }
-        }
-    }
+    let fnorm = face_normal_sums(&nodes, &faces);
     let normals: Vec<[f32; 3]> = order
         .iter()
         .zip(&fnorm)
@@ -488,12 +453,7 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
             springs.push([a.min(b), a.max(b)]);
         }
     }
-    springs.sort_unstable();
-    springs.dedup();
-    let rest = springs
-        .iter()
-        .map(|s| dist(nodes[s[0] as usize], nodes[s[1] as usize]))
-        .collect();
+    let (springs, rest) = sorted_springs(springs, &nodes);
     Ok(SkinNet {
         nodes,
         normals,
@@ -565,6 +525,39 @@ const SLIVER: f64 = 0.25;
 
 /// Sweeps of [`tangential_relax`].
 const TANGENTIAL_SWEEPS: usize = 2;
+
+/// Springs sorted and deduplicated, with their rest lengths (the current distances).
+fn sorted_springs(mut springs: Vec<[u32; 2]>, nodes: &[[f64; 3]]) -> (Vec<[u32; 2]>, Vec<f64>) {
+    springs.sort_unstable();
+    springs.dedup();
+    let rest = springs
+        .iter()
+        .map(|s| dist(nodes[s[0] as usize], nodes[s[1] as usize]))
+        .collect();
+    (springs, rest)
+}
+
+/// Per node, the sum of its faces' area vectors (twice their areas along their normals):
+/// the area-weighted vertex normal, unnormalised.
+fn face_normal_sums(nodes: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f64; 3]> {
+    let mut acc = vec![[0.0f64; 3]; nodes.len()];
+    for t in faces {
+        let [a, b, c] = t.map(|i| nodes[i as usize]);
+        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+        let nn = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        for &i in t {
+            for k in 0..3 {
+                acc[i as usize][k] += nn[k];
+            }
+        }
+    }
+    acc
+}
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
