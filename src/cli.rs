@@ -53,6 +53,9 @@ pub enum Command {
         /// ASCII instead of binary (PLY).
         #[arg(long)]
         ascii: bool,
+        /// Print one JSON object: the files written, the seconds taken.
+        #[arg(long)]
+        json: bool,
     },
     /// Show the archive's tree: groups, datasets, shapes, dtypes, attributes, provenance.
     Inspect {
@@ -96,6 +99,9 @@ pub enum Command {
         output: Option<String>,
         #[arg(long)]
         force: bool,
+        /// Print one JSON object: the records written, the seconds taken.
+        #[arg(long)]
+        json: bool,
     },
     /// Print the archive schema (JSON) or the format document generated from it.
     Schema {
@@ -196,6 +202,9 @@ pub struct SimulateArgs {
     /// Also project row stripes (OpenCV's layout) instead of columns only.
     #[arg(long)]
     pub row_code: bool,
+    /// Print one JSON object: the records written, the seconds taken.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Subcommand, Debug)]
@@ -215,6 +224,9 @@ pub enum ImportCmd {
         /// The frames show the reference object: a capture for `run calibrate`.
         #[arg(long)]
         calibration: bool,
+        /// Print one JSON object: the records written, the seconds taken.
+        #[arg(long)]
+        json: bool,
     },
     /// A range image from another scanner (a range-grid PLY, e.g. the Stanford scans),
     /// placed in the world by --conf (a Stanford .conf) or --pose, to /range/S/P.
@@ -235,6 +247,9 @@ pub enum ImportCmd {
         /// Default: the file's stem.
         #[arg(long)]
         position: Option<String>,
+        /// Print one JSON object: the records written, the seconds taken.
+        #[arg(long)]
+        json: bool,
     },
     /// A mesh or point cloud from another tool (.ply, .obj, .stl) as ground truth
     /// (/truth/NAME, for scoring), as range data (/range/S/P, points only, for fusion) or
@@ -264,6 +279,9 @@ pub enum ImportCmd {
         /// Range data: the position (default: the file's stem).
         #[arg(long)]
         position: Option<String>,
+        /// Print one JSON object: the records written, the seconds taken.
+        #[arg(long)]
+        json: bool,
     },
     /// An OpenCV FileStorage calibration (XML or YAML) as written by procam-calibration.
     Calibration {
@@ -280,6 +298,9 @@ pub enum ImportCmd {
         /// Station pose in the world: upright (camera looks along +y, z up) or identity.
         #[arg(long, default_value = "upright")]
         world: String,
+        /// Print one JSON object: the records written, the seconds taken.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -298,6 +319,10 @@ pub struct StageArgs {
     /// `inspect` and `verify`).
     #[arg(long)]
     pub force: bool,
+    /// Print one JSON object instead of the summary: the provenance records written, the
+    /// seconds taken and the summary lines (see docs/cli.md).
+    #[arg(long)]
+    pub json: bool,
 }
 
 impl StageArgs {
@@ -428,9 +453,75 @@ pub struct CalibrateArgs {
     pub projector_size: Option<String>,
 }
 
+/// The summary lines of a command run with `--json`, collected instead of printed.
+static SUMMARY: std::sync::Mutex<Option<Vec<String>>> = std::sync::Mutex::new(None);
+
+fn summary() -> std::sync::MutexGuard<'static, Option<Vec<String>>> {
+    SUMMARY.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Prints a summary line (unless quiet), or keeps it for the JSON object of `--json`.
 fn say(quiet: bool, msg: impl AsRef<str>) {
-    if !quiet {
+    if let Some(lines) = summary().as_mut() {
+        lines.push(msg.as_ref().to_string());
+    } else if !quiet {
         println!("{}", msg.as_ref());
+    }
+}
+
+/// Runs `f` (handed the quiet flag to use). With `json`, it runs quiet and then prints
+/// one JSON object on stdout: `command`, `ok`, `seconds`, `summary` (the lines it would
+/// have printed), `error` when it failed, and for an archive the provenance `records` it
+/// wrote (none when it failed: the archive keeps its previous contents).
+fn reported(
+    json: bool,
+    command: &str,
+    archive: Option<&Path>,
+    q: bool,
+    f: impl FnOnce(bool) -> Result<()>,
+) -> Result<()> {
+    if !json {
+        return f(q);
+    }
+    *summary() = Some(Vec::new());
+    archive::log_records(true);
+    let start = std::time::Instant::now();
+    let r = f(true);
+    let seconds = start.elapsed().as_secs_f64();
+    let written = archive::log_records(false);
+    let lines = summary().take().unwrap_or_default();
+    let mut o = serde_json::json!({"command": command, "ok": r.is_ok(), "seconds": seconds, "summary": lines});
+    if let Some(p) = archive {
+        let records: Vec<archive::Record> = match (&r, Archive::open(p)) {
+            (Ok(()), Ok(a)) => a
+                .records()
+                .into_iter()
+                .filter(|x| written.contains(&(x.stage.clone(), x.output.clone())))
+                .collect(),
+            _ => Vec::new(),
+        };
+        o["archive"] = serde_json::json!(p);
+        o["records"] = serde_json::to_value(records).expect("json");
+    }
+    if let Err(e) = &r {
+        o["error"] = serde_json::json!(e.to_string());
+    }
+    println!("{}", serde_json::to_string_pretty(&o).expect("json"));
+    r
+}
+
+impl RunCmd {
+    /// The stage's name and its common options.
+    fn stage(&self) -> (&'static str, &StageArgs) {
+        match self {
+            RunCmd::Decode(a) => ("decode", a),
+            RunCmd::Triangulate(a) => ("triangulate", a),
+            RunCmd::Fuse(a) => ("fuse", &a.stage),
+            RunCmd::Skin(a) => ("skin", &a.stage),
+            RunCmd::Fit(a) => ("fit", &a.stage),
+            RunCmd::Deform(a) => ("deform", &a.stage),
+            RunCmd::Calibrate(a) => ("calibrate", &a.stage),
+        }
     }
 }
 
@@ -456,14 +547,16 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             position,
             layout,
             calibration,
-        }) => {
+            json,
+        }) => reported(json, "import captures", Some(&archive), q, |q| {
             import_captures(&archive, &dir, &station, &position, layout.as_deref(), q)?;
             if calibration {
                 Archive::modify(&archive, |a| {
                     a.mark_calibration_capture(&station, &position)
                 })?;
             }
-        }
+            Ok(())
+        })?,
         Command::Import(ImportCmd::Range {
             archive,
             file,
@@ -472,16 +565,19 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             scale,
             station,
             position,
-        }) => import_range(
-            &archive,
-            &file,
-            conf.as_deref(),
-            pose.as_deref(),
-            scale,
-            &station,
-            position.as_deref(),
-            q,
-        )?,
+            json,
+        }) => reported(json, "import range", Some(&archive), q, |q| {
+            import_range(
+                &archive,
+                &file,
+                conf.as_deref(),
+                pose.as_deref(),
+                scale,
+                &station,
+                position.as_deref(),
+                q,
+            )
+        })?,
         Command::Import(ImportCmd::Mesh {
             archive,
             file,
@@ -492,18 +588,21 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             pose,
             station,
             position,
-        }) => import_mesh(
-            &archive,
-            &file,
-            &as_,
-            &model,
-            name.as_deref(),
-            scale,
-            pose.as_deref(),
-            &station,
-            position.as_deref(),
-            q,
-        )?,
+            json,
+        }) => reported(json, "import mesh", Some(&archive), q, |q| {
+            import_mesh(
+                &archive,
+                &file,
+                &as_,
+                &model,
+                name.as_deref(),
+                scale,
+                pose.as_deref(),
+                &station,
+                position.as_deref(),
+                q,
+            )
+        })?,
         Command::Import(ImportCmd::Calibration {
             archive,
             file,
@@ -511,7 +610,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             projector_size,
             coded,
             world,
-        }) => {
+            json,
+        }) => reported(json, "import calibration", Some(&archive), q, |q| {
             import_calibration(
                 &archive,
                 &file,
@@ -520,15 +620,21 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 &coded,
                 &world,
                 q,
-            )?;
+            )
+        })?,
+        Command::Run(cmd) => {
+            let (name, stage) = cmd.stage();
+            let what = format!("run {name}");
+            reported(stage.json, &what, Some(&stage.archive), q, |q| match &cmd {
+                RunCmd::Decode(a) => run_decode(a, q),
+                RunCmd::Triangulate(a) => run_triangulate(a, q),
+                RunCmd::Calibrate(a) => run_calibrate(a, q),
+                RunCmd::Fuse(a) => run_fuse(a, q),
+                RunCmd::Skin(a) => run_skin(a, q),
+                RunCmd::Fit(a) => run_fit(a, q),
+                RunCmd::Deform(a) => run_deform(a, q),
+            })?
         }
-        Command::Run(RunCmd::Decode(a)) => run_decode(&a, q)?,
-        Command::Run(RunCmd::Triangulate(a)) => run_triangulate(&a, q)?,
-        Command::Run(RunCmd::Calibrate(a)) => run_calibrate(&a, q)?,
-        Command::Run(RunCmd::Fuse(a)) => run_fuse(&a, q)?,
-        Command::Run(RunCmd::Skin(a)) => run_skin(&a, q)?,
-        Command::Run(RunCmd::Fit(a)) => run_fit(&a, q)?,
-        Command::Run(RunCmd::Deform(a)) => run_deform(&a, q)?,
         Command::Picture {
             archive,
             pose,
@@ -540,12 +646,18 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             artifact,
             out,
             ascii,
-        } => {
+            json,
+        } => reported(json, "export", None, q, |q| {
             let a = Archive::open(&archive)?;
-            for f in export::export(&a, &artifact, &out, &ExportOptions { ascii })? {
+            let bar = crate::progress::spinner("export", q);
+            bar.set_message(artifact.clone());
+            let files = export::export(&a, &artifact, &out, &ExportOptions { ascii });
+            bar.finish_and_clear();
+            for f in files? {
                 say(q, format!("wrote {}", f.display()));
             }
-        }
+            Ok(())
+        })?,
         Command::Inspect { archive, json } => {
             let a = Archive::open(&archive)?;
             let mut t = a.tree()?;
@@ -572,18 +684,21 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             archive,
             output,
             force,
-        } => {
-            rerun(&stage, &archive, output.as_deref(), force, q)?;
-        }
+            json,
+        } => reported(json, &format!("rerun {stage}"), Some(&archive), q, |q| {
+            rerun(&stage, &archive, output.as_deref(), force, q).map(|_| ())
+        })?,
         Command::Verify {
             archive,
             stage,
             recompute,
             json,
         } => {
+            let bar = crate::progress::spinner("verify", q || json);
             let a = Archive::open(&archive)?;
             let mut v = a.verify(stage.as_deref())?;
             drop(a);
+            bar.finish_and_clear();
             if recompute {
                 v.recomputed = Some(recompute_stages(
                     &archive,
@@ -689,7 +804,9 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         } => preview(&archive, &out_dir, json, q)?,
         Command::Demo { out, data } => demo(&out, data, q)?,
         Command::Template { out, data } => make_template(&out, data, q)?,
-        Command::Simulate(a) => simulate(&a, q)?,
+        Command::Simulate(a) => {
+            reported(a.json, "simulate", Some(&a.archive), q, |q| simulate(&a, q))?
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -1116,6 +1233,8 @@ pub fn import_mesh(
         )));
     }
     let model: crate::skin::Model = model.parse().map_err(Error::Param)?;
+    let bar = crate::progress::spinner("import", q);
+    bar.set_message(file.display().to_string());
     let mut m = import::read_points_or_mesh(file, as_ != "range")?;
     let identity = pose == crate::rig::Pose::identity() && scale == 1.0;
     if !identity {
@@ -1151,6 +1270,7 @@ pub fn import_mesh(
                 a.write_truth_mesh(name, &m, &file.display().to_string(), "imported")?;
                 a.record_provenance("import_mesh", &format!("truth/{name}"), record, &[], &[])
             })?;
+            bar.finish_and_clear();
             say(
                 q,
                 format!(
@@ -1194,6 +1314,7 @@ pub fn import_mesh(
                 "import_mesh",
                 record,
             )?;
+            bar.finish_and_clear();
             say(
                 q,
                 format!(
@@ -1222,6 +1343,7 @@ pub fn import_mesh(
                 a.record_provenance("import_mesh", "skin/net", record, &[], &[])
             })?;
             let (two, other) = crate::geometry::edge_sharing(&net.faces);
+            bar.finish_and_clear();
             say(
                 q,
                 format!(
@@ -1264,6 +1386,8 @@ pub fn import_range(
         (None, p) => parse_pose(p)?,
         (Some(_), Some(_)) => return Err(Error::Param("give --conf or --pose, not both".into())),
     };
+    let bar = crate::progress::spinner("import", q);
+    bar.set_message(file.display().to_string());
     let g = import::read_range_grid_ply(file)?;
     let mut points = ndarray::Array3::from_elem((g.rows, g.cols, 3), f32::NAN);
     let mut valid = ndarray::Array2::<u8>::zeros((g.rows, g.cols));
@@ -1299,6 +1423,7 @@ pub fn import_range(
         "import_range",
         serde_json::json!({"source": file.display().to_string(), "sha256": sha, "scale": scale, "pose": {"r": pose.r.as_slice(), "t": pose.t.as_slice()}}),
     )?;
+    bar.finish_and_clear();
     say(
         q,
         format!(
@@ -2298,11 +2423,13 @@ fn make_template(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
     let data = data.or_else(find_data_dir).ok_or_else(|| {
         Error::Param("no data folder: pass --data (holding vhf-lower-limb/)".into())
     })?;
+    let bar = crate::progress::spinner("template", q);
     let ph = crate::phantom::vhf(
         &data.join("vhf-lower-limb"),
         &crate::phantom::PhantomParams::default(),
     )?;
     let t = crate::anatomy::template_from_phantom(&ph).map_err(Error::Param)?;
+    bar.finish_and_clear();
     let text = serde_json::to_string(&t).expect("json");
     std::fs::write(out, text).map_err(Error::io(out))?;
     say(
@@ -2374,6 +2501,7 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         position: vec![],
         params: vec![],
         force: false,
+        json: false,
     };
     run_decode(&args, q)?;
     run_calibrate(
@@ -2440,6 +2568,7 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
             no_floor: false,
             row_code: false,
             calibration_captures: true,
+            json: false,
         },
         q,
     )?;
@@ -2449,6 +2578,7 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         position: vec![],
         params: vec![],
         force: false,
+        json: false,
     };
     run_decode(&args, q)?;
     // the rig calibrated from its reference captures replaces the true one in /rig (the
@@ -2616,6 +2746,7 @@ pub fn picture(archive: &Path, pose: &str, out: &Path, style: &str, q: bool) -> 
             )))
         }
     };
+    let bar = crate::progress::spinner("picture", q);
     let a = Archive::open(archive)?;
     let (net, skin) = a.read_skin()?;
     let an = a.read_anatomy()?;
@@ -2628,6 +2759,7 @@ pub fn picture(archive: &Path, pose: &str, out: &Path, style: &str, q: bool) -> 
         });
     }
     let (w, h, rgb) = export::pose_picture(&net, &skin, &an, &p, style).map_err(Error::Param)?;
+    bar.finish_and_clear();
     image::RgbImage::from_raw(w as u32, h as u32, rgb)
         .expect("buffer size")
         .save_with_format(out, image::ImageFormat::Png)

@@ -334,3 +334,91 @@ fn recomputing_every_stage_gives_the_stored_bytes() {
         &["only the stages `run` offers"],
     );
 }
+
+/// The `--json` object of a command (stdout), with its exit status.
+fn json_of(args: &[&dyn AsRef<std::ffi::OsStr>]) -> (bool, serde_json::Value) {
+    let o = run(args);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{e}: stdout {} stderr {}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        )
+    });
+    assert_eq!(o.status.success(), v["ok"].as_bool().unwrap(), "{v}");
+    (o.status.success(), v)
+}
+
+#[test]
+fn json_summaries_name_the_records_a_command_wrote() {
+    let d = tempfile::tempdir().unwrap();
+    let a = pipeline(d.path());
+    let records = || rangebody::archive::Archive::open(&a).unwrap().records();
+    // the same skin again: its record is rewritten identically and still reported
+    let (ok_, v) = json_of(&[
+        &"run",
+        &"skin",
+        &a,
+        &"--spacing",
+        &"4",
+        &"--model",
+        &"net",
+        &"--json",
+    ]);
+    assert!(ok_, "{v}");
+    assert_eq!(v["command"], "run skin");
+    assert!(v["seconds"].as_f64().unwrap() > 0.0, "{v}");
+    let summary = v["summary"].as_array().unwrap();
+    assert_eq!(summary.len(), 1, "{v}");
+    assert!(
+        summary[0]
+            .as_str()
+            .unwrap()
+            .starts_with("skin (Net) at 4 mm: "),
+        "{v}"
+    );
+    let skin = records()
+        .into_iter()
+        .find(|r| r.output == "/skin/net")
+        .unwrap();
+    assert_eq!(
+        v["records"],
+        serde_json::json!([skin]),
+        "the record as stored"
+    );
+    // a stage over several outputs lists each record it wrote, and only those
+    let (ok_, v) = json_of(&[&"run", &"triangulate", &a, &"--json"]);
+    assert!(ok_, "{v}");
+    let mut outputs: Vec<&str> = v["records"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["output"].as_str().unwrap())
+        .collect();
+    outputs.sort();
+    let mut ranges: Vec<String> = records()
+        .into_iter()
+        .filter(|r| r.stage == "triangulate")
+        .map(|r| r.output)
+        .collect();
+    ranges.sort();
+    assert_eq!(ranges.len(), 2);
+    assert_eq!(outputs, ranges);
+    assert_eq!(v["summary"].as_array().unwrap().len(), 2, "{v}");
+    // a failing stage still prints its object: not ok, the error, no records, exit 1
+    let before = std::fs::read(&a).unwrap();
+    let (ok_, v) = json_of(&[&"run", &"skin", &a, &"--spacing", &"0", &"--json"]);
+    assert!(!ok_);
+    assert!(v["error"].as_str().unwrap().contains("--spacing 0"), "{v}");
+    assert_eq!(v["records"], serde_json::json!([]));
+    assert_eq!(std::fs::read(&a).unwrap(), before);
+    // export names the files it wrote
+    let out = d.path().join("skin.vtp");
+    let (ok_, v) = json_of(&[&"export", &a, &"skin", &out, &"--json"]);
+    assert!(ok_, "{v}");
+    assert_eq!(
+        v["summary"],
+        serde_json::json!([format!("wrote {}", out.display())])
+    );
+    assert!(out.is_file());
+}

@@ -10,7 +10,7 @@ mod io;
 mod provenance;
 
 pub use checks::{validate, Problem};
-pub use provenance::{dataset_checksum, Record, Verification, VerifyProblem};
+pub use provenance::{dataset_checksum, log_records, Record, Verification, VerifyProblem};
 
 use crate::error::{Error, Result};
 use crate::schema::Schema;

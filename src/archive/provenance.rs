@@ -7,6 +7,21 @@ use crate::error::{Error, Result};
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 
+/// The (stage, output group) of every record written while a log is kept.
+static WRITTEN: std::sync::Mutex<Option<Vec<(String, String)>>> = std::sync::Mutex::new(None);
+
+/// Starts (`on`) or stops keeping a log of the provenance records this process writes, and
+/// returns what was logged since it started (for `--json`: which records a command wrote,
+/// even where a record was rewritten identically).
+pub fn log_records(on: bool) -> Vec<(String, String)> {
+    let mut w = WRITTEN.lock().unwrap_or_else(|e| e.into_inner());
+    let logged = w.take().unwrap_or_default();
+    if on {
+        *w = Some(Vec::new());
+    }
+    logged
+}
+
 impl Archive {
     // ---- provenance ----
 
@@ -75,6 +90,9 @@ impl Archive {
             }
         }
         let now = super::now_iso8601();
+        if let Some(w) = WRITTEN.lock().unwrap_or_else(|e| e.into_inner()).as_mut() {
+            w.push((stage.to_string(), key.clone()));
+        }
         records.insert(
             key,
             serde_json::json!({
