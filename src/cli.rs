@@ -44,15 +44,21 @@ pub enum Command {
     /// Run a stage.
     #[command(subcommand)]
     Run(RunCmd),
-    /// Write an artifact to a file; the format follows OUT's extension.
+    /// Write an artifact to a file; the format follows OUT's extension. `all` writes every
+    /// artifact in every format it has into the folder OUT, with a manifest.json.
     Export {
         archive: PathBuf,
-        /// Archive group path, e.g. range/station0/pos0 or decode/station0/pos0[/column].
+        /// Archive group path, e.g. range/station0/pos0 or decode/station0/pos0[/column];
+        /// `subject` (one MultiBlock .vtkhdf) or `all`.
         artifact: String,
         out: PathBuf,
         /// ASCII instead of binary (PLY).
         #[arg(long)]
         ascii: bool,
+        /// With `all`: leave out artifacts under this group (e.g. captures), or whose name
+        /// starts with this prefix when it ends in `*` (e.g. 'truth/bone_*'); repeatable.
+        #[arg(long, value_name = "GROUP")]
+        skip: Vec<String>,
         /// Print one JSON object: the files written, the seconds taken.
         #[arg(long)]
         json: bool,
@@ -646,9 +652,36 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             artifact,
             out,
             ascii,
+            skip,
             json,
         } => reported(json, "export", None, q, |q| {
             let a = Archive::open(&archive)?;
+            if artifact == "all" {
+                let bar = crate::progress::bar(1, "export", q);
+                let tick = |i: usize, n: usize, what: &str| {
+                    bar.set_length(n as u64);
+                    bar.set_position(i as u64);
+                    bar.set_message(what.to_string());
+                };
+                let cells = export::export_all(&a, &out, &skip, &ExportOptions { ascii }, &tick);
+                bar.finish_and_clear();
+                let cells = cells?;
+                let files: usize = cells.iter().map(|c| c.files.len()).sum();
+                say(
+                    q,
+                    format!(
+                        "wrote {} artifact × format cells ({files} files) and manifest.json to {}",
+                        cells.len(),
+                        out.display()
+                    ),
+                );
+                return Ok(());
+            }
+            if !skip.is_empty() {
+                return Err(Error::Param(
+                    "--skip goes with `export ARCHIVE all DIR`".into(),
+                ));
+            }
             let bar = crate::progress::spinner("export", q);
             bar.set_message(artifact.clone());
             let files = export::export(&a, &artifact, &out, &ExportOptions { ascii });

@@ -218,6 +218,173 @@ pub fn export(
     }
 }
 
+/// Formats of a triangle mesh.
+const MESH: &[&str] = &["ply", "obj", "stl", "vtk", "vtp", "vtu", "vtkhdf"];
+/// Formats of lines (springs) and vertices (joints).
+const LINES: &[&str] = &["vtk", "vtp", "vtkhdf"];
+/// Formats of a voxel grid (ImageData) or its hexahedra.
+const VOXELS: &[&str] = &["vtk", "vtu", "vti", "vtkhdf"];
+
+/// The interchange table (docs/cli.md): every artifact, as a pattern over the archive's
+/// groups (`S`, `P`: each station and position; `NAME`: each truth mesh or pose), and the
+/// formats it exports to; `png` for a capture is a folder of frames, `pvd` a collection of
+/// one `.vtp` per step. `export ARCHIVE all DIR` writes every cell of it.
+pub const TABLE: &[(&str, &[&str])] = &[
+    ("captures/S/P", &["vtk", "vti", "vtkhdf", "png"]),
+    ("range/S/P", &["ply", "vtk", "vtp", "vtu", "vti", "vtkhdf"]),
+    ("decode/S/P", &["png"]),
+    ("truth/NAME", MESH),
+    ("rig", LINES),
+    ("fusion/points", &["ply", "vtk", "vtp", "vtu"]),
+    ("fusion/mesh", MESH),
+    ("fusion/labels", VOXELS),
+    ("fusion/blocks", VOXELS),
+    ("skin", MESH),
+    ("skin/springs", LINES),
+    ("anatomy", MESH),
+    ("anatomy/joints", LINES),
+    ("anatomy/fat", LINES),
+    ("poses/NAME", MESH),
+    ("poses/NAME/steps", &["pvd", "vtkhdf"]),
+    ("poses/NAME/anatomy", MESH),
+    ("poses/NAME/fat", LINES),
+    ("subject", &["vtkhdf"]),
+];
+
+/// One file (or set of files) `export_all` wrote: a cell of the table for one artifact.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Exported {
+    /// The artifact as `export` names it, e.g. `range/station0/pos0`.
+    pub artifact: String,
+    /// The table's row, e.g. `range/S/P`.
+    pub row: String,
+    /// The format (the extension asked for).
+    pub format: String,
+    /// The files written, relative to the output folder (a PNG folder's frames, a `.pvd`'s
+    /// steps, a decode's previews).
+    pub files: Vec<String>,
+}
+
+/// The archive's artifacts, row by row of [`TABLE`]: those the archive holds (a pose made
+/// from another skin than the one stored is left out, as `export` refuses it).
+pub fn artifacts(a: &Archive) -> Vec<(&'static str, &'static [&'static str], String)> {
+    let mut out = Vec::new();
+    let skin = a.exists("skin/net").then(|| a.read_skin().ok()).flatten();
+    let poses: Vec<String> = match &skin {
+        Some((net, _)) if a.exists("anatomy") => a
+            .poses()
+            .into_iter()
+            .filter(|n| {
+                a.read_pose(n)
+                    .map(|p| p.last().nodes.len() == net.nodes.len())
+                    .unwrap_or(false)
+            })
+            .collect(),
+        _ => Vec::new(),
+    };
+    for &(row, formats) in TABLE {
+        let mut push = |name: String| out.push((row, formats, name));
+        match row {
+            "captures/S/P" | "range/S/P" | "decode/S/P" => {
+                let top = row.split('/').next().unwrap_or_default();
+                for (st, pos) in a.pairs(top) {
+                    push(format!("{top}/{st}/{pos}"));
+                }
+            }
+            "truth/NAME" => {
+                for name in a.children("truth") {
+                    if a.read_truth_mesh(&name).is_ok() {
+                        push(format!("truth/{name}"));
+                    }
+                }
+            }
+            "rig" if a.exists("rig/stations") => push(row.into()),
+            "fusion/points" | "fusion/mesh" | "fusion/labels" | "fusion/blocks"
+                if a.exists("fusion") =>
+            {
+                push(row.into())
+            }
+            "skin" | "skin/springs" if skin.is_some() => push(row.into()),
+            "anatomy" | "anatomy/joints" | "anatomy/fat"
+                if skin.is_some() && a.exists("anatomy") =>
+            {
+                push(row.into())
+            }
+            _ if row.starts_with("poses/NAME") => {
+                for p in &poses {
+                    push(row.replace("NAME", p));
+                }
+            }
+            "subject" => push(row.into()),
+            _ => {}
+        }
+    }
+    out
+}
+
+/// `export ARCHIVE all DIR`: every artifact the archive holds in every format of the
+/// table, into `dir` (created), each file named after its artifact (`range/station0/pos0`
+/// → `range_station0_pos0.vtp`), leaving out artifacts under any of `skip` (groups such
+/// as `captures` or `range/station1`, or name prefixes ending in `*`: `truth/bone_*`). Writes `dir/manifest.json`
+/// (`archive`, `files`: each [`Exported`]) and returns the cells; `tick` is called before
+/// each cell with its name.
+pub fn export_all(
+    a: &Archive,
+    dir: &Path,
+    skip: &[String],
+    opt: &ExportOptions,
+    tick: &dyn Fn(usize, usize, &str),
+) -> Result<Vec<Exported>> {
+    std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
+    let skipped = |name: &str| {
+        skip.iter().any(|s| {
+            let s = s.trim_matches('/');
+            match s.strip_suffix('*') {
+                Some(prefix) => name.starts_with(prefix),
+                None => name == s || name.starts_with(&format!("{s}/")),
+            }
+        })
+    };
+    let cells: Vec<(&str, &str, String)> = artifacts(a)
+        .into_iter()
+        .filter(|(_, _, name)| !skipped(name))
+        .flat_map(|(row, formats, name)| formats.iter().map(move |f| (row, *f, name.clone())))
+        .collect();
+    let mut done = Vec::with_capacity(cells.len());
+    for (i, (row, format, name)) in cells.iter().enumerate() {
+        tick(i, cells.len(), &format!("{name} .{format}"));
+        let stem = name.replace(['/', '.'], "_");
+        let out = match (row.split('/').next(), *format) {
+            (Some("captures"), "png") => dir.join(format!("{stem}_png")),
+            _ => dir.join(format!("{stem}.{format}")),
+        };
+        let written = export(a, name, &out, opt)?;
+        let files = written
+            .iter()
+            .map(|f| {
+                f.strip_prefix(dir)
+                    .unwrap_or(f)
+                    .to_string_lossy()
+                    .into_owned()
+            })
+            .collect();
+        done.push(Exported {
+            artifact: name.clone(),
+            row: row.to_string(),
+            format: format.to_string(),
+            files,
+        });
+    }
+    let manifest = serde_json::json!({"archive": a.path(), "table": TABLE, "files": done});
+    let path = dir.join("manifest.json");
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(&manifest).expect("json"),
+    )
+    .map_err(Error::io(&path))?;
+    Ok(done)
+}
+
 /// Every stage the archive holds as the blocks of one MultiBlockDataSet, grouped by stage:
 /// `rig/rig` (lines), `truth/truth_NAME` (meshes), `range/range_S_P` (each range image's
 /// valid points, world mm), `fusion/fusion_points`, `fusion/fusion_mesh`,

@@ -511,3 +511,183 @@ fn a_mesh_imports_as_the_skin_and_exports_back_bit_for_bit() {
         &["bad.obj"],
     );
 }
+
+/// The formats docs/cli.md's interchange table gives each row: the columns whose cell is
+/// not "—", `.stl` where a cell says so, `.pvd` for the steps' collection.
+fn documented_table() -> std::collections::BTreeMap<String, std::collections::BTreeSet<String>> {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/cli.md")).unwrap();
+    let start = doc
+        .find("## Interchange table")
+        .expect("the table's heading");
+    let mut lines = doc[start..].lines().skip_while(|l| !l.starts_with('|'));
+    let header: Vec<String> = lines
+        .next()
+        .unwrap()
+        .split('|')
+        .map(|c| {
+            c.trim()
+                .trim_matches('`')
+                .trim_start_matches('.')
+                .to_string()
+        })
+        .collect();
+    let mut out = std::collections::BTreeMap::new();
+    for l in lines.skip(1).take_while(|l| l.starts_with('|')) {
+        let cols: Vec<&str> = l.split('|').map(str::trim).collect();
+        let mut formats = std::collections::BTreeSet::new();
+        for (k, c) in cols.iter().enumerate().skip(2) {
+            if k < header.len() && !c.is_empty() && *c != "—" {
+                formats.insert(if c.contains("`.pvd`") {
+                    "pvd".into()
+                } else {
+                    header[k].clone()
+                });
+            }
+        }
+        if l.contains("(also `.stl`)") {
+            formats.insert("stl".into());
+        }
+        // the row's patterns: every `code span` in the artifact column
+        for pat in cols[1].split('`').skip(1).step_by(2) {
+            out.insert(pat.to_string(), formats.clone());
+        }
+    }
+    out
+}
+
+#[test]
+fn every_cell_of_the_table_is_written_and_the_meshes_read_back() {
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("a.h5");
+    analytic_ranges(&a, 1);
+    // the true skin as the skin (a fit to it takes seconds, to a one-station fused skin
+    // minutes), then the fusion beside it
+    let skin = d.path().join("true_skin.ply");
+    ok(&[&"export", &a, &"truth/skin", &skin]);
+    ok(&[
+        &"import", &"mesh", &a, &skin, &"--as", &"skin", &"--model", &"net",
+    ]);
+    ok(&[&"run", &"fit", &a]);
+    ok(&[
+        &"run",
+        &"deform",
+        &a,
+        &"--pose",
+        &"bend",
+        &"--joint",
+        &"ankle:10",
+        &"--steps",
+        &"2",
+    ]);
+    ok(&[&"run", &"fuse", &a, &"--voxel", &"4"]); // a coarse mesh: written in seven formats
+                                                  // the table in docs/cli.md is the table export follows
+    let doc = documented_table();
+    for (row, formats) in rangebody::export::TABLE {
+        let key = if *row == "decode/S/P" {
+            "decode/S/P[/D]"
+        } else {
+            row
+        };
+        let want: std::collections::BTreeSet<String> =
+            formats.iter().map(|f| f.to_string()).collect();
+        assert_eq!(doc.get(key), Some(&want), "docs/cli.md's row {key}");
+    }
+    let out = d.path().join("all");
+    ok(&[&"export", &a, &"all", &out]);
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    let cells = manifest["files"].as_array().unwrap();
+    // every row of the table, in every format, each file there and not empty
+    for (row, formats) in rangebody::export::TABLE {
+        for f in *formats {
+            let c: Vec<&serde_json::Value> = cells
+                .iter()
+                .filter(|c| c["row"] == *row && c["format"] == *f)
+                .collect();
+            assert!(!c.is_empty(), "no {row} as .{f}");
+            for c in c {
+                for file in c["files"].as_array().unwrap() {
+                    let p = out.join(file.as_str().unwrap());
+                    assert!(p.metadata().unwrap().len() > 0, "{}", p.display());
+                }
+            }
+        }
+    }
+    // the meshes through our own readers: PLY and OBJ give the same vertices and
+    // triangles bit for bit, STL the same corners; and the stored ones where they are stored
+    let ar = Archive::open(&a).unwrap();
+    let (net, _) = ar.read_skin().unwrap();
+    let pose = ar.read_pose("bend").unwrap();
+    let f32s = |v: &[[f64; 3]]| -> Vec<[f32; 3]> {
+        v.iter()
+            .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+            .collect()
+    };
+    let mut checked = 0;
+    for c in cells.iter().filter(|c| c["format"] == "ply") {
+        let (row, art) = (c["row"].as_str().unwrap(), c["artifact"].as_str().unwrap());
+        let stem = out.join(c["files"][0].as_str().unwrap()).with_extension("");
+        let ply = converters::ply::read(&stem.with_extension("ply")).unwrap();
+        match row {
+            "range/S/P" => {
+                let (st, pos) = art["range/".len()..].split_once('/').unwrap();
+                let r = ar.read_range(st, pos).unwrap();
+                let want: Vec<[f32; 3]> = r
+                    .points
+                    .outer_iter()
+                    .zip(r.valid.outer_iter())
+                    .flat_map(|(pr, vr)| {
+                        pr.outer_iter()
+                            .zip(vr.iter())
+                            .filter(|(_, &v)| v != 0)
+                            .map(|(p, _)| [p[0], p[1], p[2]])
+                            .collect::<Vec<_>>()
+                    })
+                    .collect();
+                assert_eq!(ply.cloud.positions, want, "{art}");
+            }
+            "fusion/points" => {
+                let f = hdf5::File::open(&a).unwrap();
+                let sp = f
+                    .dataset("fusion/surface_points")
+                    .unwrap()
+                    .read_raw::<f32>()
+                    .unwrap();
+                let got: Vec<f32> = ply.cloud.positions.iter().flatten().copied().collect();
+                assert_eq!(got, sp, "{art}");
+            }
+            _ => {
+                let mesh = ply.to_trimesh();
+                let obj = converters::obj::read(&stem.with_extension("obj")).unwrap();
+                assert_eq!(obj.points.positions, mesh.points.positions, "{art} .obj");
+                assert_eq!(obj.triangles, mesh.triangles, "{art} .obj");
+                let stl = converters::stl::read(&stem.with_extension("stl")).unwrap();
+                assert_eq!(stl.triangles.len(), mesh.triangles.len(), "{art} .stl");
+                for (ts, tm) in stl.triangles.iter().zip(&mesh.triangles) {
+                    for k in 0..3 {
+                        assert_eq!(
+                            stl.points.positions[ts[k] as usize],
+                            mesh.points.positions[tm[k] as usize],
+                            "{art} .stl"
+                        );
+                    }
+                }
+                let stored = match row {
+                    "truth/NAME" => {
+                        let t = ar.read_truth_mesh(&art["truth/".len()..]).unwrap();
+                        Some((t.points.positions, t.triangles))
+                    }
+                    "skin" => Some((f32s(&net.nodes), net.faces.clone())),
+                    "poses/NAME" => Some((f32s(&pose.last().nodes), net.faces.clone())),
+                    _ => None, // computed meshes (fused, anatomy): the formats agree
+                };
+                if let Some((v, t)) = stored {
+                    assert_eq!(mesh.points.positions, v, "{art}");
+                    assert_eq!(mesh.triangles, t, "{art}");
+                }
+            }
+        }
+        checked += 1;
+    }
+    assert!(checked >= 8, "{checked} PLY cells");
+}
