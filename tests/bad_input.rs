@@ -292,3 +292,40 @@ fn range_ply_header_claiming_huge_counts() {
     .unwrap();
     fails(&[&"import", &"range", &a, &ply], &["num_rows × num_cols"]);
 }
+
+#[test]
+fn a_dataset_claiming_more_than_the_file_holds_fails_at_once() {
+    let (d, a) = setup();
+    import_synthetic(d.path(), &a);
+    ok(&[&"run", &"decode", &a]);
+    // a header claiming 2·10^12 bytes (the first map a decode read takes): chunked, no chunk written, so the file stays small;
+    // reading it as it claims would allocate a terabyte
+    {
+        let mut b = hdf5::File::with_options();
+        b.with_fapl(|p| p.file_locking(false));
+        let f = b.open_rw(&a).unwrap();
+        f.unlink("decode/station0/pos0/column").unwrap();
+        f.new_dataset::<u16>()
+            .chunk((64, 64))
+            .shape((1_000_000, 1_000_000))
+            .create("decode/station0/pos0/column")
+            .unwrap();
+    }
+    let o = run(&[&"verify", &a]);
+    let out = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(!o.status.success(), "{out}");
+    assert!(
+        out.contains("/decode/station0/pos0/column")
+            && out.contains("claims 2000000000000 bytes, more than a file of"),
+        "{out}"
+    );
+    unchanged_after_failure(
+        &a,
+        &[&"run", &"triangulate", &a],
+        &["decode/station0/pos0/column", "claims 2000000000000 bytes"],
+    );
+}

@@ -299,6 +299,7 @@ impl Archive {
             )
         })?;
         check_dataset(&ds, ds_spec, symbols).map_err(|m| self.err(&path, m))?;
+        self.check_size(&ds, &path)?;
         Ok(ds)
     }
 

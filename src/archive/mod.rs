@@ -78,6 +78,32 @@ impl Archive {
         }
     }
 
+    /// Refuses a dataset whose shape claims more bytes than this file could hold even at
+    /// deflate's densest (about 1032:1; every chunk of ours is written), so that a corrupt
+    /// or hostile header fails at once instead of allocating what it claims.
+    pub(crate) fn check_size(&self, ds: &hdf5::Dataset, object: &str) -> Result<()> {
+        let file = std::fs::metadata(&self.path)
+            .map(|m| m.len())
+            .unwrap_or(u64::MAX);
+        let elem = ds.dtype().map(|t| t.size() as u64).unwrap_or(1);
+        let bytes = ds
+            .shape()
+            .iter()
+            .try_fold(elem, |n, &d| n.checked_mul(d as u64))
+            .unwrap_or(u64::MAX);
+        let limit = file.saturating_mul(1100).max(1 << 20);
+        if bytes > limit {
+            return Err(self.err(
+                object,
+                format!(
+                    "shape {:?} claims {bytes} bytes, more than a file of {file} bytes can hold even compressed",
+                    ds.shape()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     pub(crate) fn h5(&self, object: &str) -> impl Fn(hdf5::Error) -> Error + '_ {
         let object = object.to_string();
         move |e| self.err(object.clone(), e.to_string())

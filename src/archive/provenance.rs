@@ -235,8 +235,15 @@ impl Archive {
                     continue;
                 }
                 v.datasets += 1;
+                let mut why = None;
                 let kind = match p.sum(path) {
-                    None => Some("missing"),
+                    None => match dataset_checksum(self, path.trim_start_matches('/')) {
+                        Err(e) if self.exists(path.trim_start_matches('/')) => {
+                            why = Some(e.to_string());
+                            Some("unreadable")
+                        }
+                        _ => Some("missing"),
+                    },
                     Some(got) if got != *want => Some("tampered"),
                     _ => None,
                 };
@@ -248,6 +255,7 @@ impl Archive {
                         record: rec.output.clone(),
                         detail: match kind {
                             "missing" => "recorded as an output, not in the archive".into(),
+                            "unreadable" => why.take().unwrap_or_default(),
                             _ => format!(
                                 "its bytes differ from what {} wrote (recorded {}…)",
                                 rec.stage,
@@ -323,7 +331,8 @@ pub struct Verification {
 /// One finding of [`Archive::verify`].
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct VerifyProblem {
-    /// `tampered`, `missing`, `stale`, `unrecorded` or `not reproduced`.
+    /// `tampered`, `missing`, `unreadable` (there, but its read fails: the detail says
+    /// why), `stale`, `unrecorded` or `not reproduced`.
     pub kind: String,
     /// The dataset (tampered, missing, unrecorded) or the stale output group.
     pub object: String,
@@ -339,6 +348,7 @@ pub fn dataset_checksum(a: &Archive, path: &str) -> Result<String> {
         .file
         .dataset(path)
         .map_err(|_| a.err(path, "missing dataset"))?;
+    a.check_size(&ds, path)?;
     let dt = dtype_name(&ds);
     let mut h = Sha256::new();
     h.update(format!("{dt};{:?};", ds.shape()).as_bytes());
