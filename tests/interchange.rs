@@ -147,6 +147,37 @@ fn sixteen_bit_capture_round_trips_bit_exact() {
 /// STL and a range image as PLY points come back through `import mesh` as truth and as range
 /// data with the same numbers (bit for bit through the binary formats, to printed precision
 /// through OBJ); --scale and --pose place it; the archive still verifies.
+/// `run fit`, then `run deform` into /poses/bend (the ankle 10° in two steps).
+fn fit_and_bend(a: &Path) {
+    ok(&[&"run", &"fit", &a]);
+    ok(&[
+        &"run",
+        &"deform",
+        &a,
+        &"--pose",
+        &"bend",
+        &"--joint",
+        &"ankle:10",
+        &"--steps",
+        &"2",
+    ]);
+}
+
+/// A range image's valid points, row by row.
+fn valid_points(r: &rangebody::range::RangeImage) -> Vec<[f32; 3]> {
+    r.points
+        .outer_iter()
+        .zip(r.valid.outer_iter())
+        .flat_map(|(pr, vr)| {
+            pr.outer_iter()
+                .zip(vr.iter())
+                .filter(|(_, &v)| v != 0)
+                .map(|(p, _)| [p[0], p[1], p[2]])
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
 #[test]
 fn meshes_and_point_clouds_import_as_truth_and_as_range_data() {
     let d = tempfile::tempdir().unwrap();
@@ -240,18 +271,7 @@ fn meshes_and_point_clouds_import_as_truth_and_as_range_data() {
         &"p",
     ]);
     let back = Archive::open(&a).unwrap().read_range("other", "p").unwrap();
-    let want: Vec<[f32; 3]> = range
-        .points
-        .outer_iter()
-        .zip(range.valid.outer_iter())
-        .flat_map(|(pr, vr)| {
-            pr.outer_iter()
-                .zip(vr.iter())
-                .filter(|(_, &v)| v != 0)
-                .map(|(p, _)| [p[0], p[1], p[2]])
-                .collect::<Vec<_>>()
-        })
-        .collect();
+    let want = valid_points(&range);
     assert_eq!(back.shape(), (1, want.len()));
     let got: Vec<[f32; 3]> = back
         .points
@@ -444,18 +464,7 @@ fn a_mesh_imports_as_the_skin_and_exports_back_bit_for_bit() {
     }
     // the later stages take it: the fit (its envelope the skin's own faces, as there is no
     // fusion here) and a bend
-    ok(&[&"run", &"fit", &a]);
-    ok(&[
-        &"run",
-        &"deform",
-        &a,
-        &"--pose",
-        &"bend",
-        &"--joint",
-        &"ankle:10",
-        &"--steps",
-        &"2",
-    ]);
+    fit_and_bend(&a);
     let an = Archive::open(&a).unwrap();
     assert!(an.exists("anatomy") && an.exists("poses/bend"));
     drop(an);
@@ -567,18 +576,7 @@ fn every_cell_of_the_table_is_written_and_the_meshes_read_back() {
     ok(&[
         &"import", &"mesh", &a, &skin, &"--as", &"skin", &"--model", &"net",
     ]);
-    ok(&[&"run", &"fit", &a]);
-    ok(&[
-        &"run",
-        &"deform",
-        &a,
-        &"--pose",
-        &"bend",
-        &"--joint",
-        &"ankle:10",
-        &"--steps",
-        &"2",
-    ]);
+    fit_and_bend(&a);
     ok(&[&"run", &"fuse", &a, &"--voxel", &"4"]); // a coarse mesh: written in seven formats
                                                   // the table in docs/cli.md is the table export follows
     let doc = documented_table();
@@ -632,18 +630,7 @@ fn every_cell_of_the_table_is_written_and_the_meshes_read_back() {
             "range/S/P" => {
                 let (st, pos) = art["range/".len()..].split_once('/').unwrap();
                 let r = ar.read_range(st, pos).unwrap();
-                let want: Vec<[f32; 3]> = r
-                    .points
-                    .outer_iter()
-                    .zip(r.valid.outer_iter())
-                    .flat_map(|(pr, vr)| {
-                        pr.outer_iter()
-                            .zip(vr.iter())
-                            .filter(|(_, &v)| v != 0)
-                            .map(|(p, _)| [p[0], p[1], p[2]])
-                            .collect::<Vec<_>>()
-                    })
-                    .collect();
+                let want = valid_points(&r);
                 assert_eq!(ply.cloud.positions, want, "{art}");
             }
             "fusion/points" => {
