@@ -177,6 +177,15 @@ fn archive_not_hdf5() {
     fails(&[&"validate", &t], &["trunc.h5"]);
 }
 
+/// The archive opened for writing without HDF5's file lock: children spawned meanwhile by
+/// other tests of this binary inherit the descriptor (HDF5 opens files without O_CLOEXEC),
+/// and with it the lock.
+fn open_unlocked(a: &Path) -> hdf5::File {
+    let mut b = hdf5::File::with_options();
+    b.with_fapl(|p| p.file_locking(false));
+    b.open_rw(a).unwrap()
+}
+
 #[test]
 fn wrong_dtype_and_shape_named_by_validate() {
     let (d, a) = setup();
@@ -184,11 +193,7 @@ fn wrong_dtype_and_shape_named_by_validate() {
     ok(&[&"run", &"decode", &a]);
     // replace a dataset by one of the wrong dtype
     {
-        // without HDF5's file lock: children spawned meanwhile by other tests of this binary
-        // inherit the descriptor (HDF5 opens files without O_CLOEXEC), and with it the lock
-        let mut b = hdf5::File::with_options();
-        b.with_fapl(|p| p.file_locking(false));
-        let f = b.open_rw(&a).unwrap();
+        let f = open_unlocked(&a);
         f.unlink("decode/station0/pos0/valid").unwrap();
         let arr = ndarray::Array2::<f64>::zeros((48, 64));
         let ds = f
@@ -301,9 +306,7 @@ fn a_dataset_claiming_more_than_the_file_holds_fails_at_once() {
     // a header claiming 2·10^12 bytes (the first map a decode read takes): chunked, no chunk written, so the file stays small;
     // reading it as it claims would allocate a terabyte
     {
-        let mut b = hdf5::File::with_options();
-        b.with_fapl(|p| p.file_locking(false));
-        let f = b.open_rw(&a).unwrap();
+        let f = open_unlocked(&a);
         f.unlink("decode/station0/pos0/column").unwrap();
         f.new_dataset::<u16>()
             .chunk((64, 64))

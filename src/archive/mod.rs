@@ -80,9 +80,14 @@ impl Archive {
 
     /// Refuses a dataset whose shape claims more bytes than this file could hold even at
     /// deflate's densest (about 1032:1; every chunk of ours is written), so that a corrupt
-    /// or hostile header fails at once instead of allocating what it claims.
+    /// or hostile header fails at once instead of allocating what it claims. A file open to
+    /// write (a stage's temporary copy) is flushed first, so that its size on disk counts
+    /// what HDF5 still caches.
     pub(crate) fn check_size(&self, ds: &hdf5::Dataset, object: &str) -> Result<()> {
-        let file = std::fs::metadata(&self.path)
+        if !self.file.is_read_only() {
+            let _ = self.file.flush();
+        }
+        let file = std::fs::metadata(self.file.filename())
             .map(|m| m.len())
             .unwrap_or(u64::MAX);
         let elem = ds.dtype().map(|t| t.size() as u64).unwrap_or(1);
