@@ -177,15 +177,6 @@ fn archive_not_hdf5() {
     fails(&[&"validate", &t], &["trunc.h5"]);
 }
 
-/// The archive opened for writing without HDF5's file lock: children spawned meanwhile by
-/// other tests of this binary inherit the descriptor (HDF5 opens files without O_CLOEXEC),
-/// and with it the lock.
-fn open_unlocked(a: &Path) -> hdf5::File {
-    let mut b = hdf5::File::with_options();
-    b.with_fapl(|p| p.file_locking(false));
-    b.open_rw(a).unwrap()
-}
-
 #[test]
 fn wrong_dtype_and_shape_named_by_validate() {
     let (d, a) = setup();

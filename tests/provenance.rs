@@ -26,15 +26,6 @@ fn verify(a: &Path) -> (bool, serde_json::Value) {
     (o.status.success(), v)
 }
 
-/// The archive opened for writing without HDF5's file lock: children spawned meanwhile by
-/// the other tests of this binary inherit the descriptor (HDF5 opens files without
-/// O_CLOEXEC), and with it the lock, which made a concurrent `verify` fail to open.
-fn open_unlocked(a: &Path) -> hdf5::File {
-    let mut b = hdf5::File::with_options();
-    b.with_fapl(|p| p.file_locking(false));
-    b.open_rw(a).unwrap()
-}
-
 /// Flips the lowest bit of the dataset's first element, through the HDF5 library (as a
 /// user editing the file with h5py would); false for an empty dataset.
 fn flip(a: &Path, path: &str) -> bool {

@@ -343,3 +343,12 @@ pub fn analytic_ranges(a: &Path, stations: usize) {
     ok(&[&"run", &"decode", &a]);
     ok(&[&"run", &"triangulate", &a]);
 }
+
+/// The archive opened for writing without HDF5's file lock: children spawned meanwhile by
+/// other tests of the same binary inherit the descriptor (HDF5 opens files without
+/// O_CLOEXEC), and with it the lock, which makes their own opens of the file fail.
+pub fn open_unlocked(a: &Path) -> hdf5_metno::File {
+    let mut b = hdf5_metno::File::with_options();
+    b.with_fapl(|p| p.file_locking(false));
+    b.open_rw(a).unwrap()
+}
