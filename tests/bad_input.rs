@@ -323,3 +323,55 @@ fn a_dataset_claiming_more_than_the_file_holds_fails_at_once() {
         &["decode/station0/pos0/column", "claims 2000000000000 bytes"],
     );
 }
+
+/// A global heap collection (where HDF5 keeps variable-length strings: every `units`
+/// attribute, every provenance record) whose free-space object claims 0 bytes, as the
+/// archive fuzz target found: HDF5 2.2 loops forever on the first string it reads from
+/// it. Every command refuses the file at once, naming where the collection is.
+#[test]
+fn a_global_heap_that_hdf5_would_loop_on_is_refused_at_once() {
+    let (_d, a) = setup();
+    let mut bytes = std::fs::read(&a).unwrap();
+    let at = bytes
+        .windows(4)
+        .position(|w| w == b"GCOL")
+        .expect("a global heap collection");
+    let word = |b: &[u8], i: usize| u64::from_le_bytes(b[i..i + 8].try_into().unwrap());
+    let size = word(&bytes, at + 8) as usize;
+    // walk the collection's objects to its free space (index 0) and make it claim 0 bytes
+    let mut p = 16;
+    while u16::from_le_bytes([bytes[at + p], bytes[at + p + 1]]) != 0 {
+        p += 16 + (word(&bytes, at + p + 8) as usize).div_ceil(8) * 8;
+        assert!(p + 16 <= size, "a collection without free space");
+    }
+    bytes[at + p + 8..at + p + 16].fill(0);
+    std::fs::write(&a, &bytes).unwrap();
+    let expected = format!("global heap collection at byte {at} is corrupt");
+    for cmd in ["inspect", "validate", "verify"] {
+        // a bounded wait: without the guard the command never returns
+        let mut child = std::process::Command::new(bin())
+            .args(["--quiet", cmd])
+            .arg(&a)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let start = std::time::Instant::now();
+        while child.try_wait().unwrap().is_none() {
+            if start.elapsed().as_secs() > 60 {
+                child.kill().unwrap();
+                panic!("`{cmd}` still running after 60 s: HDF5 is looping on the heap");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let o = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "`{cmd}`: {err}");
+        assert!(
+            err.contains(&expected) && err.contains("size 0") && err.contains("a.h5"),
+            "`{cmd}`: {err}"
+        );
+        assert_eq!(err.trim_end().lines().count(), 1, "`{cmd}`: {err}");
+    }
+    unchanged_after_failure(&a, &[&"run", &"decode", &a], &[&expected]);
+}

@@ -6,6 +6,7 @@
 //! archive, which replaces the original by a rename only when everything succeeded.
 
 mod checks;
+mod guard;
 mod io;
 mod provenance;
 
@@ -24,24 +25,9 @@ pub struct Archive {
     pub(crate) path: PathBuf,
 }
 
-/// The first bytes of every HDF5 file (at offset 0, 512, 1024, … with a user block).
-const HDF5_SIGNATURE: &[u8; 8] = b"\x89HDF\r\n\x1a\n";
-
 fn looks_like_hdf5(path: &Path) -> std::io::Result<bool> {
-    use std::io::{Read, Seek, SeekFrom};
     let mut f = std::fs::File::open(path)?;
-    let len = f.metadata()?.len();
-    let mut off = 0u64;
-    let mut buf = [0u8; 8];
-    while off + 8 <= len {
-        f.seek(SeekFrom::Start(off))?;
-        f.read_exact(&mut buf)?;
-        if &buf == HDF5_SIGNATURE {
-            return Ok(true);
-        }
-        off = if off == 0 { 512 } else { off * 2 };
-    }
-    Ok(false)
+    Ok(guard::superblock(&mut f)?.is_some())
 }
 
 pub(crate) fn now_iso8601() -> String {
@@ -167,6 +153,7 @@ impl Archive {
             }
             Ok(true) => {}
         }
+        guard::check_global_heaps(path).map_err(|e| Error::bad_input(path, e))?;
         let f = hdf5::File::open(path)
             .map_err(|e| Error::bad_input(path, format!("corrupt or unreadable HDF5 file: {e}")))?;
         let a = Archive {
