@@ -173,7 +173,7 @@ def main():
         x = pb.full(z)
         apart = np.linalg.norm(x - reference, axis=1)
         print(json.dumps({
-            "bench": "solver", "impl": name, "model": "net", "threads": 1, "nodes": pb.n,
+            "bench": "solver", "impl": name, "model": "net", "start": "pushed", "threads": 1, "nodes": pb.n,
             "springs": len(springs), "seconds": round(secs, 4), "iterations": int(iterations),
             "residual": float(pb.residual(g)), "energy": float(e),
             "converged": bool(pb.residual(g) <= pb.tol),

@@ -95,15 +95,18 @@ if sv:
     print("factored by CHOLMOD (scikit-sparse 0.4, Debian's SuiteSparse with OpenBLAS). `apart` is the distance")
     print("from our equilibrium at a tolerance of 10⁻⁶. Target: the fast solver ≤ 0.2 s, ≥ 20× faster than scipy's")
     print("L-BFGS.\n")
-    print("| model | implementation | threads | springs | iterations | s | energy | apart max / median mm | s ÷ ours (net L-BFGS) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("`start`: `pushed` starts from the net with the patch moved; `carried` also gives the solver the net")
+    print("before the push (`SpringSystem::reference`), and L-BFGS first carries the free nodes along by the")
+    print("least-rest-energy extension of the push (one solve with its factor, counted in its time).\n")
+    print("| model | implementation | start | threads | springs | iterations | s | energy | apart max / median mm | s ÷ ours (net L-BFGS) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     ours = next((r for r in sv if r["impl"] == "rangebody" and r["model"] == "net" and r["method"] == "lbfgs"), None)
     for r in sv:
         name = f"rangebody {r['method']}" if r["impl"] == "rangebody" else r["impl"]
         ratio = r["seconds"] / ours["seconds"] if ours else float("nan")
         amax = r.get("apart_from_reference_max_mm", "—")
         amed = r.get("apart_from_reference_median_mm", "—")
-        print(f"| {r['model']} | {name} | {r['threads']} | {r['springs']} | {r['iterations']} | {r['seconds']:.3f} | "
+        print(f"| {r['model']} | {name} | {r.get('start', 'pushed')} | {r['threads']} | {r['springs']} | {r['iterations']} | {r['seconds']:.3f} | "
               f"{r['energy']:.4f} | {amax} / {amed} | {ratio:.1f}× |")
 sw = [r for r in rows if r["bench"] == "solver_weight"]
 if sw:

@@ -149,19 +149,25 @@ fn main() {
         write_positions(&out.join(&name), &x);
         reference.insert(model, x);
     }
-    let mut runs: Vec<(Model, Method, usize)> = vec![
-        (Model::Net, Method::Lbfgs, reps),
-        (Model::Cloth, Method::Lbfgs, reps),
+    // (model, method, repetitions, the free nodes carried along by the push before the
+    // solve: `SpringSystem::reference`, L-BFGS only)
+    let mut runs: Vec<(Model, Method, usize, bool)> = vec![
+        (Model::Net, Method::Lbfgs, reps, true),
+        (Model::Net, Method::Lbfgs, reps, false),
+        (Model::Cloth, Method::Lbfgs, reps, true),
     ];
     if relax_too {
-        runs.push((Model::Net, Method::Relax, 1));
+        runs.push((Model::Net, Method::Relax, 1, false));
     }
-    for (model, method, reps) in runs {
+    for (model, method, reps, carried) in runs {
         let mut times = Vec::new();
         let mut result = None;
         for _ in 0..reps {
             let t = Instant::now();
-            let (s, setup) = pool.install(|| system(model, DEFAULT_REGULARISATION));
+            let (mut s, setup) = pool.install(|| system(model, DEFAULT_REGULARISATION));
+            if carried {
+                s.reference = Some(net.nodes.clone());
+            }
             let params = SolveParams {
                 method,
                 tol: TOL,
@@ -177,11 +183,12 @@ fn main() {
         let (x, report, springs) = result.unwrap();
         let model_name = format!("{model:?}").to_lowercase();
         let method_name = format!("{method:?}").to_lowercase();
-        let file = format!("rangebody_{model_name}_{method_name}.f64");
+        let start = if carried { "carried" } else { "pushed" };
+        let file = format!("rangebody_{model_name}_{method_name}_{start}.f64");
         write_positions(&out.join(&file), &x);
         let (amax, amed) = apart(&x, &reference[&model]);
         println!(
-            "{{\"bench\":\"solver\",\"impl\":\"rangebody\",\"method\":\"{method_name}\",\"model\":\"{model_name}\",\"threads\":2,\"nodes\":{n},\"springs\":{springs},\"pushed\":{pushed},\"seconds\":{secs:.4},\"setup_seconds\":{setup:.4},\"iterations\":{},\"residual\":{:.3e},\"energy\":{:.6e},\"converged\":{},\"apart_from_reference_max_mm\":{amax:.4},\"apart_from_reference_median_mm\":{amed:.5},\"positions_file\":\"{file}\",\"reference_file\":\"reference_{model_name}.f64\"}}",
+            "{{\"bench\":\"solver\",\"impl\":\"rangebody\",\"method\":\"{method_name}\",\"model\":\"{model_name}\",\"start\":\"{start}\",\"threads\":2,\"nodes\":{n},\"springs\":{springs},\"pushed\":{pushed},\"seconds\":{secs:.4},\"setup_seconds\":{setup:.4},\"iterations\":{},\"residual\":{:.3e},\"energy\":{:.6e},\"converged\":{},\"apart_from_reference_max_mm\":{amax:.4},\"apart_from_reference_median_mm\":{amed:.5},\"positions_file\":\"{file}\",\"reference_file\":\"reference_{model_name}.f64\"}}",
             report.iterations, report.residual, report.energy, report.converged
         );
     }

@@ -15,8 +15,10 @@
 //!   (scaled by the inverse of its stiffness, a Jacobi step), repeat;
 //! * [`Method::Lbfgs`] (default, chosen by measurement, docs/pipeline.md): L-BFGS on the
 //!   energy with the springs' rest-state stiffness matrix `Σ k AᵀA` as its initial
-//!   inverse Hessian (prefactored once by a sparse Cholesky, faer; Liu et al. 2017), and a
-//!   backtracking line search.
+//!   inverse Hessian (prefactored once by a sparse Cholesky, faer; Liu et al. 2017), scaled
+//!   at each iteration by the last step's ratio of rest to actual curvature
+//!   `sᵀK₀s / sᵀy` (Oren–Luenberger, in the preconditioner's metric), and a backtracking
+//!   line search.
 //!
 //! Both stop when the largest force on a free node is below `tol · k̄ · h̄` (mean spring
 //! constant times mean rest length), and report iterations and that residual.
@@ -54,11 +56,18 @@ pub struct SpringSystem {
     pub springs: Vec<Spring>,
     pub terms: Vec<(u32, f64)>,
     pub bending: Option<Bending>,
+    /// Where the nodes were before the fixed ones were moved to their positions, if known:
+    /// L-BFGS then starts the free nodes carried along, by the displacement field that
+    /// extends the fixed nodes' moves with the least rest-stiffness energy
+    /// (`K_ff u_f = −K_fc u_c`, one solve with the preconditioner's factor), instead of
+    /// where they are. A prescribed patch then drags its surroundings with it from the
+    /// first iteration (32 instead of 48 iterations for the solver bench's 20 mm push).
+    pub reference: Option<Vec<[f64; 3]>>,
 }
 
 /// The default weight of the Laplacian regularisation, relative to the mean spring
 /// constant: chosen on the phantom skin, where it makes the equilibrium of a 20 mm push
-/// unique to 0.01 mm from different starts and L-BFGS four times faster than 0.1
+/// unique to 0.01 mm from different starts and L-BFGS three times faster than 0.1
 /// (docs/pipeline.md).
 pub const DEFAULT_REGULARISATION: f64 = 1.0;
 
@@ -533,6 +542,107 @@ impl SpringSystem {
         Ok(SparseColMat::new(sym, val))
     }
 
+    /// `vᵀ K₀ v` for a vector over the unknowns (three columns of `nf`), `K₀` the rest
+    /// stiffness the preconditioner factors: `Σ k (a·v)²` over the springs, `a` a
+    /// spring's weights (−1 at its node, `w` at its terms; fixed nodes count 0). Fixed
+    /// blocks summed in order: the same bits for any thread count.
+    fn rest_curvature(&self, free: &[u32], nf: usize, v: &[f64]) -> f64 {
+        const BLOCK: usize = 4096;
+        let at = |i: u32| -> [f64; 3] {
+            let f = free[i as usize];
+            if f == u32::MAX {
+                [0.0; 3]
+            } else {
+                let f = f as usize;
+                [v[f], v[nf + f], v[2 * nf + f]]
+            }
+        };
+        let parts: Vec<f64> = self
+            .springs
+            .par_chunks(BLOCK)
+            .map(|sp| {
+                let mut sum = 0.0;
+                for s in sp {
+                    let mut d = at(s.a).map(|c| -c);
+                    for &(m, w) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
+                        let q = at(m);
+                        for k in 0..3 {
+                            d[k] += w * q[k];
+                        }
+                    }
+                    sum += s.k * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+                }
+                sum
+            })
+            .collect();
+        parts.iter().sum()
+    }
+
+    /// Moves the free nodes of `x` by the least-rest-energy extension of the fixed nodes'
+    /// displacement from `reference`: `u_f = −K_ff⁻¹ K_fc u_c`.
+    fn carry(
+        &self,
+        plan: &Plan,
+        order: &[u32],
+        factor: &mut Factor,
+        reference: &[[f64; 3]],
+        x: &mut [[f64; 3]],
+    ) {
+        let nf = order.len();
+        let u = |i: u32| -> [f64; 3] {
+            if self.fixed[i as usize] {
+                let (p, r) = (self.positions[i as usize], reference[i as usize]);
+                [p[0] - r[0], p[1] - r[1], p[2] - r[2]]
+            } else {
+                [0.0; 3]
+            }
+        };
+        // each spring's a·u_c, then per free node −Σ k a_i (a·u_c), gathered in order
+        let c: Vec<[f64; 3]> = self
+            .springs
+            .par_iter()
+            .with_min_len(4096)
+            .map(|s| {
+                let mut d = u(s.a).map(|v| -v);
+                for &(m, w) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
+                    let q = u(m);
+                    for k in 0..3 {
+                        d[k] += w * q[k];
+                    }
+                }
+                d.map(|v| s.k * v)
+            })
+            .collect();
+        let mut rhs = vec![0.0; 3 * nf];
+        {
+            let (rx, rest) = rhs.split_at_mut(nf);
+            let (ry, rz) = rest.split_at_mut(nf);
+            rx.par_iter_mut()
+                .zip(ry.par_iter_mut())
+                .zip(rz.par_iter_mut())
+                .zip(order.par_iter())
+                .with_min_len(4096)
+                .for_each(|(((a, b), cz), &i)| {
+                    let mut acc = [0.0; 3];
+                    for &(si, wt) in
+                        &plan.inc[plan.off[i as usize] as usize..plan.off[i as usize + 1] as usize]
+                    {
+                        for k in 0..3 {
+                            acc[k] -= wt * c[si as usize][k];
+                        }
+                    }
+                    (*a, *b, *cz) = (acc[0], acc[1], acc[2]);
+                });
+        }
+        factor.solve(faer::MatMut::from_column_major_slice_mut(&mut rhs, nf, 3));
+        for (f, &i) in order.iter().enumerate() {
+            let xi = &mut x[i as usize];
+            xi[0] += rhs[f];
+            xi[1] += rhs[nf + f];
+            xi[2] += rhs[2 * nf + f];
+        }
+    }
+
     /// L-BFGS with the rest stiffness as the initial inverse Hessian.
     fn lbfgs(
         &self,
@@ -555,8 +665,6 @@ impl SpringSystem {
             self.springs.iter().map(|s| s.rest).sum::<f64>() / self.springs.len().max(1) as f64;
         let mut x = self.positions.clone();
         let mut g = vec![[0.0; 3]; n];
-        let mut e = self.eval(plan, &x, &mut g, work);
-        let mut res = Self::max_force(&g) / scale;
         let report = |it, res: f64, e| Report {
             method: Method::Lbfgs,
             iterations: it,
@@ -564,7 +672,18 @@ impl SpringSystem {
             energy: e,
             converged: res <= p.tol,
         };
-        if nf == 0 || res <= p.tol {
+        if let Some(r) = &self.reference {
+            if r.len() != n {
+                return Err("spring system: one reference position per node expected".into());
+            }
+        }
+        let moved = self
+            .reference
+            .as_ref()
+            .is_some_and(|r| (0..n).any(|i| self.fixed[i] && r[i] != self.positions[i]));
+        let mut e = self.eval(plan, &x, &mut g, work);
+        let mut res = Self::max_force(&g) / scale;
+        if nf == 0 || (res <= p.tol && !moved) {
             return Ok((x, report(0, res, e)));
         }
         if factor.is_none() {
@@ -572,6 +691,14 @@ impl SpringSystem {
             *factor = Some(Factor::new(&k)?);
         }
         let factor = factor.as_mut().expect("set above");
+        if let (true, Some(r)) = (moved, &self.reference) {
+            self.carry(plan, order, factor, r, &mut x);
+            e = self.eval(plan, &x, &mut g, work);
+            res = Self::max_force(&g) / scale;
+            if res <= p.tol {
+                return Ok((x, report(0, res, e)));
+            }
+        }
         // vectors over the unknowns: three columns (x, y, z) of nf rows each, so the
         // preconditioner solves them in place
         let pack = |v: &[[f64; 3]], out: &mut [f64]| {
@@ -598,6 +725,8 @@ impl SpringSystem {
         let mut g_new = vec![[0.0; 3]; n];
         let mut it = 0;
         let mut stalls = 0;
+        // the initial inverse Hessian is gamma K0⁻¹
+        let mut gamma = 1.0;
         while res > p.tol && it < p.max_iterations {
             // two-loop recursion
             q.copy_from_slice(&gv);
@@ -608,6 +737,10 @@ impl SpringSystem {
                 alphas.push(a);
             }
             factor.solve(faer::MatMut::from_column_major_slice_mut(&mut q, nf, 3));
+            if gamma != 1.0 {
+                q.par_chunks_mut(8192)
+                    .for_each(|c| c.iter_mut().for_each(|v| *v *= gamma));
+            }
             for ((s, y, rho), a) in hist.iter().zip(alphas.iter().rev()) {
                 let b = rho * pdot(y, &q);
                 paxpy(a - b, s, &mut q);
@@ -616,6 +749,7 @@ impl SpringSystem {
             let mut slope = -pdot(&gv, &q);
             if slope >= 0.0 {
                 hist.clear();
+                gamma = 1.0;
                 q.copy_from_slice(&gv);
                 factor.solve(faer::MatMut::from_column_major_slice_mut(&mut q, nf, 3));
                 slope = -pdot(&gv, &q);
@@ -663,6 +797,8 @@ impl SpringSystem {
                 });
             let sy = pdot(&sv, &yv);
             if sy > 1e-300 {
+                // the rest stiffness's curvature along the step against the actual one
+                gamma = self.rest_curvature(free, nf, &sv) / sy;
                 hist.push_back((sv, yv, 1.0 / sy));
             }
             // stalled: the energy no longer decreases at this precision

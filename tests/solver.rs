@@ -210,3 +210,61 @@ fn the_same_equilibrium_bit_for_bit_with_one_or_two_threads() {
     assert_eq!(ra, rb);
     assert_eq!(a, b);
 }
+
+/// `reference`: the free nodes start carried along by the fixed nodes' move. A rigid
+/// translation of every fixed node carries the whole block rigidly, which is already the
+/// equilibrium (no iteration); the pushed patch reaches the equilibrium of the uncarried
+/// solve.
+#[test]
+fn a_reference_carries_the_free_nodes_along_with_the_fixed_ones() {
+    let rest = block(9, 0.1);
+    let mut s = rest.clone();
+    let reference: Vec<[f64; 3]> = (0..s.positions.len())
+        .map(|i| {
+            let p = s.positions[i];
+            if s.fixed[i] && p[2] > 0.0 {
+                [p[0] - 2.0, p[1], p[2] + 1.0] // the patch before its push
+            } else {
+                p
+            }
+        })
+        .collect();
+    // every fixed node moved 5 mm along x (the patch from where it was before its push)
+    for i in 0..s.positions.len() {
+        if s.fixed[i] {
+            s.positions[i] = reference[i];
+            s.positions[i][0] += 5.0;
+        }
+    }
+    s.reference = Some(reference.clone());
+    let p = SolveParams {
+        tol: 1e-6,
+        ..Default::default()
+    };
+    let (x, r) = s.solve(&p).unwrap();
+    assert_eq!(r.iterations, 0, "{r:?}");
+    for (q, o) in x.iter().zip(&reference) {
+        let d = [q[0] - o[0] - 5.0, q[1] - o[1], q[2] - o[2]];
+        assert!(d.iter().all(|v| v.abs() < 1e-6), "{q:?} from {o:?}");
+    }
+    // the pushed patch, carried or not: one equilibrium
+    let mut carried = rest.clone();
+    carried.reference = Some(reference);
+    let (a, ra) = carried.solve(&p).unwrap();
+    let (b, rb) = rest.solve(&p).unwrap();
+    let d = max_diff(&a, &b);
+    eprintln!(
+        "carried: {} iterations, pushed: {} iterations, apart by {d:.5} mm",
+        ra.iterations, rb.iterations
+    );
+    assert!(ra.converged && rb.converged);
+    assert!(d <= 0.01, "carried and pushed starts {d} mm apart");
+    assert!(
+        max_diff(&a, &rest.positions) > 0.5,
+        "the push moved the block"
+    );
+    // a reference of the wrong length is an error, not a panic
+    let mut bad = rest.clone();
+    bad.reference = Some(vec![[0.0; 3]; 3]);
+    assert!(bad.solve(&p).unwrap_err().contains("reference"));
+}
