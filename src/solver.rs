@@ -614,26 +614,17 @@ impl SpringSystem {
             })
             .collect();
         let mut rhs = vec![0.0; 3 * nf];
-        {
-            let (rx, rest) = rhs.split_at_mut(nf);
-            let (ry, rz) = rest.split_at_mut(nf);
-            rx.par_iter_mut()
-                .zip(ry.par_iter_mut())
-                .zip(rz.par_iter_mut())
-                .zip(order.par_iter())
-                .with_min_len(4096)
-                .for_each(|(((a, b), cz), &i)| {
-                    let mut acc = [0.0; 3];
-                    for &(si, wt) in
-                        &plan.inc[plan.off[i as usize] as usize..plan.off[i as usize + 1] as usize]
-                    {
-                        for k in 0..3 {
-                            acc[k] -= wt * c[si as usize][k];
-                        }
-                    }
-                    (*a, *b, *cz) = (acc[0], acc[1], acc[2]);
-                });
-        }
+        fill_columns(&mut rhs, order, |i| {
+            let mut acc = [0.0; 3];
+            for &(si, wt) in
+                &plan.inc[plan.off[i as usize] as usize..plan.off[i as usize + 1] as usize]
+            {
+                for k in 0..3 {
+                    acc[k] -= wt * c[si as usize][k];
+                }
+            }
+            acc
+        });
         factor.solve(faer::MatMut::from_column_major_slice_mut(&mut rhs, nf, 3));
         for (f, &i) in order.iter().enumerate() {
             let xi = &mut x[i as usize];
@@ -701,19 +692,7 @@ impl SpringSystem {
         }
         // vectors over the unknowns: three columns (x, y, z) of nf rows each, so the
         // preconditioner solves them in place
-        let pack = |v: &[[f64; 3]], out: &mut [f64]| {
-            let (cx, rest) = out.split_at_mut(nf);
-            let (cy, cz) = rest.split_at_mut(nf);
-            cx.par_iter_mut()
-                .zip(cy.par_iter_mut())
-                .zip(cz.par_iter_mut())
-                .zip(order.par_iter())
-                .with_min_len(4096)
-                .for_each(|(((a, b), c), &i)| {
-                    let q = v[i as usize];
-                    (*a, *b, *c) = (q[0], q[1], q[2]);
-                });
-        };
+        let pack = |v: &[[f64; 3]], out: &mut [f64]| fill_columns(out, order, |i| v[i as usize]);
         let mut gv = vec![0.0; 3 * nf];
         pack(&g, &mut gv);
         let mut gv_new = vec![0.0; 3 * nf];
@@ -819,6 +798,21 @@ impl SpringSystem {
         }
         Ok((x, report(it, res, e)))
     }
+}
+
+/// Fills three columns (x, y, z) of `order.len()` rows each with `f` of each unknown's node.
+fn fill_columns(out: &mut [f64], order: &[u32], f: impl Fn(u32) -> [f64; 3] + Sync) {
+    let (cx, rest) = out.split_at_mut(order.len());
+    let (cy, cz) = rest.split_at_mut(order.len());
+    cx.par_iter_mut()
+        .zip(cy.par_iter_mut())
+        .zip(cz.par_iter_mut())
+        .zip(order.par_iter())
+        .with_min_len(4096)
+        .for_each(|(((a, b), c), &i)| {
+            let q = f(i);
+            (*a, *b, *c) = (q[0], q[1], q[2]);
+        });
 }
 
 /// Dot product over fixed blocks summed in order: the same bits for any thread count.
