@@ -116,7 +116,7 @@ fn read_length(c: &[u8], at: usize, ls: usize) -> Option<u64> {
 }
 
 /// Refuses a file holding a global heap collection that HDF5 would hang on; the error
-/// says where. Reads the whole file once (about 0.1 s per GB from the page cache).
+/// says where. Reads the whole file once (0.3–0.6 s per GB from the page cache here).
 pub(crate) fn check_global_heaps(path: &Path) -> Result<(), String> {
     let io = |e: std::io::Error| format!("cannot read: {e}");
     let mut f = std::fs::File::open(path).map_err(io)?;
