@@ -63,16 +63,17 @@ fn walk_collection(c: &[u8], ls: usize) -> Result<(), String> {
     if c.len() < 16 || c[4] != 1 {
         return Ok(()); // not a collection HDF5 would accept (version 1 only)
     }
-    let hdr = align8(8 + ls as u64) as usize;
+    // the collection's header (signature, version, reserved, size) and each object's
+    // (index, references, reserved, size) are both 8 bytes plus a length, padded to 8
     let objhdr = align8(8 + ls as u64);
     let Some(size) = read_length(c, 8, ls) else {
         return Ok(());
     };
     // HDF5 reads `size` bytes; a collection past the end of the file fails to load
-    if size > c.len() as u64 || size < hdr as u64 {
+    if size > c.len() as u64 || size < objhdr {
         return Ok(());
     }
-    let mut p = hdr as u64;
+    let mut p = objhdr;
     while p < size {
         if p + objhdr > size {
             return Ok(()); // the tail is free space
