@@ -15,16 +15,19 @@
 //!   (scaled by the inverse of its stiffness, a Jacobi step), repeat;
 //! * [`Method::Lbfgs`] (default, chosen by measurement, docs/pipeline.md): L-BFGS on the
 //!   energy with the springs' rest-state stiffness matrix `Σ k AᵀA` as its initial
-//!   inverse Hessian (prefactored once by a sparse Cholesky, faer; Liu et al. 2017), scaled
-//!   at each iteration by the last step's ratio of rest to actual curvature
-//!   `sᵀK₀s / sᵀy` (Oren–Luenberger, in the preconditioner's metric), and a backtracking
-//!   line search.
+//!   inverse Hessian (prefactored once by a sparse Cholesky: faer's factor, our solves,
+//!   [`factor`]; Liu et al. 2017), scaled at each iteration by the last step's ratio of
+//!   rest to actual curvature `sᵀK₀s / sᵀy` (Oren–Luenberger, in the preconditioner's
+//!   metric), and a backtracking line search that steps back to the minimum of the cubic
+//!   through the energy and its slope at both ends.
 //!
 //! Both stop when the largest force on a free node is below `tol · k̄ · h̄` (mean spring
 //! constant times mean rest length), and report iterations and that residual.
 
+mod factor;
+
+use factor::Factor;
 use faer::sparse::SparseColMat;
-use faer::Side;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -625,7 +628,7 @@ impl SpringSystem {
             }
             acc
         });
-        factor.solve(faer::MatMut::from_column_major_slice_mut(&mut rhs, nf, 3));
+        factor.solve(&mut rhs);
         for (f, &i) in order.iter().enumerate() {
             let xi = &mut x[i as usize];
             xi[0] += rhs[f];
@@ -715,7 +718,7 @@ impl SpringSystem {
                 paxpy(-a, y, &mut q);
                 alphas.push(a);
             }
-            factor.solve(faer::MatMut::from_column_major_slice_mut(&mut q, nf, 3));
+            factor.solve(&mut q);
             if gamma != 1.0 {
                 q.par_chunks_mut(8192)
                     .for_each(|c| c.iter_mut().for_each(|v| *v *= gamma));
@@ -730,12 +733,14 @@ impl SpringSystem {
                 hist.clear();
                 gamma = 1.0;
                 q.copy_from_slice(&gv);
-                factor.solve(faer::MatMut::from_column_major_slice_mut(&mut q, nf, 3));
+                factor.solve(&mut q);
                 slope = -pdot(&gv, &q);
             }
             // backtracking line search (Armijo), from a step that moves no node by more
             // than half the mean rest length: the equilibrium reached is the one next to
-            // the start, as the relaxation's, not one across a buckle
+            // the start, as the relaxation's, not one across a buckle. A rejected step is
+            // cut to the cubic's minimum, kept within a tenth and a half of it (30
+            // iterations and 40 evaluations for the bench's push, against 32 and 54 halving)
             let longest = (0..nf)
                 .map(|f| {
                     (q[f] * q[f] + q[nf + f] * q[nf + f] + q[2 * nf + f] * q[2 * nf + f]).sqrt()
@@ -756,7 +761,23 @@ impl SpringSystem {
                 if e_new <= e + 1e-4 * t * slope || t < 1e-10 {
                     break;
                 }
-                t *= 0.5;
+                // the minimum of the cubic through the energy and its slope along the
+                // step at 0 and t
+                pack(&g_new, &mut gv_new);
+                let slope_t = -pdot(&gv_new, &q);
+                let d1 = slope + slope_t - 3.0 * (e_new - e) / t;
+                let disc = d1 * d1 - slope * slope_t;
+                let next = if disc >= 0.0 {
+                    let d2 = disc.sqrt();
+                    t - t * (slope_t + d2 - d1) / (slope_t - slope + 2.0 * d2)
+                } else {
+                    0.5 * t
+                };
+                t = if next.is_finite() {
+                    next.clamp(0.1 * t, 0.5 * t)
+                } else {
+                    0.5 * t
+                };
             }
             pack(&g_new, &mut gv_new);
             // the new pair (s, y), reusing the oldest pair's storage once the memory is full
@@ -835,86 +856,6 @@ fn paxpy(a: f64, x: &[f64], y: &mut [f64]) {
                 *yi += a * xi;
             }
         });
-}
-
-/// A sparse Cholesky factor (faer, simplicial, AMD ordering), with its solves' scratch.
-struct Factor {
-    symbolic: faer::sparse::linalg::cholesky::SymbolicCholesky<u32>,
-    values: Vec<f64>,
-    scratch: [dyn_stack::MemBuffer; 2],
-}
-
-impl Factor {
-    fn new(k: &SparseColMat<u32, f64>) -> Result<Factor, String> {
-        use faer::sparse::linalg::cholesky as ch;
-        // simplicial: on skin nets its solves were 1.3× faster than the supernodal's,
-        // whose dense blocks are too small for three right-hand sides (docs/pipeline.md)
-        let params = ch::CholeskySymbolicParams {
-            supernodal_flop_ratio_threshold:
-                faer::sparse::linalg::SupernodalThreshold::FORCE_SIMPLICIAL,
-            ..Default::default()
-        };
-        let symbolic = ch::factorize_symbolic_cholesky(
-            k.symbolic(),
-            Side::Lower,
-            ch::SymmetricOrdering::Amd,
-            params,
-        )
-        .map_err(|e| format!("stiffness: symbolic Cholesky failed: {e:?}"))?;
-        let mut values = vec![0.0; symbolic.len_val()];
-        let mut buf = dyn_stack::MemBuffer::new(
-            symbolic.factorize_numeric_llt_scratch::<f64>(faer::Par::Seq, Default::default()),
-        );
-        symbolic
-            .factorize_numeric_llt(
-                &mut values,
-                k.as_ref(),
-                Side::Lower,
-                Default::default(),
-                faer::Par::Seq,
-                dyn_stack::MemStack::new(&mut buf),
-                Default::default(),
-            )
-            .map_err(|e| format!("stiffness: not positive definite: {e:?}"))?;
-        let req =
-            ch::LltRef::new(&symbolic, &values).solve_in_place_scratch::<f64>(2, faer::Par::Seq);
-        let scratch = [
-            dyn_stack::MemBuffer::new(req),
-            dyn_stack::MemBuffer::new(req),
-        ];
-        Ok(Factor {
-            symbolic,
-            values,
-            scratch,
-        })
-    }
-
-    /// Solves for three right-hand sides, two and one column on two threads (each
-    /// column's solve is sequential: the same bits for any thread count).
-    fn solve(&mut self, rhs: faer::MatMut<'_, f64>) {
-        use faer::sparse::linalg::cholesky::LltRef;
-        let llt = LltRef::new(&self.symbolic, &self.values);
-        let (a, b) = rhs.split_at_col_mut(2);
-        let [s1, s2] = &mut self.scratch;
-        rayon::join(
-            || {
-                llt.solve_in_place_with_conj(
-                    faer::Conj::No,
-                    a,
-                    faer::Par::Seq,
-                    dyn_stack::MemStack::new(s1),
-                )
-            },
-            || {
-                llt.solve_in_place_with_conj(
-                    faer::Conj::No,
-                    b,
-                    faer::Par::Seq,
-                    dyn_stack::MemStack::new(s2),
-                )
-            },
-        );
-    }
 }
 
 /// For every node, the springs it is an end or a far-end term of, with the weight its
