@@ -64,7 +64,7 @@ pub struct SpringSystem {
     /// extends the fixed nodes' moves with the least rest-stiffness energy
     /// (`K_ff u_f = −K_fc u_c`, one solve with the preconditioner's factor), instead of
     /// where they are. A prescribed patch then drags its surroundings with it from the
-    /// first iteration (32 instead of 48 iterations for the solver bench's 20 mm push).
+    /// first iteration (30 instead of 48 iterations for the solver bench's 20 mm push).
     pub reference: Option<Vec<[f64; 3]>>,
 }
 
