@@ -235,22 +235,22 @@ impl Factor {
         let (ya, rest) = self.work.split_at_mut(b_col);
         let (yb, yt) = rest.split_at_mut(top_col - b_col);
         let [sa, sb] = &mut self.scratch;
-        let (nodes, pattern, values, inv) = (
-            &self.nodes[..],
-            &self.pattern[..],
-            &self.values[..],
-            &self.inv_diag[..],
-        );
+        let nodes = &self.nodes[..];
+        let l = &Lower {
+            pattern: &self.pattern,
+            values: &self.values,
+            inv_diag: &self.inv_diag,
+        };
         let [pa, pb, pt] = self.parts.clone();
-        let lower = |part: Range<usize>, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
+        let down = |part: Range<usize>, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
             s.sink.fill([0.0; 4]);
             for node in &nodes[part] {
-                forward(node, y, y0, top_col, s, pattern, values, inv);
+                forward(node, y, y0, top_col, s, l);
             }
         };
         rayon::join(
-            || lower(pa.clone(), ya, 0, sa),
-            || lower(pb.clone(), yb, b_col, sb),
+            || down(pa.clone(), ya, 0, sa),
+            || down(pb.clone(), yb, b_col, sb),
         );
         for ((y, a), b) in yt.iter_mut().zip(&sa.sink).zip(&sb.sink) {
             for k in 0..4 {
@@ -259,17 +259,43 @@ impl Factor {
             }
         }
         for node in &nodes[pt.clone()] {
-            forward(node, yt, top_col, usize::MAX, sa, pattern, values, inv);
+            forward(node, yt, top_col, usize::MAX, sa, l);
         }
         for node in nodes[pt].iter().rev() {
-            backward(node, yt, top_col, &[], top_col, sa, pattern, values, inv);
+            backward(node, yt, top_col, (&[], top_col), sa, l);
         }
-        let upper = |part: Range<usize>, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
+        let up = |part: Range<usize>, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
             for node in nodes[part].iter().rev() {
-                backward(node, y, y0, yt, top_col, s, pattern, values, inv);
+                backward(node, y, y0, (yt, top_col), s, l);
             }
         };
-        rayon::join(|| upper(pa, ya, 0, sa), || upper(pb, yb, b_col, sb));
+        rayon::join(|| up(pa, ya, 0, sa), || up(pb, yb, b_col, sb));
+    }
+}
+
+/// The factor's arrays the substitutions read.
+struct Lower<'a> {
+    pattern: &'a [u32],
+    values: &'a [f64],
+    inv_diag: &'a [f64],
+}
+
+impl Lower<'_> {
+    /// A supernode's columns, rows below its diagonal block, column length, those rows,
+    /// its values, and one over its columns' diagonal entries.
+    #[inline(always)]
+    #[allow(clippy::type_complexity)]
+    fn parts(&self, node: &Supernode) -> (usize, usize, usize, &[u32], &[f64], &[f64]) {
+        let (w, m) = (node.w, node.m);
+        let h = w + m;
+        (
+            w,
+            m,
+            h,
+            &self.pattern[node.pat..node.pat + m],
+            &self.values[node.val..node.val + h * w],
+            &self.inv_diag[node.c0..node.c0 + w],
+        )
     }
 }
 
@@ -277,24 +303,19 @@ impl Factor {
 /// block, then `y_r −= Σ_j L_rj y_j` for the rows below, those from `top` on into the
 /// scratch's sink instead (`y_r += sink_r` later).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn forward(
     node: &Supernode,
     y: &mut [[f64; 4]],
     y0: usize,
     top: usize,
     s: &mut Scratch,
-    pattern: &[u32],
-    values: &[f64],
-    inv: &[f64],
+    lower: &Lower,
 ) {
-    let (w, m) = (node.w, node.m);
-    let h = w + m;
-    let block = &values[node.val..node.val + h * w];
+    let (w, m, h, rows, block, inv) = lower.parts(node);
     let c0 = node.c0 - y0;
     for j in 0..w {
         let col = &block[j * h..j * h + w];
-        let d = inv[node.c0 + j];
+        let d = inv[j];
         let yj = y[c0 + j].map(|v| v * d);
         y[c0 + j] = yj;
         for (yi, &l) in y[c0 + j + 1..c0 + w].iter_mut().zip(&col[j + 1..]) {
@@ -320,7 +341,7 @@ fn forward(
             _ => below::<GROUP>(cols, h, d, t, g0 == 0),
         }
     }
-    for (tr, &r) in t.iter().zip(&pattern[node.pat..node.pat + m]) {
+    for (tr, &r) in t.iter().zip(rows) {
         let r = r as usize;
         let yr = if r < top {
             &mut y[r - y0]
@@ -336,25 +357,19 @@ fn forward(
 /// The backward substitution of one supernode on `y` (the rows from `y0`), the rows
 /// below it read from `y` or, past its end, from `top` (the rows from `top0`).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn backward(
     node: &Supernode,
     y: &mut [[f64; 4]],
     y0: usize,
-    top: &[[f64; 4]],
-    top0: usize,
+    (top, top0): (&[[f64; 4]], usize),
     s: &mut Scratch,
-    pattern: &[u32],
-    values: &[f64],
-    inv: &[f64],
+    lower: &Lower,
 ) {
-    let (w, m) = (node.w, node.m);
-    let h = w + m;
-    let block = &values[node.val..node.val + h * w];
+    let (w, m, h, rows, block, inv) = lower.parts(node);
     let c0 = node.c0 - y0;
     let end = y.len();
     let t = &mut s.tmp[..m];
-    for (tr, &r) in t.iter_mut().zip(&pattern[node.pat..node.pat + m]) {
+    for (tr, &r) in t.iter_mut().zip(rows) {
         let r = r as usize;
         *tr = if r < y0 + end {
             y[r - y0]
@@ -386,7 +401,7 @@ fn backward(
                 xj[k] -= l * xi[k];
             }
         }
-        let d = inv[node.c0 + j];
+        let d = inv[j];
         y[c0 + j] = xj.map(|v| v * d);
     }
 }
