@@ -131,12 +131,6 @@ impl Factor {
                 }
             }
         }
-        let mut inv_diag = vec![0.0; n];
-        for s in &nodes {
-            for j in 0..s.w {
-                inv_diag[s.c0 + j] = 1.0 / values[s.val + j * (s.w + s.m) + j];
-            }
-        }
         let groups = split(n, &nodes, &pattern);
         // renumber: group A's supernodes, group B's, the top, each in faer's order (a
         // topological order still: no supernode of one group is an ancestor of the other's)
@@ -159,10 +153,14 @@ impl Factor {
             *r = col_map[*r as usize];
         }
         let mut new_fwd = vec![0u32; n];
-        let mut new_inv = vec![0.0; n];
         for c in 0..n {
             new_fwd[col_map[c] as usize] = fwd[c];
-            new_inv[col_map[c] as usize] = inv_diag[c];
+        }
+        let mut inv_diag = vec![0.0; n];
+        for s in &new_nodes {
+            for j in 0..s.w {
+                inv_diag[s.c0 + j] = 1.0 / values[s.val + j * (s.w + s.m) + j];
+            }
         }
         let (na, nb) = (groups[0].len(), groups[1].len());
         let cols = |r: Range<usize>| -> usize { new_nodes[r].iter().map(|s| s.w).sum() };
@@ -181,7 +179,7 @@ impl Factor {
             top_col,
             pattern,
             values,
-            inv_diag: new_inv,
+            inv_diag,
             work: vec![[0.0; 4]; n],
             scratch,
         })
