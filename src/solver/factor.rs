@@ -1,24 +1,31 @@
 //! The preconditioner's sparse Cholesky factor `P K Pᵀ = L Lᵀ`, and its solves.
 //!
-//! faer computes the factor (AMD ordering, supernodal, in double precision). The solves
-//! are ours, because the preconditioner solves three right-hand sides (x, y, z) at every
+//! The factor is split by nested dissection's first level: a separator `S` (a ring of
+//! unknowns around the limb, [`bisect`]) cuts the unknowns into parts `A` and `B` that
+//! share no stiffness, ordered `A`, `B`, `S`. Then `L_AA`, `L_SA` come from factoring
+//! `K[A∪S, A∪S]` alone (faer: AMD over the part and the separator with the separator
+//! moved last, supernodal, double precision) and `L_BB`, `L_SB` from `K[B∪S, B∪S]`, the
+//! two on two threads; each also gives its update to the separator's block, and
+//! `L_SS = chol(K_SS − L_SA L_SAᵀ − L_SB L_SBᵀ)` is dense. On the solver bench's net
+//! (19 660 unknowns) the separator has 104 and the two parts 9 734 and 9 822; the
+//! factor takes 31–38 ms against 66–85 ms for AMD and faer over the whole.
+//!
+//! The solves are ours, because the preconditioner solves three right-hand sides (x, y, z) at every
 //! L-BFGS iteration and faer's, one dense-kernel call per supernode, are slow on skin
 //! nets' small supernodes (six columns on average):
 //! * the three right-hand sides go together, one row of four lanes (the fourth unused) per
 //!   unknown, so one pass over `L` serves all three;
 //! * the rows below a supernode's diagonal block are taken row by row over up to
 //!   [`GROUP`] of its columns, so the sums stay in registers;
-//! * the elimination tree is split into two groups of disjoint subtrees of about equal
-//!   work and the top that joins them: the two groups are substituted on two threads
-//!   (forward), then the top; backwards, the top, then the two groups. The groups' updates
-//!   to the top go to one buffer each and are added in a fixed order, so the result is
-//!   the same bits on one thread or two;
+//! * the two parts are substituted on two threads (forward), then the separator;
+//!   backwards, the separator, then the two parts. The parts' updates to the separator go
+//!   to one buffer each and are added in a fixed order, so the result is the same bits on
+//!   one thread or two;
 //! * AVX2 when the CPU has it, chosen at run time: the same code compiled twice, without
 //!   FMA, so the same bits as without.
 
 use faer::sparse::SparseColMat;
 use faer::Side;
-use std::ops::Range;
 
 /// Columns a row's sums take at once.
 const GROUP: usize = 8;
@@ -44,14 +51,11 @@ struct Scratch {
 pub(super) struct Factor {
     /// Row `i` of the permuted system is unknown `fwd[i]`.
     fwd: Vec<u32>,
-    /// In substitution order: group A's subtrees, group B's, then the top.
-    nodes: Vec<Supernode>,
-    /// Supernodes of A, B and the top, and the first column of B and of the top.
-    parts: [Range<usize>; 3],
+    /// Part A's supernodes, part B's, and the separator's (one dense supernode).
+    groups: [Group; 3],
+    /// The first column of B and of the separator.
     b_col: usize,
     top_col: usize,
-    pattern: Vec<u32>,
-    values: Vec<f64>,
     /// One over each column's diagonal entry.
     inv_diag: Vec<f64>,
     work: Vec<[f64; 4]>,
@@ -61,124 +65,113 @@ pub(super) struct Factor {
 impl Factor {
     /// Factors `k` (lower triangle, symmetric positive definite).
     pub(super) fn new(k: &SparseColMat<u32, f64>) -> Result<Factor, String> {
-        use faer::sparse::linalg::cholesky as ch;
-        let params = ch::CholeskySymbolicParams {
-            supernodal_flop_ratio_threshold:
-                faer::sparse::linalg::SupernodalThreshold::FORCE_SUPERNODAL,
-            ..Default::default()
+        let n = k.nrows();
+        let label = bisect(k);
+        // each unknown's index among its part's (A, B, separator), in index order
+        let mut members: [Vec<u32>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+        let mut local = vec![0u32; n];
+        for i in 0..n {
+            let m = &mut members[label[i] as usize];
+            local[i] = m.len() as u32;
+            m.push(i as u32);
+        }
+        let (na, nb, ns) = (members[0].len(), members[1].len(), members[2].len());
+        let top_col = na + nb;
+        // the separator's block of K, dense (lower triangle)
+        let mut kss = faer::Mat::<f64>::zeros(ns, ns);
+        for &j in &members[2] {
+            let (rows, vals) = (k.row_idx_of_col_raw(j as usize), k.val_of_col(j as usize));
+            for (&i, &v) in rows.iter().zip(vals) {
+                if label[i as usize] == 2 {
+                    let (a, b) = (local[i as usize], local[j as usize]);
+                    kss[(a.max(b) as usize, a.min(b) as usize)] += v;
+                }
+            }
+        }
+        let ctx = Ctx {
+            k,
+            label: &label,
+            local: &local,
+            sep: &members[2],
+            kss: &kss,
+            top_col,
         };
-        let symbolic = ch::factorize_symbolic_cholesky(
-            k.symbolic(),
-            Side::Lower,
-            ch::SymmetricOrdering::Amd,
-            params,
-        )
-        .map_err(|e| format!("stiffness: symbolic Cholesky failed: {e:?}"))?;
-        let mut values = vec![0.0; symbolic.len_val()];
-        let mut buf = dyn_stack::MemBuffer::new(
-            symbolic.factorize_numeric_llt_scratch::<f64>(faer::Par::Seq, Default::default()),
+        let (pa, pb) = rayon::join(
+            || ctx.part(0, &members[0], 0),
+            || ctx.part(1, &members[1], na),
         );
-        symbolic
-            .factorize_numeric_llt(
-                &mut values,
-                k.as_ref(),
-                Side::Lower,
+        let parts = [pa?, pb?];
+        // the separator's factor: chol(K_SS − L_SA L_SAᵀ − L_SB L_SBᵀ), dense
+        let mut d = kss;
+        for p in &parts {
+            if let Some(w) = &p.update {
+                for j in 0..ns {
+                    for i in j..ns {
+                        d[(i, j)] -= w[(i, j)];
+                    }
+                }
+            }
+        }
+        if ns > 0 {
+            let par = faer::Par::Seq;
+            let mut buf = dyn_stack::MemBuffer::new(
+                faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(
+                    ns,
+                    par,
+                    Default::default(),
+                ),
+            );
+            faer::linalg::cholesky::llt::factor::cholesky_in_place(
+                d.as_mut(),
                 Default::default(),
-                faer::Par::Seq,
+                par,
                 dyn_stack::MemStack::new(&mut buf),
                 Default::default(),
             )
-            .map_err(|e| format!("stiffness: not positive definite: {e:?}"))?;
-        let n = k.nrows();
-        let fwd: Vec<u32> = match symbolic.perm() {
-            Some(p) => p.arrays().0.to_vec(),
-            None => (0..n as u32).collect(),
-        };
-        // the supernodes in faer's order (a postorder of the elimination tree)
-        let mut nodes = Vec::new();
-        let mut pattern = Vec::new();
-        match symbolic.raw() {
-            ch::SymbolicCholeskyRaw::Supernodal(sn) => {
-                for s in 0..sn.n_supernodes() {
-                    let (c0, c1) = (
-                        sn.supernode_begin()[s] as usize,
-                        sn.supernode_end()[s] as usize,
-                    );
-                    let rows = sn.supernode(s).pattern();
-                    nodes.push(Supernode {
-                        c0,
-                        w: c1 - c0,
-                        pat: pattern.len(),
-                        m: rows.len(),
-                        val: sn.col_ptr_for_val()[s] as usize,
-                    });
-                    pattern.extend_from_slice(rows);
-                }
-            }
-            // small systems: one column a supernode, its diagonal entry stored first
-            ch::SymbolicCholeskyRaw::Simplicial(sp) => {
-                let (cp, ri) = (sp.col_ptr(), sp.row_idx());
-                for j in 0..n {
-                    let (a, b) = (cp[j] as usize, cp[j + 1] as usize);
-                    nodes.push(Supernode {
-                        c0: j,
-                        w: 1,
-                        pat: pattern.len(),
-                        m: b - a - 1,
-                        val: a,
-                    });
-                    pattern.extend_from_slice(&ri[a + 1..b]);
-                }
+            .map_err(|e| format!("stiffness: not positive definite (separator): {e:?}"))?;
+        }
+        let mut fwd = Vec::with_capacity(n);
+        let [pa, pb] = parts;
+        fwd.extend_from_slice(&pa.fwd);
+        fwd.extend_from_slice(&pb.fwd);
+        fwd.extend_from_slice(&members[2]);
+        let mut top = Group::default();
+        if ns > 0 {
+            top.nodes.push(Supernode {
+                c0: top_col,
+                w: ns,
+                pat: 0,
+                m: 0,
+                val: 0,
+            });
+            for j in 0..ns {
+                top.values
+                    .extend((0..ns).map(|i| if i >= j { d[(i, j)] } else { 0.0 }));
             }
         }
-        let groups = split(n, &nodes, &pattern);
-        // renumber: group A's supernodes, group B's, the top, each in faer's order (a
-        // topological order still: no supernode of one group is an ancestor of the other's)
-        let mut order: Vec<usize> = Vec::with_capacity(nodes.len());
-        for g in &groups {
-            order.extend(g.iter().cloned());
-        }
-        let mut col_map = vec![0u32; n];
-        let mut new_nodes = Vec::with_capacity(nodes.len());
-        let mut next = 0;
-        for &s in &order {
-            let node = nodes[s];
-            for j in 0..node.w {
-                col_map[node.c0 + j] = (next + j) as u32;
-            }
-            new_nodes.push(Supernode { c0: next, ..node });
-            next += node.w;
-        }
-        for r in &mut pattern {
-            *r = col_map[*r as usize];
-        }
-        let mut new_fwd = vec![0u32; n];
-        for c in 0..n {
-            new_fwd[col_map[c] as usize] = fwd[c];
-        }
+        let groups = [pa.group, pb.group, top];
         let mut inv_diag = vec![0.0; n];
-        for s in &new_nodes {
-            for j in 0..s.w {
-                inv_diag[s.c0 + j] = 1.0 / values[s.val + j * (s.w + s.m) + j];
+        for g in &groups {
+            for s in &g.nodes {
+                for j in 0..s.w {
+                    inv_diag[s.c0 + j] = 1.0 / g.values[s.val + j * (s.w + s.m) + j];
+                }
             }
         }
-        let (na, nb) = (groups[0].len(), groups[1].len());
-        let cols = |r: Range<usize>| -> usize { new_nodes[r].iter().map(|s| s.w).sum() };
-        let b_col = cols(0..na);
-        let top_col = b_col + cols(na..na + nb);
-        let longest = new_nodes.iter().map(|s| s.m).max().unwrap_or(0);
+        let longest = groups
+            .iter()
+            .flat_map(|g| g.nodes.iter().map(|s| s.m))
+            .max()
+            .unwrap_or(0);
         let scratch = [0, 1].map(|_| Scratch {
             tmp: vec![[0.0; 4]; longest],
-            sink: vec![[0.0; 4]; n - top_col],
+            sink: vec![[0.0; 4]; ns],
         });
         Ok(Factor {
-            fwd: new_fwd,
-            nodes: new_nodes,
-            parts: [0..na, na..na + nb, na + nb..order.len()],
-            b_col,
+            fwd,
+            groups,
+            b_col: na,
             top_col,
-            pattern,
-            values,
             inv_diag,
             work: vec![[0.0; 4]; n],
             scratch,
@@ -233,46 +226,52 @@ impl Factor {
         let (ya, rest) = self.work.split_at_mut(b_col);
         let (yb, yt) = rest.split_at_mut(top_col - b_col);
         let [sa, sb] = &mut self.scratch;
-        let nodes = &self.nodes[..];
-        let l = &Lower {
-            pattern: &self.pattern,
-            values: &self.values,
-            inv_diag: &self.inv_diag,
-        };
-        let [pa, pb, pt] = self.parts.clone();
-        let down = |part: Range<usize>, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
+        let inv_diag = &self.inv_diag[..];
+        let [la, lb, lt] = self.groups.each_ref().map(|g| Lower {
+            nodes: &g.nodes,
+            pattern: &g.pattern,
+            values: &g.values,
+            inv_diag,
+        });
+        let down = |l: &Lower, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
             s.sink.fill([0.0; 4]);
-            for node in &nodes[part] {
+            for node in l.nodes {
                 forward(node, y, y0, top_col, s, l);
             }
         };
-        rayon::join(
-            || down(pa.clone(), ya, 0, sa),
-            || down(pb.clone(), yb, b_col, sb),
-        );
+        rayon::join(|| down(&la, ya, 0, sa), || down(&lb, yb, b_col, sb));
         for ((y, a), b) in yt.iter_mut().zip(&sa.sink).zip(&sb.sink) {
             for k in 0..4 {
                 y[k] += a[k];
                 y[k] += b[k];
             }
         }
-        for node in &nodes[pt.clone()] {
-            forward(node, yt, top_col, usize::MAX, sa, l);
+        for node in lt.nodes {
+            forward(node, yt, top_col, usize::MAX, sa, &lt);
         }
-        for node in nodes[pt].iter().rev() {
-            backward(node, yt, top_col, (&[], top_col), sa, l);
+        for node in lt.nodes.iter().rev() {
+            backward(node, yt, top_col, (&[], top_col), sa, &lt);
         }
-        let up = |part: Range<usize>, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
-            for node in nodes[part].iter().rev() {
+        let up = |l: &Lower, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
+            for node in l.nodes.iter().rev() {
                 backward(node, y, y0, (yt, top_col), s, l);
             }
         };
-        rayon::join(|| up(pa, ya, 0, sa), || up(pb, yb, b_col, sb));
+        rayon::join(|| up(&la, ya, 0, sa), || up(&lb, yb, b_col, sb));
     }
 }
 
-/// The factor's arrays the substitutions read.
+/// A group's supernodes (in substitution order) and their arrays.
+#[derive(Default)]
+struct Group {
+    nodes: Vec<Supernode>,
+    pattern: Vec<u32>,
+    values: Vec<f64>,
+}
+
+/// A group's arrays the substitutions read, and the diagonal's inverses.
 struct Lower<'a> {
+    nodes: &'a [Supernode],
     pattern: &'a [u32],
     values: &'a [f64],
     inv_diag: &'a [f64],
@@ -449,100 +448,353 @@ fn above<const G: usize>(cols: &[f64], h: usize, t: &[[f64; 4]], top: &mut [[f64
     }
 }
 
-/// Splits the elimination tree of `nodes` (a postorder) into two groups of disjoint
-/// subtrees of about equal work and the top that joins them (every supernode not in a
-/// group): the supernodes of each, in order. Descends from the roots, moving the heaviest
-/// subtree's root into the top, while that makes the two groups better balanced and the
-/// top stays under a tenth of the work.
-fn split(n: usize, nodes: &[Supernode], pattern: &[u32]) -> [Vec<usize>; 3] {
-    let ns = nodes.len();
-    let mut of_col = vec![0usize; n];
-    for (s, node) in nodes.iter().enumerate() {
-        of_col[node.c0..node.c0 + node.w].fill(s);
+/// Unknowns fewer than this are factored whole, on one thread.
+const SPLIT_MIN: usize = 1000;
+
+/// Nested dissection's first level: labels each unknown of `k`'s graph 0 (part A), 1
+/// (part B) or 2 (the separator, which alone touches both). The largest connected
+/// component is cut along one level of a breadth-first search from a pseudo-peripheral
+/// unknown (on a skin net, a ring around the limb), the level that best balances the two
+/// sides' work against the separator's dense block; the other components go whole to the
+/// lighter side. Everything is A when the system is small or no level cuts it well.
+fn bisect(k: &SparseColMat<u32, f64>) -> Vec<u8> {
+    let n = k.nrows();
+    let mut label = vec![0u8; n];
+    if n < SPLIT_MIN {
+        return label;
     }
-    // the parent: the supernode of the first row below; work: the values to visit
-    let mut parent = vec![usize::MAX; ns];
-    let mut children: Vec<Vec<usize>> = vec![Vec::new(); ns];
-    let mut roots = Vec::new();
-    let mut work = vec![0usize; ns];
-    let mut first = (0..ns).collect::<Vec<_>>();
-    for (s, node) in nodes.iter().enumerate() {
-        work[s] += node.w * (node.w + node.m);
-        match pattern[node.pat..node.pat + node.m].iter().min() {
-            Some(&r) => {
-                let p = of_col[r as usize];
-                parent[s] = p;
-                children[p].push(s);
-            }
-            None => roots.push(s),
-        }
-    }
-    let mut size = vec![1usize; ns];
-    for s in 0..ns {
-        let p = parent[s];
-        if p != usize::MAX {
-            if p <= s {
-                return [Vec::new(), Vec::new(), (0..ns).collect()]; // not a postorder
-            }
-            work[p] += work[s];
-            size[p] += size[s];
-            first[p] = first[p].min(first[s]);
-        }
-    }
-    // each subtree must be the contiguous range first..=s
-    if (0..ns).any(|s| s + 1 - first[s] != size[s]) {
-        return [Vec::new(), Vec::new(), (0..ns).collect()];
-    }
-    let total: usize = roots.iter().map(|&r| work[r]).sum();
-    let own = |s: usize| nodes[s].w * (nodes[s].w + nodes[s].m);
-    // balance the candidates into two groups, heaviest first into the lighter one
-    let partition = |cands: &[usize]| -> (Vec<usize>, Vec<usize>, usize) {
-        let mut sorted = cands.to_vec();
-        sorted.sort_by_key(|&c| (std::cmp::Reverse(work[c]), c));
-        let (mut a, mut b, mut wa, mut wb) = (Vec::new(), Vec::new(), 0, 0);
-        for c in sorted {
-            if wa <= wb {
-                a.push(c);
-                wa += work[c];
-            } else {
-                b.push(c);
-                wb += work[c];
+    // the graph, both directions
+    let mut off = vec![0usize; n + 1];
+    for j in 0..n {
+        for &i in k.row_idx_of_col_raw(j) {
+            if i as usize != j {
+                off[i as usize + 1] += 1;
+                off[j + 1] += 1;
             }
         }
-        (a, b, wa.max(wb))
+    }
+    for i in 0..n {
+        off[i + 1] += off[i];
+    }
+    let mut adj = vec![0u32; off[n]];
+    let mut fill = off.clone();
+    for j in 0..n {
+        for &i in k.row_idx_of_col_raw(j) {
+            let i = i as usize;
+            if i != j {
+                adj[fill[i]] = j as u32;
+                fill[i] += 1;
+                adj[fill[j]] = i as u32;
+                fill[j] += 1;
+            }
+        }
+    }
+    let nbrs = |v: usize| &adj[off[v]..off[v + 1]];
+    // breadth-first levels from `root` over its component: (the unknowns in visiting
+    // order, where each level starts)
+    let mut level = vec![u32::MAX; n];
+    let bfs = |root: usize, level: &mut [u32]| -> (Vec<u32>, Vec<usize>) {
+        let (mut order, mut starts) = (vec![root as u32], vec![0]);
+        level[root] = 0;
+        let mut head = 0;
+        while head < order.len() {
+            let v = order[head] as usize;
+            head += 1;
+            for &u in nbrs(v) {
+                if level[u as usize] == u32::MAX {
+                    level[u as usize] = level[v] + 1;
+                    if level[u as usize] as usize == starts.len() {
+                        starts.push(order.len());
+                    }
+                    order.push(u);
+                }
+            }
+        }
+        starts.push(order.len());
+        (order, starts)
     };
-    let mut cands = roots.clone();
-    let mut top: Vec<usize> = Vec::new();
-    let mut top_work = 0;
-    let (mut best_top, mut best_cands) = (top.clone(), cands.clone());
-    let mut best = total;
-    for _ in 0..256 {
-        let (_, _, longest) = partition(&cands);
-        if longest + top_work < best {
-            best = longest + top_work;
-            best_top = top.clone();
-            best_cands = cands.clone();
+    let mut comps: Vec<Vec<u32>> = Vec::new();
+    for v in 0..n {
+        if level[v] == u32::MAX {
+            comps.push(bfs(v, &mut level).0);
         }
-        let Some(h) = cands.iter().copied().max_by_key(|&c| (work[c], c)) else {
+    }
+    comps.sort_by_key(|c| (std::cmp::Reverse(c.len()), c[0]));
+    // a pseudo-peripheral root of the largest: the last level's least connected unknown,
+    // until the depth stops growing
+    let big = &comps[0];
+    let mut root = big[0] as usize;
+    let (mut order, mut starts);
+    let mut depth = 0;
+    loop {
+        for &v in big {
+            level[v as usize] = u32::MAX;
+        }
+        (order, starts) = bfs(root, &mut level);
+        let levels = starts.len() - 1;
+        if levels <= depth {
             break;
+        }
+        depth = levels;
+        let last = &order[starts[levels - 1]..];
+        root = last
+            .iter()
+            .map(|&v| (nbrs(v as usize).len(), v as usize))
+            .min()
+            .expect("a level is never empty")
+            .1;
+    }
+    for &v in big {
+        level[v as usize] = u32::MAX;
+    }
+    (order, starts) = bfs(root, &mut level);
+    // the level that minimises the larger side's work (about the factor's mean column
+    // length a column) plus the separator's dense block
+    let levels = starts.len() - 1;
+    let column = (k.compute_nnz() / n).max(1) * 8;
+    // the other components, largest first, each to the lighter side
+    let sides = |before: usize, after: usize| -> [usize; 2] {
+        let mut side = [before, after];
+        for c in &comps[1..] {
+            let g = usize::from(side[0] > side[1]);
+            side[g] += c.len();
+        }
+        side
+    };
+    let mut best = None;
+    for l in 1..levels.saturating_sub(1) {
+        let sep = starts[l + 1] - starts[l];
+        let [a, b] = sides(starts[l], order.len() - starts[l + 1]);
+        let cost = column * a.max(b) + sep * sep / 2;
+        if best.is_none_or(|(c, _)| cost < c) {
+            best = Some((cost, l));
+        }
+    }
+    let Some((cost, l)) = best else {
+        return label;
+    };
+    // no better than not splitting
+    if cost >= column * n {
+        return label;
+    }
+    let mut side = [starts[l], order.len() - starts[l + 1]];
+    for (at, &v) in order.iter().enumerate() {
+        label[v as usize] = if at < starts[l] {
+            0
+        } else if at < starts[l + 1] {
+            2
+        } else {
+            1
         };
-        if children[h].is_empty() || 10 * (top_work + own(h)) > total {
-            break;
-        }
-        cands.retain(|&c| c != h);
-        cands.extend(children[h].iter().copied());
-        top.push(h);
-        top_work += own(h);
     }
-    let (a, b, _) = partition(&best_cands);
-    let expand = |roots: &[usize]| -> Vec<usize> {
-        let mut v: Vec<usize> = roots.iter().flat_map(|&r| first[r]..=r).collect();
-        v.sort_unstable();
-        v
-    };
-    let mut t = best_top;
-    t.sort_unstable();
-    [expand(&a), expand(&b), t]
+    for c in &comps[1..] {
+        let g = usize::from(side[0] > side[1]);
+        side[g] += c.len();
+        for &v in c {
+            label[v as usize] = g as u8;
+        }
+    }
+    label
+}
+
+/// What the two parts' factorizations share.
+struct Ctx<'a> {
+    k: &'a SparseColMat<u32, f64>,
+    label: &'a [u8],
+    local: &'a [u32],
+    sep: &'a [u32],
+    /// The separator's block of `k`.
+    kss: &'a faer::Mat<f64>,
+    /// The first column of the separator in the whole factor.
+    top_col: usize,
+}
+
+/// One part's share of the factor: its supernodes (columns and rows numbered as in the
+/// whole factor), the unknown of each of its columns, and its update to the separator's
+/// block, `L_SP L_SPᵀ`.
+struct Part {
+    group: Group,
+    fwd: Vec<u32>,
+    update: Option<faer::Mat<f64>>,
+}
+
+impl Ctx<'_> {
+    /// Factors the principal submatrix of part `p` (`own`, its columns from `base` in the
+    /// whole factor) and the separator, `K[P∪S, P∪S]`, the part's unknowns first in AMD
+    /// order and the separator last: its columns of `P` are the whole factor's, and its
+    /// separator block `C` gives `L_SP L_SPᵀ = K_SS − C Cᵀ`.
+    fn part(&self, p: u8, own: &[u32], base: usize) -> Result<Part, String> {
+        use faer::sparse::linalg::cholesky as ch;
+        let (np, ns) = (own.len(), self.sep.len());
+        if np == 0 {
+            return Ok(Part {
+                group: Group::default(),
+                fwd: Vec::new(),
+                update: None,
+            });
+        }
+        let at = |i: u32| -> Option<u32> {
+            match self.label[i as usize] {
+                2 => Some(np as u32 + self.local[i as usize]),
+                q if q == p => Some(self.local[i as usize]),
+                _ => None,
+            }
+        };
+        let mut trip = Vec::new();
+        for &j in own.iter().chain(self.sep) {
+            let lj = at(j).expect("a member");
+            let (rows, vals) = (
+                self.k.row_idx_of_col_raw(j as usize),
+                self.k.val_of_col(j as usize),
+            );
+            for (&i, &v) in rows.iter().zip(vals) {
+                if let Some(li) = at(i) {
+                    trip.push(faer::sparse::Triplet::new(li.max(lj), li.min(lj), v));
+                }
+            }
+        }
+        let dim = np + ns;
+        let m = SparseColMat::try_new_from_triplets(dim, dim, &trip)
+            .map_err(|e| format!("stiffness: {e:?}"))?;
+        // AMD over the part and the separator, then the separator moved last: the part's
+        // order sees the fill the separator will bring (a constrained minimum degree)
+        let (mut fwd, mut inv) = (vec![0u32; dim], vec![0u32; dim]);
+        {
+            let mut buf = dyn_stack::MemBuffer::new(
+                faer::sparse::linalg::amd::order_maybe_unsorted_scratch::<u32>(
+                    dim,
+                    m.compute_nnz(),
+                ),
+            );
+            faer::sparse::linalg::amd::order_maybe_unsorted(
+                &mut fwd,
+                &mut inv,
+                m.symbolic(),
+                Default::default(),
+                dyn_stack::MemStack::new(&mut buf),
+            )
+            .map_err(|e| format!("stiffness: AMD ordering failed: {e:?}"))?;
+        }
+        let mut own_first: Vec<u32> = fwd.iter().copied().filter(|&f| (f as usize) < np).collect();
+        own_first.extend(np as u32..dim as u32);
+        fwd = own_first;
+        for (c, &f) in fwd.iter().enumerate() {
+            inv[f as usize] = c as u32;
+        }
+        let params = ch::CholeskySymbolicParams {
+            supernodal_flop_ratio_threshold:
+                faer::sparse::linalg::SupernodalThreshold::FORCE_SUPERNODAL,
+            ..Default::default()
+        };
+        let symbolic = ch::factorize_symbolic_cholesky(
+            m.symbolic(),
+            Side::Lower,
+            ch::SymmetricOrdering::Custom(faer::perm::PermRef::new_checked(&fwd, &inv, dim)),
+            params,
+        )
+        .map_err(|e| format!("stiffness: symbolic Cholesky failed: {e:?}"))?;
+        let mut values = vec![0.0; symbolic.len_val()];
+        let mut buf = dyn_stack::MemBuffer::new(
+            symbolic.factorize_numeric_llt_scratch::<f64>(faer::Par::Seq, Default::default()),
+        );
+        symbolic
+            .factorize_numeric_llt(
+                &mut values,
+                m.as_ref(),
+                Side::Lower,
+                Default::default(),
+                faer::Par::Seq,
+                dyn_stack::MemStack::new(&mut buf),
+                Default::default(),
+            )
+            .map_err(|e| format!("stiffness: not positive definite: {e:?}"))?;
+        // faer's supernodes (columns c0..c0 + w, the rows below, the values' start); small
+        // systems come simplicial: one column a supernode, its diagonal entry first
+        let mut raw: Vec<(usize, usize, &[u32], usize)> = Vec::new();
+        match symbolic.raw() {
+            ch::SymbolicCholeskyRaw::Supernodal(sn) => {
+                for s in 0..sn.n_supernodes() {
+                    let c0 = sn.supernode_begin()[s] as usize;
+                    let w = sn.supernode_end()[s] as usize - c0;
+                    raw.push((
+                        c0,
+                        w,
+                        sn.supernode(s).pattern(),
+                        sn.col_ptr_for_val()[s] as usize,
+                    ));
+                }
+            }
+            ch::SymbolicCholeskyRaw::Simplicial(sp) => {
+                let (cp, ri) = (sp.col_ptr(), sp.row_idx());
+                for j in 0..dim {
+                    let (a, b) = (cp[j] as usize, cp[j + 1] as usize);
+                    raw.push((j, 1, &ri[a + 1..b], a));
+                }
+            }
+        }
+        // the part's columns keep their supernodes (a supernode reaching into the
+        // separator keeps its part's columns, the separator's diagonal rows joining the
+        // rows below); the separator's columns go to C
+        let global = |r: usize| -> u32 {
+            if r < np {
+                (base + r) as u32
+            } else {
+                (self.top_col + r - np) as u32
+            }
+        };
+        let (mut nodes, mut pattern) = (Vec::new(), Vec::new());
+        let mut c = faer::Mat::<f64>::zeros(ns, ns);
+        for &(c0, w, rows, val) in &raw {
+            let h = w + rows.len();
+            let w1 = np.saturating_sub(c0).min(w);
+            if w1 > 0 {
+                let pat = pattern.len();
+                pattern.extend((c0 + w1..c0 + w).map(global));
+                pattern.extend(rows.iter().map(|&r| global(r as usize)));
+                nodes.push(Supernode {
+                    c0: base + c0,
+                    w: w1,
+                    pat,
+                    m: h - w1,
+                    val,
+                });
+            }
+            for j in w1..w {
+                let col = &values[val + j * h..val + (j + 1) * h];
+                let s = c0 + j - np;
+                for i in j..w {
+                    c[(c0 + i - np, s)] = col[i];
+                }
+                for (&r, &v) in rows.iter().zip(&col[w..]) {
+                    c[(r as usize - np, s)] = v;
+                }
+            }
+        }
+        // L_SP L_SPᵀ = K_SS − C Cᵀ
+        let mut update = faer::Mat::<f64>::zeros(ns, ns);
+        faer::linalg::matmul::matmul(
+            update.as_mut(),
+            faer::Accum::Replace,
+            c.as_ref(),
+            c.transpose(),
+            -1.0,
+            faer::Par::Seq,
+        );
+        for j in 0..ns {
+            for i in j..ns {
+                update[(i, j)] += self.kss[(i, j)];
+            }
+        }
+        Ok(Part {
+            group: Group {
+                nodes,
+                pattern,
+                values,
+            },
+            fwd: fwd[..np].iter().map(|&f| own[f as usize]).collect(),
+            update: Some(update),
+        })
+    }
 }
 
 #[cfg(test)]
@@ -621,6 +873,61 @@ mod tests {
             pool.install(|| f.solve(&mut y));
             assert!(y == x, "{threads} threads");
         }
+    }
+
+    #[test]
+    fn separate_pieces_solve_too() {
+        // two grids that share no stiffness, and one unknown held by none: the larger grid
+        // is cut, the others join the lighter side
+        let (g1, g2) = (grid(45), grid(30));
+        let (n1, n2) = (g1.nrows(), g2.nrows());
+        let n = n1 + n2 + 1;
+        let mut trip = Vec::new();
+        for (g, off) in [(&g1, 0), (&g2, n1)] {
+            for c in 0..g.nrows() {
+                for (r, &v) in g.row_idx_of_col(c).zip(g.val_of_col(c)) {
+                    trip.push(faer::sparse::Triplet::new(
+                        (r + off) as u32,
+                        (c + off) as u32,
+                        v,
+                    ));
+                }
+            }
+        }
+        trip.push(faer::sparse::Triplet::new(
+            (n - 1) as u32,
+            (n - 1) as u32,
+            2.0,
+        ));
+        let k = SparseColMat::try_new_from_triplets(n, n, &trip).unwrap();
+        let label = bisect(&k);
+        let count = |l: u8| label.iter().filter(|&&x| x == l).count();
+        assert!(
+            count(2) > 0 && count(2) < 100,
+            "a small separator: {}",
+            count(2)
+        );
+        assert!(
+            count(0).abs_diff(count(1)) < n / 4,
+            "balanced: {} {}",
+            count(0),
+            count(1)
+        );
+        assert!(
+            label[n1..n1 + n2].iter().all(|&l| l == label[n1]),
+            "the smaller grid kept whole"
+        );
+        let b: Vec<f64> = (0..3 * n).map(|i| ((i * 31) % 17) as f64 - 8.0).collect();
+        let mut f = Factor::new(&k).unwrap();
+        let mut x = b.clone();
+        f.solve(&mut x);
+        let r = apply(&k, &x);
+        let err = r
+            .iter()
+            .zip(&b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-9 * 8.0, "residual {err}");
     }
 
     #[test]
