@@ -545,30 +545,22 @@ impl SpringSystem {
         Ok(SparseColMat::new(sym, val))
     }
 
-    /// `vᵀ K₀ v` for a vector over the unknowns (three columns of `nf`), `K₀` the rest
-    /// stiffness the preconditioner factors: `Σ k (a·v)²` over the springs, `a` a
-    /// spring's weights (−1 at its node, `w` at its terms; fixed nodes count 0). Fixed
-    /// blocks summed in order: the same bits for any thread count.
-    fn rest_curvature(&self, free: &[u32], nf: usize, v: &[f64]) -> f64 {
+    /// `vᵀ K₀ v` for a displacement `v` of the nodes (zero on fixed ones), `K₀` the rest
+    /// stiffness the preconditioner factors: `Σ k (a·v)²` over the springs, `a` a spring's
+    /// weights (−1 at its node, `w` at its terms). Fixed blocks summed in order: the same
+    /// bits for any thread count.
+    fn rest_curvature(&self, v: &[[f64; 3]]) -> f64 {
         const BLOCK: usize = 4096;
-        let at = |i: u32| -> [f64; 3] {
-            let f = free[i as usize];
-            if f == u32::MAX {
-                [0.0; 3]
-            } else {
-                let f = f as usize;
-                [v[f], v[nf + f], v[2 * nf + f]]
-            }
-        };
         let parts: Vec<f64> = self
             .springs
             .par_chunks(BLOCK)
             .map(|sp| {
                 let mut sum = 0.0;
                 for s in sp {
-                    let mut d = at(s.a).map(|c| -c);
+                    let p = v[s.a as usize];
+                    let mut d = [-p[0], -p[1], -p[2]];
                     for &(m, w) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
-                        let q = at(m);
+                        let q = v[m as usize];
                         for k in 0..3 {
                             d[k] += w * q[k];
                         }
@@ -711,21 +703,22 @@ impl SpringSystem {
         let mut gamma = 1.0;
         while res > p.tol && it < p.max_iterations {
             // two-loop recursion
+            // (each update of q fused with the next pair's dot product: one pass a pair)
             q.copy_from_slice(&gv);
             alphas.clear();
-            for (s, y, rho) in hist.iter().rev() {
-                let a = rho * pdot(s, &q);
-                paxpy(-a, y, &mut q);
+            let mut dot = hist.back().map_or(0.0, |(s, _, _)| pdot(s, &q));
+            for (i, (_, y, rho)) in hist.iter().rev().enumerate() {
+                let a = rho * dot;
+                let next = hist.len().checked_sub(i + 2).map(|j| &hist[j].0[..]);
+                dot = update_dot(&mut q, 1.0, Some((-a, y)), next);
                 alphas.push(a);
             }
             factor.solve(&mut q);
-            if gamma != 1.0 {
-                q.par_chunks_mut(8192)
-                    .for_each(|c| c.iter_mut().for_each(|v| *v *= gamma));
-            }
-            for ((s, y, rho), a) in hist.iter().zip(alphas.iter().rev()) {
-                let b = rho * pdot(y, &q);
-                paxpy(a - b, s, &mut q);
+            let mut dot = update_dot(&mut q, gamma, None, hist.front().map(|(_, y, _)| &y[..]));
+            for (i, ((s, _, rho), a)) in hist.iter().zip(alphas.iter().rev()).enumerate() {
+                let b = rho * dot;
+                let next = hist.get(i + 1).map(|(_, y, _)| &y[..]);
+                dot = update_dot(&mut q, 1.0, Some((a - b, s)), next);
             }
             // descent direction d = −q; fall back to the preconditioned gradient
             let mut slope = -pdot(&gv, &q);
@@ -798,7 +791,14 @@ impl SpringSystem {
             let sy = pdot(&sv, &yv);
             if sy > 1e-300 {
                 // the rest stiffness's curvature along the step against the actual one
-                gamma = self.rest_curvature(free, nf, &sv) / sy;
+                // (the step as the nodes moved, in their layout: one read a spring end)
+                work.disp.resize(n, [0.0; 3]);
+                work.disp
+                    .par_iter_mut()
+                    .zip(x_new.par_iter().zip(x.par_iter()))
+                    .with_min_len(4096)
+                    .for_each(|(d, (a, b))| *d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
+                gamma = self.rest_curvature(&work.disp) / sy;
                 hist.push_back((sv, yv, 1.0 / sy));
             }
             // stalled: the energy no longer decreases at this precision
@@ -847,15 +847,33 @@ fn pdot(a: &[f64], b: &[f64]) -> f64 {
     parts.iter().sum()
 }
 
-/// y += a·x.
-fn paxpy(a: f64, x: &[f64], y: &mut [f64]) {
-    y.par_chunks_mut(8192)
-        .zip(x.par_chunks(8192))
-        .for_each(|(y, x)| {
-            for (yi, xi) in y.iter_mut().zip(x) {
-                *yi += a * xi;
+/// `q ← c·q + a·x` (`c` = 1 and no `x` leave `q` as it is), then `Σ q·d` (0 without `d`),
+/// in one pass over fixed blocks summed in order, as [`pdot`]'s: the same bits as
+/// scaling, adding and then [`pdot`], for any thread count.
+fn update_dot(q: &mut [f64], c: f64, ax: Option<(f64, &[f64])>, d: Option<&[f64]>) -> f64 {
+    const BLOCK: usize = 8192;
+    if c == 1.0 && ax.is_none() && d.is_none() {
+        return 0.0;
+    }
+    let parts: Vec<f64> = q
+        .par_chunks_mut(BLOCK)
+        .enumerate()
+        .map(|(b, q)| {
+            let r = b * BLOCK..b * BLOCK + q.len();
+            if c != 1.0 {
+                q.iter_mut().for_each(|v| *v *= c);
             }
-        });
+            if let Some((a, x)) = ax {
+                for (qi, xi) in q.iter_mut().zip(&x[r.clone()]) {
+                    *qi += a * xi;
+                }
+            }
+            d.map_or(0.0, |d| {
+                q.iter().zip(&d[r]).map(|(x, y)| x * y).sum::<f64>()
+            })
+        })
+        .collect();
+    parts.iter().sum()
 }
 
 /// For every node, the springs it is an end or a far-end term of, with the weight its
@@ -887,6 +905,8 @@ struct Work {
     force: Vec<[f64; 3]>,
     energy: Vec<f64>,
     lap: Vec<[f64; 3]>,
+    /// A step of the nodes (for `γ`).
+    disp: Vec<[f64; 3]>,
 }
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {

@@ -15,6 +15,11 @@
 //! nets' small supernodes (six columns on average):
 //! * the three right-hand sides go together, one row of four lanes (the fourth unused) per
 //!   unknown, so one pass over `L` serves all three;
+//! * they read `L` in single precision, summing in double: a solve streams the whole factor
+//!   twice, and on skin nets it outgrows the cache in double (13 MB for the bench's net,
+//!   16 MB of L3 here), so this halves what bounds it. The preconditioner is then `L̃L̃ᵀ`
+//!   for the rounded `L̃`: still symmetric positive definite, within f32's precision of
+//!   `K`;
 //! * the rows below a supernode's diagonal block are taken row by row over up to
 //!   [`GROUP`] of its columns, so the sums stay in registers;
 //! * the two parts are substituted on two threads (forward), then the separator;
@@ -158,6 +163,14 @@ impl Factor {
                 }
             }
         }
+        // the solves read the factor in single precision, summing in double: half the
+        // memory traffic of a solve, which streams the whole factor twice
+        let mut groups = groups;
+        {
+            let [ga, gb, gt] = &mut groups;
+            rayon::join(|| ga.pack(), || gb.pack());
+            gt.pack();
+        }
         let longest = groups
             .iter()
             .flat_map(|g| g.nodes.iter().map(|s| s.m))
@@ -230,7 +243,7 @@ impl Factor {
         let [la, lb, lt] = self.groups.each_ref().map(|g| Lower {
             nodes: &g.nodes,
             pattern: &g.pattern,
-            values: &g.values,
+            values: &g.packed,
             inv_diag,
         });
         let down = |l: &Lower, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
@@ -267,13 +280,25 @@ struct Group {
     nodes: Vec<Supernode>,
     pattern: Vec<u32>,
     values: Vec<f64>,
+    /// `values` as the solves read them.
+    packed: Vec<Val>,
 }
+
+impl Group {
+    fn pack(&mut self) {
+        self.packed = self.values.iter().map(|&v| v as Val).collect();
+        self.values = Vec::new();
+    }
+}
+
+/// How the solves store the factor's values.
+type Val = f32;
 
 /// A group's arrays the substitutions read, and the diagonal's inverses.
 struct Lower<'a> {
     nodes: &'a [Supernode],
     pattern: &'a [u32],
-    values: &'a [f64],
+    values: &'a [Val],
     inv_diag: &'a [f64],
 }
 
@@ -282,7 +307,7 @@ impl Lower<'_> {
     /// its values, and one over its columns' diagonal entries.
     #[inline(always)]
     #[allow(clippy::type_complexity)]
-    fn parts(&self, node: &Supernode) -> (usize, usize, usize, &[u32], &[f64], &[f64]) {
+    fn parts(&self, node: &Supernode) -> (usize, usize, usize, &[u32], &[Val], &[f64]) {
         let (w, m) = (node.w, node.m);
         let h = w + m;
         (
@@ -310,15 +335,32 @@ fn forward(
 ) {
     let (w, m, h, rows, block, inv) = lower.parts(node);
     let c0 = node.c0 - y0;
-    for j in 0..w {
-        let col = &block[j * h..j * h + w];
-        let d = inv[j];
-        let yj = y[c0 + j].map(|v| v * d);
-        y[c0 + j] = yj;
-        for (yi, &l) in y[c0 + j + 1..c0 + w].iter_mut().zip(&col[j + 1..]) {
-            for k in 0..4 {
-                yi[k] -= l * yj[k];
+    // the diagonal block, GROUP columns at a time: their own triangle, then the rows after
+    // them, summed in registers
+    let yb = &mut y[c0..c0 + w];
+    for g0 in (0..w).step_by(GROUP) {
+        let g = (w - g0).min(GROUP);
+        for j in g0..g0 + g {
+            let col = &block[j * h..j * h + g0 + g];
+            let d = inv[j];
+            let yj = yb[j].map(|v| v * d);
+            yb[j] = yj;
+            for (yi, &l) in yb[j + 1..g0 + g].iter_mut().zip(&col[j + 1..]) {
+                for k in 0..4 {
+                    yi[k] -= l as f64 * yj[k];
+                }
             }
+        }
+        let (done, rest) = yb.split_at_mut(g0 + g);
+        if !rest.is_empty() {
+            by_width!(
+                g,
+                below_into,
+                &block[g0 * h + g0 + g..],
+                h,
+                &done[g0..],
+                rest
+            );
         }
     }
     let t = &mut s.tmp[..m];
@@ -327,16 +369,7 @@ fn forward(
         let g = (w - g0).min(GROUP);
         let cols = &block[g0 * h + w..];
         let d = &diag[g0..g0 + g];
-        match g {
-            1 => below::<1>(cols, h, d, t, g0 == 0),
-            2 => below::<2>(cols, h, d, t, g0 == 0),
-            3 => below::<3>(cols, h, d, t, g0 == 0),
-            4 => below::<4>(cols, h, d, t, g0 == 0),
-            5 => below::<5>(cols, h, d, t, g0 == 0),
-            6 => below::<6>(cols, h, d, t, g0 == 0),
-            7 => below::<7>(cols, h, d, t, g0 == 0),
-            _ => below::<GROUP>(cols, h, d, t, g0 == 0),
-        }
+        by_width!(g, below, cols, h, d, t, g0 == 0);
     }
     for (tr, &r) in t.iter().zip(rows) {
         let r = r as usize;
@@ -374,32 +407,72 @@ fn backward(
             top[r - top0]
         };
     }
-    let diag = &mut y[c0..c0 + w];
-    for g0 in (0..w).step_by(GROUP) {
+    // GROUP columns at a time from the last: the rows below, the diagonal block's rows
+    // after them (final already), then their own triangle
+    let yb = &mut y[c0..c0 + w];
+    for g0 in (0..w).step_by(GROUP).rev() {
         let g = (w - g0).min(GROUP);
-        let cols = &block[g0 * h + w..];
-        let d = &mut diag[g0..g0 + g];
-        match g {
-            1 => above::<1>(cols, h, t, d),
-            2 => above::<2>(cols, h, t, d),
-            3 => above::<3>(cols, h, t, d),
-            4 => above::<4>(cols, h, t, d),
-            5 => above::<5>(cols, h, t, d),
-            6 => above::<6>(cols, h, t, d),
-            7 => above::<7>(cols, h, t, d),
-            _ => above::<GROUP>(cols, h, t, d),
+        by_width!(g, above, &block[g0 * h + w..], h, t, &mut yb[g0..g0 + g]);
+        let (head, rest) = yb.split_at_mut(g0 + g);
+        if !rest.is_empty() {
+            by_width!(
+                g,
+                above,
+                &block[g0 * h + g0 + g..],
+                h,
+                rest,
+                &mut head[g0..]
+            );
+        }
+        for j in (g0..g0 + g).rev() {
+            let col = &block[j * h..j * h + g0 + g];
+            let mut xj = yb[j];
+            for (xi, &l) in yb[j + 1..g0 + g].iter().zip(&col[j + 1..]) {
+                for k in 0..4 {
+                    xj[k] -= l as f64 * xi[k];
+                }
+            }
+            let d = inv[j];
+            yb[j] = xj.map(|v| v * d);
         }
     }
-    for j in (0..w).rev() {
-        let col = &block[j * h..j * h + w];
-        let mut xj = y[c0 + j];
-        for (xi, &l) in y[c0 + j + 1..c0 + w].iter().zip(&col[j + 1..]) {
+}
+
+/// `f::<g>(args)` for a group of `g` ≤ [`GROUP`] columns: the sums' loop bodies are
+/// specialised by width, so they stay in registers.
+macro_rules! by_width {
+    ($g:expr, $f:ident, $($a:expr),*) => {
+        match $g {
+            1 => $f::<1>($($a),*),
+            2 => $f::<2>($($a),*),
+            3 => $f::<3>($($a),*),
+            4 => $f::<4>($($a),*),
+            5 => $f::<5>($($a),*),
+            6 => $f::<6>($($a),*),
+            7 => $f::<7>($($a),*),
+            _ => $f::<GROUP>($($a),*),
+        }
+    };
+}
+use by_width;
+
+/// The rows of a diagonal block after a group of `G` of its columns, in the forward
+/// substitution: `y_r −= Σ_j L_rj y_j`, the sum in column order; `cols` as [`below`]'s.
+#[inline(always)]
+fn below_into<const G: usize>(cols: &[Val], h: usize, top: &[[f64; 4]], y: &mut [[f64; 4]]) {
+    let x: [[f64; 4]; G] = std::array::from_fn(|j| top[j]);
+    let cols: [&[Val]; G] = std::array::from_fn(|j| &cols[j * h..j * h + y.len()]);
+    for (r, yr) in y.iter_mut().enumerate() {
+        let mut acc = [0.0; 4];
+        for j in 0..G {
+            let l = cols[j][r] as f64;
             for k in 0..4 {
-                xj[k] -= l * xi[k];
+                acc[k] += l * x[j][k];
             }
         }
-        let d = inv[j];
-        y[c0 + j] = xj.map(|v| v * d);
+        for k in 0..4 {
+            yr[k] -= acc[k];
+        }
     }
 }
 
@@ -408,18 +481,18 @@ fn backward(
 /// at the first column's first row below the block, each column `h` long.
 #[inline(always)]
 fn below<const G: usize>(
-    cols: &[f64],
+    cols: &[Val],
     h: usize,
     top: &[[f64; 4]],
     t: &mut [[f64; 4]],
     first: bool,
 ) {
     let y: [[f64; 4]; G] = std::array::from_fn(|j| top[j]);
-    let cols: [&[f64]; G] = std::array::from_fn(|j| &cols[j * h..j * h + t.len()]);
+    let cols: [&[Val]; G] = std::array::from_fn(|j| &cols[j * h..j * h + t.len()]);
     for (r, tr) in t.iter_mut().enumerate() {
         let mut acc = if first { [0.0; 4] } else { *tr };
         for j in 0..G {
-            let l = cols[j][r];
+            let l = cols[j][r] as f64;
             for k in 0..4 {
                 acc[k] += l * y[j][k];
             }
@@ -430,12 +503,12 @@ fn below<const G: usize>(
 
 /// The same in the backward substitution: `x_j −= Σ_r L_rj x_r`, each sum in row order.
 #[inline(always)]
-fn above<const G: usize>(cols: &[f64], h: usize, t: &[[f64; 4]], top: &mut [[f64; 4]]) {
-    let cols: [&[f64]; G] = std::array::from_fn(|j| &cols[j * h..j * h + t.len()]);
+fn above<const G: usize>(cols: &[Val], h: usize, t: &[[f64; 4]], top: &mut [[f64; 4]]) {
+    let cols: [&[Val]; G] = std::array::from_fn(|j| &cols[j * h..j * h + t.len()]);
     let mut acc = [[0.0f64; 4]; G];
     for (r, tr) in t.iter().enumerate() {
         for j in 0..G {
-            let l = cols[j][r];
+            let l = cols[j][r] as f64;
             for k in 0..4 {
                 acc[j][k] += l * tr[k];
             }
@@ -790,6 +863,7 @@ impl Ctx<'_> {
                 nodes,
                 pattern,
                 values,
+                packed: Vec::new(),
             },
             fwd: fwd[..np].iter().map(|&f| own[f as usize]).collect(),
             update: Some(update),
@@ -827,6 +901,28 @@ mod tests {
         SparseColMat::try_new_from_triplets(n, n, &trip).unwrap()
     }
 
+    /// The residual `max |K x − b|` over `‖K‖∞ max |x|`: the solves read the factor in
+    /// single precision, so this is of the order of f32's epsilon (6e-8), not f64's.
+    fn relative_residual(k: &SparseColMat<u32, f64>, x: &[f64], b: &[f64]) -> f64 {
+        let n = k.nrows();
+        let mut row = vec![0.0; n];
+        for c in 0..n {
+            for (r, v) in k.row_idx_of_col(c).zip(k.val_of_col(c)) {
+                row[r] += v.abs();
+                if r != c {
+                    row[c] += v.abs();
+                }
+            }
+        }
+        let norm = row.iter().fold(0.0, |a: f64, &b| a.max(b));
+        let err = apply(k, x)
+            .iter()
+            .zip(b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f64::max);
+        err / (norm * x.iter().fold(0.0, |a: f64, &b| a.max(b.abs())))
+    }
+
     fn apply(k: &SparseColMat<u32, f64>, x: &[f64]) -> Vec<f64> {
         let n = k.nrows();
         let mut y = vec![0.0; x.len()];
@@ -856,14 +952,8 @@ mod tests {
         assert!(a.abs_diff(bb) < (a + bb) / 4, "balanced: {a} {bb} {t}");
         let mut x = b.clone();
         f.solve(&mut x);
-        let r = apply(&k, &x);
-        let err = r
-            .iter()
-            .zip(&b)
-            .map(|(p, q)| (p - q).abs())
-            .fold(0.0, f64::max);
-        let scale = b.iter().map(|v| v.abs()).fold(0.0, f64::max);
-        assert!(err < 1e-9 * scale, "residual {err}");
+        let err = relative_residual(&k, &x, &b);
+        assert!(err < 1e-7, "residual {err}");
         for threads in [1, 2] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
@@ -921,13 +1011,8 @@ mod tests {
         let mut f = Factor::new(&k).unwrap();
         let mut x = b.clone();
         f.solve(&mut x);
-        let r = apply(&k, &x);
-        let err = r
-            .iter()
-            .zip(&b)
-            .map(|(p, q)| (p - q).abs())
-            .fold(0.0, f64::max);
-        assert!(err < 1e-9 * 8.0, "residual {err}");
+        let err = relative_residual(&k, &x, &b);
+        assert!(err < 1e-7, "residual {err}");
     }
 
     #[test]
@@ -938,7 +1023,7 @@ mod tests {
         let mut f = Factor::new(&k).unwrap();
         let mut x = b.clone();
         f.solve(&mut x);
-        let r = apply(&k, &x);
-        assert!(r.iter().zip(&b).all(|(p, q)| (p - q).abs() < 1e-9));
+        let err = relative_residual(&k, &x, &b);
+        assert!(err < 1e-7, "residual {err}");
     }
 }
