@@ -197,6 +197,7 @@ impl SpringSystem {
             }
         }
         let (mut bt_off, mut bt) = (vec![0u32; n + 1], Vec::new());
+        let mut inv_deg = vec![0.0; n];
         if let Some(b) = &self.bending {
             for &j in &b.neighbours {
                 bt_off[j as usize + 1] += 1;
@@ -205,21 +206,43 @@ impl SpringSystem {
                 bt_off[i + 1] += bt_off[i];
             }
             let mut fill = bt_off.clone();
-            bt = vec![(0u32, 0.0); bt_off[n] as usize];
+            bt = vec![0u32; bt_off[n] as usize];
             for i in 0..n {
                 let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];
-                let inv = 1.0 / nb.len().max(1) as f64;
+                inv_deg[i] = 1.0 / nb.len().max(1) as f64;
                 for &j in nb {
-                    bt[fill[j as usize] as usize] = (i as u32, inv);
+                    bt[fill[j as usize] as usize] = i as u32;
                     fill[j as usize] += 1;
                 }
             }
         }
+        // plain springs (one far-end term of weight 1, as every spring of a skin net):
+        // the compact copy the gradient reads, half the bytes of springs, terms and
+        // incidence lists (the evaluations stream them from memory)
+        let plain = self
+            .springs
+            .iter()
+            .all(|s| s.b.1 == s.b.0 + 1 && self.terms[s.b.0 as usize].1 == 1.0)
+            .then(|| Plain {
+                ends: self
+                    .springs
+                    .iter()
+                    .map(|s| [s.a, self.terms[s.b.0 as usize].0])
+                    .collect(),
+                kr: self.springs.iter().map(|s| [s.k, s.rest]).collect(),
+                inc: inc
+                    .iter()
+                    .map(|&(si, w)| if w < 0.0 { si | NODE_END } else { si })
+                    .collect(),
+            })
+            .filter(|_| self.springs.len() < NODE_END as usize);
         Plan {
             off,
             inc,
             bt_off,
             bt,
+            inv_deg,
+            plain,
         }
     }
 
@@ -230,27 +253,35 @@ impl SpringSystem {
         let ns = self.springs.len();
         w.force.resize(ns, [0.0; 3]);
         w.energy.resize(ns.div_ceil(BLOCK), 0.0);
-        w.force
-            .par_chunks_mut(BLOCK)
-            .zip(self.springs.par_chunks(BLOCK))
-            .zip(w.energy.par_iter_mut())
-            .for_each(|((f, sp), e)| {
-                let mut sum = 0.0;
-                for (f, s) in f.iter_mut().zip(sp) {
-                    let pa = x[s.a as usize];
-                    let pb = self.far_end(s, x);
-                    let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
-                    let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                    sum += 0.5 * s.k * (l - s.rest) * (l - s.rest);
-                    let c = if l < 1e-12 {
-                        0.0
-                    } else {
-                        s.k * (l - s.rest) / l
-                    };
-                    *f = [c * d[0], c * d[1], c * d[2]];
-                }
-                *e = sum;
-            });
+        // a spring's energy and force (on its far end) from its ends, constant and rest length
+        let spring = |pa: [f64; 3], pb: [f64; 3], k: f64, rest: f64, f: &mut [f64; 3]| -> f64 {
+            let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
+            let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let c = if l < 1e-12 { 0.0 } else { k * (l - rest) / l };
+            *f = [c * d[0], c * d[1], c * d[2]];
+            0.5 * k * (l - rest) * (l - rest)
+        };
+        let forces = w.force.par_chunks_mut(BLOCK).zip(w.energy.par_iter_mut());
+        match &plan.plain {
+            Some(p) => forces
+                .zip(p.ends.par_chunks(BLOCK).zip(p.kr.par_chunks(BLOCK)))
+                .for_each(|((f, e), (ends, kr))| {
+                    let mut sum = 0.0;
+                    for ((f, &[a, b]), &[k, rest]) in f.iter_mut().zip(ends).zip(kr) {
+                        sum += spring(x[a as usize], x[b as usize], k, rest, f);
+                    }
+                    *e = sum;
+                }),
+            None => forces
+                .zip(self.springs.par_chunks(BLOCK))
+                .for_each(|((f, e), sp)| {
+                    let mut sum = 0.0;
+                    for (f, s) in f.iter_mut().zip(sp) {
+                        sum += spring(x[s.a as usize], self.far_end(s, x), s.k, s.rest, f);
+                    }
+                    *e = sum;
+                }),
+        }
         let mut e: f64 = w.energy.iter().sum();
         if let Some(b) = &self.bending {
             // residual Laplacian coordinates r = L x − L x₀
@@ -295,10 +326,24 @@ impl SpringSystem {
                     return;
                 }
                 let mut acc = [0.0; 3];
-                for &(si, wt) in &plan.inc[plan.off[i] as usize..plan.off[i + 1] as usize] {
-                    let f = force[si as usize];
-                    for k in 0..3 {
-                        acc[k] += wt * f[k];
+                let (a, b) = (plan.off[i] as usize, plan.off[i + 1] as usize);
+                match &plan.plain {
+                    Some(p) => {
+                        for &e in &p.inc[a..b] {
+                            let f = force[(e & !NODE_END) as usize];
+                            let wt = if e & NODE_END != 0 { -1.0 } else { 1.0 };
+                            for k in 0..3 {
+                                acc[k] += wt * f[k];
+                            }
+                        }
+                    }
+                    None => {
+                        for &(si, wt) in &plan.inc[a..b] {
+                            let f = force[si as usize];
+                            for k in 0..3 {
+                                acc[k] += wt * f[k];
+                            }
+                        }
                     }
                 }
                 if let Some(b) = &self.bending {
@@ -308,8 +353,8 @@ impl SpringSystem {
                             acc[k] += b.weight * lap[i][k];
                         }
                     }
-                    for &(j, inv) in &plan.bt[plan.bt_off[i] as usize..plan.bt_off[i + 1] as usize]
-                    {
+                    for &j in &plan.bt[plan.bt_off[i] as usize..plan.bt_off[i + 1] as usize] {
+                        let inv = plan.inv_deg[j as usize];
                         for k in 0..3 {
                             acc[k] -= b.weight * inv * lap[j as usize][k];
                         }
@@ -878,12 +923,26 @@ fn update_dot(q: &mut [f64], c: f64, ax: Option<(f64, &[f64])>, d: Option<&[f64]
 
 /// For every node, the springs it is an end or a far-end term of, with the weight its
 /// gradient takes of the spring's force (−1 at the node end, +w at a term), and the nodes
-/// whose Laplacian it enters (with 1/their neighbour count).
+/// whose Laplacian it enters.
 struct Plan {
     off: Vec<u32>,
     inc: Vec<(u32, f64)>,
     bt_off: Vec<u32>,
-    bt: Vec<(u32, f64)>,
+    bt: Vec<u32>,
+    /// One over each node's neighbour count (its Laplacian's weights).
+    inv_deg: Vec<f64>,
+    plain: Option<Plain>,
+}
+
+/// Marks an incidence of [`Plain`] as the spring's node end (weight −1), not its far end.
+const NODE_END: u32 = 1 << 31;
+
+/// A system of plain springs only, compactly: each spring's two nodes, its constant and
+/// rest length, and the incidence lists as spring indices ([`NODE_END`] set at the node end).
+struct Plain {
+    ends: Vec<[u32; 2]>,
+    kr: Vec<[f64; 2]>,
+    inc: Vec<u32>,
 }
 
 /// What a sequence of solves of one system shares (see [`SpringSystem::prepare`]).
