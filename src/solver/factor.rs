@@ -586,41 +586,29 @@ fn bisect(k: &SparseColMat<u32, f64>) -> Vec<u8> {
         starts.push(order.len());
         (order, starts)
     };
-    let mut comps: Vec<Vec<u32>> = Vec::new();
+    // the components, each with the last level of a search from its first unknown
+    let mut comps: Vec<(Vec<u32>, usize)> = Vec::new();
     for v in 0..n {
         if level[v] == u32::MAX {
-            comps.push(bfs(v, &mut level).0);
+            let (order, starts) = bfs(v, &mut level);
+            comps.push((order, starts[starts.len() - 2]));
         }
     }
-    comps.sort_by_key(|c| (std::cmp::Reverse(c.len()), c[0]));
-    // a pseudo-peripheral root of the largest: the last level's least connected unknown,
-    // until the depth stops growing
-    let big = &comps[0];
-    let mut root = big[0] as usize;
-    let (mut order, mut starts);
-    let mut depth = 0;
-    loop {
-        for &v in big {
-            level[v as usize] = u32::MAX;
-        }
-        (order, starts) = bfs(root, &mut level);
-        let levels = starts.len() - 1;
-        if levels <= depth {
-            break;
-        }
-        depth = levels;
-        let last = &order[starts[levels - 1]..];
-        root = last
-            .iter()
-            .map(|&v| (nbrs(v as usize).len(), v as usize))
-            .min()
-            .expect("a level is never empty")
-            .1;
-    }
+    comps.sort_by_key(|c| (std::cmp::Reverse(c.0.len()), c.0[0]));
+    // the largest from a pseudo-peripheral root: that last level's least connected unknown
+    // (a double sweep)
+    let (big, last) = (&comps[0].0, comps[0].1);
+    let root = big[last..]
+        .iter()
+        .map(|&v| (nbrs(v as usize).len(), v as usize))
+        .min()
+        .expect("a level is never empty")
+        .1;
     for &v in big {
         level[v as usize] = u32::MAX;
     }
-    (order, starts) = bfs(root, &mut level);
+    let (order, starts) = bfs(root, &mut level);
+    let comps: Vec<&Vec<u32>> = comps.iter().map(|c| &c.0).collect();
     // the level that minimises the larger side's work (about the factor's mean column
     // length a column) plus the separator's dense block
     let levels = starts.len() - 1;
@@ -663,7 +651,7 @@ fn bisect(k: &SparseColMat<u32, f64>) -> Vec<u8> {
     for c in &comps[1..] {
         let g = usize::from(side[0] > side[1]);
         side[g] += c.len();
-        for &v in c {
+        for &v in c.iter() {
             label[v as usize] = g as u8;
         }
     }
@@ -713,22 +701,41 @@ impl Ctx<'_> {
                 _ => None,
             }
         };
-        let mut trip = Vec::new();
-        for &j in own.iter().chain(self.sep) {
-            let lj = at(j).expect("a member");
-            let (rows, vals) = (
-                self.k.row_idx_of_col_raw(j as usize),
-                self.k.val_of_col(j as usize),
-            );
-            for (&i, &v) in rows.iter().zip(vals) {
-                if let Some(li) = at(i) {
-                    trip.push(faer::sparse::Triplet::new(li.max(lj), li.min(lj), v));
-                }
-            }
-        }
+        // K[P∪S, P∪S], lower triangle, each column's rows unsorted (a counting sort)
         let dim = np + ns;
-        let m = SparseColMat::try_new_from_triplets(dim, dim, &trip)
-            .map_err(|e| format!("stiffness: {e:?}"))?;
+        let entries = || {
+            own.iter().chain(self.sep).flat_map(move |&j| {
+                let lj = at(j).expect("a member");
+                let (rows, vals) = (
+                    self.k.row_idx_of_col_raw(j as usize),
+                    self.k.val_of_col(j as usize),
+                );
+                rows.iter()
+                    .zip(vals)
+                    .filter_map(move |(&i, &v)| at(i).map(|li| (li.max(lj), li.min(lj), v)))
+            })
+        };
+        let mut col_ptr = vec![0u32; dim + 1];
+        for (_, c, _) in entries() {
+            col_ptr[c as usize + 1] += 1;
+        }
+        for c in 0..dim {
+            col_ptr[c + 1] += col_ptr[c];
+        }
+        let nnz = col_ptr[dim] as usize;
+        let (mut row_idx, mut val) = (vec![0u32; nnz], vec![0.0; nnz]);
+        let mut next = col_ptr.clone();
+        for (r, c, v) in entries() {
+            let at = &mut next[c as usize];
+            (row_idx[*at as usize], val[*at as usize]) = (r, v);
+            *at += 1;
+        }
+        let m = SparseColMat::new(
+            faer::sparse::SymbolicSparseColMat::new_unsorted_checked(
+                dim, dim, col_ptr, None, row_idx,
+            ),
+            val,
+        );
         // AMD over the part and the separator, then the separator moved last: the part's
         // order sees the fill the separator will bring (a constrained minimum degree)
         let (mut fwd, mut inv) = (vec![0u32; dim], vec![0u32; dim]);
