@@ -737,7 +737,9 @@ impl SpringSystem {
         pack(&g, &mut gv);
         let mut gv_new = vec![0.0; 3 * nf];
         let mut q = vec![0.0; 3 * nf];
-        let mut hist: std::collections::VecDeque<(Vec<f64>, Vec<f64>, f64)> =
+        // the pairs kept in single precision (the two-loop recursion streams them all twice
+        // an iteration; ρ from the rounded pair, so the recursion stays positive definite)
+        let mut hist: std::collections::VecDeque<(Vec<f32>, Vec<f32>, f64)> =
             std::collections::VecDeque::new();
         let mut alphas = Vec::with_capacity(p.memory.max(1));
         let mut x_new = x.clone();
@@ -751,7 +753,7 @@ impl SpringSystem {
             // (each update of q fused with the next pair's dot product: one pass a pair)
             q.copy_from_slice(&gv);
             alphas.clear();
-            let mut dot = hist.back().map_or(0.0, |(s, _, _)| pdot(s, &q));
+            let mut dot = update_dot(&mut q, 1.0, None, hist.back().map(|(s, _, _)| &s[..]));
             for (i, (_, y, rho)) in hist.iter().rev().enumerate() {
                 let a = rho * dot;
                 let next = hist.len().checked_sub(i + 2).map(|j| &hist[j].0[..]);
@@ -830,10 +832,10 @@ impl SpringSystem {
                 .zip(q.par_iter().zip(gv_new.par_iter().zip(gv.par_iter())))
                 .with_min_len(4096)
                 .for_each(|((s, y), (qi, (gn, go)))| {
-                    *s = -t * qi;
-                    *y = gn - go;
+                    *s = (-t * qi) as f32;
+                    *y = (gn - go) as f32;
                 });
-            let sy = pdot(&sv, &yv);
+            let sy = pdot32(&sv, &yv);
             if sy > 1e-300 {
                 // the rest stiffness's curvature along the step against the actual one
                 // (the step as the nodes moved, in their layout: one read a spring end)
@@ -892,10 +894,26 @@ fn pdot(a: &[f64], b: &[f64]) -> f64 {
     parts.iter().sum()
 }
 
+/// [`pdot`] of two single-precision vectors, in double.
+fn pdot32(a: &[f32], b: &[f32]) -> f64 {
+    const BLOCK: usize = 8192;
+    let parts: Vec<f64> = a
+        .par_chunks(BLOCK)
+        .zip(b.par_chunks(BLOCK))
+        .map(|(a, b)| {
+            a.iter()
+                .zip(b)
+                .map(|(&x, &y)| x as f64 * y as f64)
+                .sum::<f64>()
+        })
+        .collect();
+    parts.iter().sum()
+}
+
 /// `q ← c·q + a·x` (`c` = 1 and no `x` leave `q` as it is), then `Σ q·d` (0 without `d`),
 /// in one pass over fixed blocks summed in order, as [`pdot`]'s: the same bits as
 /// scaling, adding and then [`pdot`], for any thread count.
-fn update_dot(q: &mut [f64], c: f64, ax: Option<(f64, &[f64])>, d: Option<&[f64]>) -> f64 {
+fn update_dot(q: &mut [f64], c: f64, ax: Option<(f64, &[f32])>, d: Option<&[f32]>) -> f64 {
     const BLOCK: usize = 8192;
     if c == 1.0 && ax.is_none() && d.is_none() {
         return 0.0;
@@ -909,12 +927,12 @@ fn update_dot(q: &mut [f64], c: f64, ax: Option<(f64, &[f64])>, d: Option<&[f64]
                 q.iter_mut().for_each(|v| *v *= c);
             }
             if let Some((a, x)) = ax {
-                for (qi, xi) in q.iter_mut().zip(&x[r.clone()]) {
-                    *qi += a * xi;
+                for (qi, &xi) in q.iter_mut().zip(&x[r.clone()]) {
+                    *qi += a * xi as f64;
                 }
             }
             d.map_or(0.0, |d| {
-                q.iter().zip(&d[r]).map(|(x, y)| x * y).sum::<f64>()
+                q.iter().zip(&d[r]).map(|(x, &y)| x * y as f64).sum::<f64>()
             })
         })
         .collect();
