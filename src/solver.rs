@@ -367,9 +367,10 @@ impl SpringSystem {
 
     /// Largest force on a free node (the gradient's largest node norm).
     fn max_force(grad: &[[f64; 3]]) -> f64 {
-        grad.iter()
+        grad.par_iter()
+            .with_min_len(4096)
             .map(|g| (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt())
-            .fold(0.0, f64::max)
+            .reduce(|| 0.0, f64::max)
     }
 
     /// Drives the system to equilibrium from its positions; returns the positions.
@@ -782,21 +783,29 @@ impl SpringSystem {
             // cut to the cubic's minimum, kept within a tenth and a half of it (30
             // iterations and 40 evaluations for the bench's push, against 32 and 54 halving)
             let longest = (0..nf)
+                .into_par_iter()
+                .with_min_len(4096)
                 .map(|f| {
                     (q[f] * q[f] + q[nf + f] * q[nf + f] + q[2 * nf + f] * q[2 * nf + f]).sqrt()
                 })
-                .fold(0.0, f64::max);
+                .reduce(|| 0.0, f64::max);
             let mut t = (0.5 * h_mean / longest.max(1e-300)).min(1.0);
             let mut e_new;
             loop {
-                for (f, &i) in order.iter().enumerate() {
-                    let xi = x[i as usize];
-                    x_new[i as usize] = [
-                        xi[0] - t * q[f],
-                        xi[1] - t * q[nf + f],
-                        xi[2] - t * q[2 * nf + f],
-                    ];
-                }
+                x_new
+                    .par_iter_mut()
+                    .zip(x.par_iter().zip(free.par_iter()))
+                    .with_min_len(4096)
+                    .for_each(|(xn, (xi, &f))| {
+                        if f != u32::MAX {
+                            let f = f as usize;
+                            *xn = [
+                                xi[0] - t * q[f],
+                                xi[1] - t * q[nf + f],
+                                xi[2] - t * q[2 * nf + f],
+                            ];
+                        }
+                    });
                 e_new = self.eval(plan, &x_new, &mut g_new, work);
                 if e_new <= e + 1e-4 * t * slope || t < 1e-10 {
                     break;
