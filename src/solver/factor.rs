@@ -140,9 +140,9 @@ impl Factor {
         fwd.extend_from_slice(&pa.fwd);
         fwd.extend_from_slice(&pb.fwd);
         fwd.extend_from_slice(&members[2]);
-        let mut top = Group::default();
+        let mut top = (Vec::new(), Vec::new());
         if ns > 0 {
-            top.nodes.push(Supernode {
+            top.0.push(Supernode {
                 c0: top_col,
                 w: ns,
                 pat: 0,
@@ -150,27 +150,17 @@ impl Factor {
                 val: 0,
             });
             for j in 0..ns {
-                top.values
+                top.1
                     .extend((0..ns).map(|i| if i >= j { d[(i, j)] } else { 0.0 }));
             }
         }
-        let groups = [pa.group, pb.group, top];
-        let mut inv_diag = vec![0.0; n];
-        for g in &groups {
-            for s in &g.nodes {
-                for j in 0..s.w {
-                    inv_diag[s.c0 + j] = 1.0 / g.values[s.val + j * (s.w + s.m) + j];
-                }
-            }
+        let top = Group::new(top.0, Vec::new(), &top.1);
+        let mut inv_diag = Vec::with_capacity(n);
+        for p in [&pa.group, &pb.group, &top] {
+            inv_diag.extend_from_slice(&p.1);
         }
-        // the solves read the factor in single precision, summing in double: half the
-        // memory traffic of a solve, which streams the whole factor twice
-        let mut groups = groups;
-        {
-            let [ga, gb, gt] = &mut groups;
-            rayon::join(|| ga.pack(), || gb.pack());
-            gt.pack();
-        }
+        debug_assert_eq!(inv_diag.len(), n, "the groups cover the columns in order");
+        let groups = [pa.group.0, pb.group.0, top.0];
         let longest = groups
             .iter()
             .flat_map(|g| g.nodes.iter().map(|s| s.m))
@@ -243,7 +233,7 @@ impl Factor {
         let [la, lb, lt] = self.groups.each_ref().map(|g| Lower {
             nodes: &g.nodes,
             pattern: &g.pattern,
-            values: &g.packed,
+            values: &g.values,
             inv_diag,
         });
         let down = |l: &Lower, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
@@ -279,15 +269,28 @@ impl Factor {
 struct Group {
     nodes: Vec<Supernode>,
     pattern: Vec<u32>,
-    values: Vec<f64>,
-    /// `values` as the solves read them.
-    packed: Vec<Val>,
+    /// The values, in single precision: the solves sum in double but read the factor
+    /// so, half the memory traffic of a solve, which streams the whole factor twice.
+    values: Vec<Val>,
 }
 
 impl Group {
-    fn pack(&mut self) {
-        self.packed = self.values.iter().map(|&v| v as Val).collect();
-        self.values = Vec::new();
+    /// The group of `nodes` (its columns contiguous, in order) with its factor's `values`,
+    /// and one over each of its columns' diagonal entries, in column order.
+    fn new(nodes: Vec<Supernode>, pattern: Vec<u32>, values: &[f64]) -> (Group, Vec<f64>) {
+        let inv = nodes
+            .iter()
+            .flat_map(|s| (0..s.w).map(move |j| 1.0 / values[s.val + j * (s.w + s.m) + j]))
+            .collect();
+        let values = values.iter().map(|&v| v as Val).collect();
+        (
+            Group {
+                nodes,
+                pattern,
+                values,
+            },
+            inv,
+        )
     }
 }
 
@@ -674,7 +677,8 @@ struct Ctx<'a> {
 /// whole factor), the unknown of each of its columns, and its update to the separator's
 /// block, `L_SP L_SPᵀ`.
 struct Part {
-    group: Group,
+    /// Its group and one over its columns' diagonal entries.
+    group: (Group, Vec<f64>),
     fwd: Vec<u32>,
     update: Option<faer::Mat<f64>>,
 }
@@ -689,7 +693,7 @@ impl Ctx<'_> {
         let (np, ns) = (own.len(), self.sep.len());
         if np == 0 {
             return Ok(Part {
-                group: Group::default(),
+                group: (Group::default(), Vec::new()),
                 fwd: Vec::new(),
                 update: None,
             });
@@ -866,12 +870,7 @@ impl Ctx<'_> {
             }
         }
         Ok(Part {
-            group: Group {
-                nodes,
-                pattern,
-                values,
-                packed: Vec::new(),
-            },
+            group: Group::new(nodes, pattern, &values),
             fwd: fwd[..np].iter().map(|&f| own[f as usize]).collect(),
             update: Some(update),
         })
