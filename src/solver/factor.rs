@@ -199,14 +199,6 @@ impl Factor {
             let f = f as usize;
             *y = [rhs[f], rhs[n + f], rhs[2 * n + f], 0.0];
         }
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above).
-            unsafe { self.substitute_avx2() };
-        } else {
-            self.substitute();
-        }
-        #[cfg(not(target_arch = "x86_64"))]
         self.substitute();
         for (y, &f) in self.work.iter().zip(&self.fwd) {
             let f = f as usize;
@@ -214,16 +206,9 @@ impl Factor {
         }
     }
 
-    /// [`substitute`](Self::substitute) compiled with AVX2 (and without FMA).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn substitute_avx2(&mut self) {
-        self.substitute();
-    }
-
     /// Forward then backward substitution of `work`: the two groups, then the top; the
-    /// top, then the two groups.
-    #[inline(always)]
+    /// top, then the two groups. Each runs as [`sweep`], in its AVX2 build when the CPU
+    /// has it.
     fn substitute(&mut self) {
         let (b_col, top_col) = (self.b_col, self.top_col);
         let (ya, rest) = self.work.split_at_mut(b_col);
@@ -236,31 +221,102 @@ impl Factor {
             values: &g.values,
             inv_diag,
         });
-        let down = |l: &Lower, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
-            s.sink.fill([0.0; 4]);
-            for node in l.nodes {
-                forward(node, y, y0, top_col, s, l);
-            }
-        };
-        rayon::join(|| down(&la, ya, 0, sa), || down(&lb, yb, b_col, sb));
+        rayon::join(
+            || sweep(Sweep::Down, &la, ya, 0, top_col, (&[], top_col), sa),
+            || sweep(Sweep::Down, &lb, yb, b_col, top_col, (&[], top_col), sb),
+        );
         for ((y, a), b) in yt.iter_mut().zip(&sa.sink).zip(&sb.sink) {
             for k in 0..4 {
                 y[k] += a[k];
                 y[k] += b[k];
             }
         }
-        for node in lt.nodes {
-            forward(node, yt, top_col, usize::MAX, sa, &lt);
+        sweep(
+            Sweep::Both,
+            &lt,
+            yt,
+            top_col,
+            usize::MAX,
+            (&[], top_col),
+            sa,
+        );
+        let yt = &*yt;
+        rayon::join(
+            || sweep(Sweep::Up, &la, ya, 0, top_col, (yt, top_col), sa),
+            || sweep(Sweep::Up, &lb, yb, b_col, top_col, (yt, top_col), sb),
+        );
+    }
+}
+
+/// Which substitutions a [`sweep`] does.
+#[derive(Clone, Copy, PartialEq)]
+enum Sweep {
+    /// Forward, the sums into rows from `top` on going to the scratch's sink.
+    Down,
+    /// Backward, the rows past `y`'s end read from the given top.
+    Up,
+    /// Forward then backward (the top itself).
+    Both,
+}
+
+/// One group's substitutions on `y` (its rows, from `y0`), in the AVX2 build when the CPU
+/// has it: the same code compiled twice, without FMA, so the same bits either way. (A
+/// function of its own, not a closure of one with the feature: a closure does not inherit
+/// it, and the kernels inlined into it would be built for baseline SSE2.)
+fn sweep(
+    how: Sweep,
+    l: &Lower,
+    y: &mut [[f64; 4]],
+    y0: usize,
+    top: usize,
+    above: (&[[f64; 4]], usize),
+    s: &mut Scratch,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { sweep_avx2(how, l, y, y0, top, above, s) };
+    }
+    sweep_body(how, l, y, y0, top, above, s)
+}
+
+/// [`sweep_body`] compiled with AVX2 (and without FMA).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sweep_avx2(
+    how: Sweep,
+    l: &Lower,
+    y: &mut [[f64; 4]],
+    y0: usize,
+    top: usize,
+    above: (&[[f64; 4]], usize),
+    s: &mut Scratch,
+) {
+    sweep_body(how, l, y, y0, top, above, s)
+}
+
+#[inline(always)]
+fn sweep_body(
+    how: Sweep,
+    l: &Lower,
+    y: &mut [[f64; 4]],
+    y0: usize,
+    top: usize,
+    above: (&[[f64; 4]], usize),
+    s: &mut Scratch,
+) {
+    if how != Sweep::Up {
+        if how == Sweep::Down {
+            s.sink.fill([0.0; 4]);
         }
-        for node in lt.nodes.iter().rev() {
-            backward(node, yt, top_col, (&[], top_col), sa, &lt);
+        for node in l.nodes {
+            forward(node, y, y0, top, s, l);
         }
-        let up = |l: &Lower, y: &mut [[f64; 4]], y0: usize, s: &mut Scratch| {
-            for node in l.nodes.iter().rev() {
-                backward(node, y, y0, (yt, top_col), s, l);
-            }
-        };
-        rayon::join(|| up(&la, ya, 0, sa), || up(&lb, yb, b_col, sb));
+    }
+    if how != Sweep::Down {
+        for node in l.nodes.iter().rev() {
+            backward(node, y, y0, above, s, l);
+        }
     }
 }
 
