@@ -197,7 +197,6 @@ impl SpringSystem {
             }
         }
         let (mut bt_off, mut bt) = (vec![0u32; n + 1], Vec::new());
-        let mut inv_deg = vec![0.0; n];
         if let Some(b) = &self.bending {
             for &j in &b.neighbours {
                 bt_off[j as usize + 1] += 1;
@@ -209,7 +208,6 @@ impl SpringSystem {
             bt = vec![0u32; bt_off[n] as usize];
             for i in 0..n {
                 let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];
-                inv_deg[i] = 1.0 / nb.len().max(1) as f64;
                 for &j in nb {
                     bt[fill[j as usize] as usize] = i as u32;
                     fill[j as usize] += 1;
@@ -241,7 +239,6 @@ impl SpringSystem {
             inc,
             bt_off,
             bt,
-            inv_deg,
             plain,
         }
     }
@@ -284,37 +281,38 @@ impl SpringSystem {
         }
         let mut e: f64 = w.energy.iter().sum();
         if let Some(b) = &self.bending {
-            // residual Laplacian coordinates r = L x − L x₀
-            w.lap.resize(x.len(), [0.0; 3]);
+            // residual Laplacian coordinates r = L x − L x₀, kept as w r (the node's own
+            // term of the gradient) and w r / deg (its share to each neighbour), with the
+            // energy's sum over fixed blocks in the same pass
+            const NODES: usize = 1024;
+            w.lap.resize(x.len(), [[0.0; 3]; 2]);
+            w.lap_energy.resize(x.len().div_ceil(NODES), 0.0);
             w.lap
-                .par_iter_mut()
+                .par_chunks_mut(NODES)
+                .zip(w.lap_energy.par_iter_mut())
                 .enumerate()
-                .with_min_len(BLOCK)
-                .for_each(|(i, r)| {
-                    let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];
-                    if nb.is_empty() {
-                        *r = [0.0; 3];
-                        return;
-                    }
-                    let inv = 1.0 / nb.len() as f64;
-                    let mut m = [0.0; 3];
-                    for &j in nb {
-                        for k in 0..3 {
-                            m[k] += x[j as usize][k];
+                .for_each(|(c, (chunk, sum))| {
+                    *sum = 0.0;
+                    for (i, out) in (c * NODES..).zip(chunk.iter_mut()) {
+                        let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];
+                        if nb.is_empty() {
+                            *out = [[0.0; 3]; 2];
+                            continue;
                         }
+                        let inv = 1.0 / nb.len() as f64;
+                        let mut m = [0.0; 3];
+                        for &j in nb {
+                            for k in 0..3 {
+                                m[k] += x[j as usize][k];
+                            }
+                        }
+                        let r = [0, 1, 2].map(|k| x[i][k] - m[k] * inv - b.rest[i][k]);
+                        *sum += r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                        let share = b.weight * inv;
+                        *out = [r.map(|v| b.weight * v), r.map(|v| share * v)];
                     }
-                    *r = [0, 1, 2].map(|k| x[i][k] - m[k] * inv - b.rest[i][k]);
                 });
-            let parts: Vec<f64> = w
-                .lap
-                .par_chunks(BLOCK)
-                .map(|c| {
-                    c.iter()
-                        .map(|r| r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
-                        .sum::<f64>()
-                })
-                .collect();
-            e += 0.5 * b.weight * parts.iter().sum::<f64>();
+            e += 0.5 * b.weight * w.lap_energy.iter().sum::<f64>();
         }
         let (force, lap) = (&w.force, &w.lap);
         grad.par_iter_mut()
@@ -346,17 +344,14 @@ impl SpringSystem {
                         }
                     }
                 }
-                if let Some(b) = &self.bending {
-                    let own = b.offsets[i + 1] > b.offsets[i];
-                    if own {
-                        for k in 0..3 {
-                            acc[k] += b.weight * lap[i][k];
-                        }
+                if self.bending.is_some() {
+                    // zero for a node without neighbours of its own
+                    for k in 0..3 {
+                        acc[k] += lap[i][0][k];
                     }
                     for &j in &plan.bt[plan.bt_off[i] as usize..plan.bt_off[i + 1] as usize] {
-                        let inv = plan.inv_deg[j as usize];
                         for k in 0..3 {
-                            acc[k] -= b.weight * inv * lap[j as usize][k];
+                            acc[k] -= lap[j as usize][1][k];
                         }
                     }
                 }
@@ -595,8 +590,26 @@ impl SpringSystem {
     /// stiffness the preconditioner factors: `Σ k (a·v)²` over the springs, `a` a spring's
     /// weights (−1 at its node, `w` at its terms). Fixed blocks summed in order: the same
     /// bits for any thread count.
-    fn rest_curvature(&self, v: &[[f64; 3]]) -> f64 {
+    fn rest_curvature(&self, plan: &Plan, v: &[[f64; 3]]) -> f64 {
         const BLOCK: usize = 4096;
+        if let Some(p) = &plan.plain {
+            // the compact copy: the two ends and the constant
+            let parts: Vec<f64> = p
+                .ends
+                .par_chunks(BLOCK)
+                .zip(p.kr.par_chunks(BLOCK))
+                .map(|(ends, kr)| {
+                    let mut sum = 0.0;
+                    for (&[a, b], &[k, _]) in ends.iter().zip(kr) {
+                        let (p, q) = (v[a as usize], v[b as usize]);
+                        let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+                        sum += k * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+                    }
+                    sum
+                })
+                .collect();
+            return parts.iter().sum();
+        }
         let parts: Vec<f64> = self
             .springs
             .par_chunks(BLOCK)
@@ -854,7 +867,7 @@ impl SpringSystem {
                     .zip(x_new.par_iter().zip(x.par_iter()))
                     .with_min_len(4096)
                     .for_each(|(d, (a, b))| *d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
-                gamma = self.rest_curvature(&work.disp) / sy;
+                gamma = self.rest_curvature(plan, &work.disp) / sy;
                 hist.push_back((sv, yv, 1.0 / sy));
             }
             // stalled: the energy no longer decreases at this precision
@@ -956,8 +969,6 @@ struct Plan {
     inc: Vec<(u32, f64)>,
     bt_off: Vec<u32>,
     bt: Vec<u32>,
-    /// One over each node's neighbour count (its Laplacian's weights).
-    inv_deg: Vec<f64>,
     plain: Option<Plain>,
 }
 
@@ -990,7 +1001,9 @@ pub struct Prepared {
 struct Work {
     force: Vec<[f64; 3]>,
     energy: Vec<f64>,
-    lap: Vec<[f64; 3]>,
+    /// Per node `w r` and `w r / deg`, `r` its residual Laplacian coordinates.
+    lap: Vec<[[f64; 3]; 2]>,
+    lap_energy: Vec<f64>,
     /// A step of the nodes (for `γ`).
     disp: Vec<[f64; 3]>,
 }
