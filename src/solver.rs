@@ -251,11 +251,14 @@ impl SpringSystem {
         w.force.resize(ns, [0.0; 3]);
         w.energy.resize(ns.div_ceil(BLOCK), 0.0);
         // a spring's energy and force (on its far end) from its ends, constant and rest length
-        let spring = |pa: [f64; 3], pb: [f64; 3], k: f64, rest: f64, f: &mut [f64; 3]| -> f64 {
+        // (the force kept in single precision: the gathers read it back, half the bytes,
+        // and the sums per node are in double; its rounding, 10⁻⁷ of a spring's force,
+        // is far below any tolerance)
+        let spring = |pa: [f64; 3], pb: [f64; 3], k: f64, rest: f64, f: &mut [f32; 3]| -> f64 {
             let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
             let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
             let c = if l < 1e-12 { 0.0 } else { k * (l - rest) / l };
-            *f = [c * d[0], c * d[1], c * d[2]];
+            *f = [(c * d[0]) as f32, (c * d[1]) as f32, (c * d[2]) as f32];
             0.5 * k * (l - rest) * (l - rest)
         };
         let forces = w.force.par_chunks_mut(BLOCK).zip(w.energy.par_iter_mut());
@@ -331,7 +334,7 @@ impl SpringSystem {
                             let f = force[(e & !NODE_END) as usize];
                             let wt = if e & NODE_END != 0 { -1.0 } else { 1.0 };
                             for k in 0..3 {
-                                acc[k] += wt * f[k];
+                                acc[k] += wt * f[k] as f64;
                             }
                         }
                     }
@@ -339,7 +342,7 @@ impl SpringSystem {
                         for &(si, wt) in &plan.inc[a..b] {
                             let f = force[si as usize];
                             for k in 0..3 {
-                                acc[k] += wt * f[k];
+                                acc[k] += wt * f[k] as f64;
                             }
                         }
                     }
@@ -999,7 +1002,8 @@ pub struct Prepared {
 /// Scratch of [`SpringSystem::eval`].
 #[derive(Default)]
 struct Work {
-    force: Vec<[f64; 3]>,
+    /// Each spring's force on its far end, in single precision.
+    force: Vec<[f32; 3]>,
     energy: Vec<f64>,
     /// Per node `w r` and `w r / deg`, `r` its residual Laplacian coordinates.
     lap: Vec<[[f64; 3]; 2]>,
