@@ -170,7 +170,7 @@ impl SpringSystem {
     pub fn energy_gradient(&self, x: &[[f64; 3]], grad: &mut [[f64; 3]]) -> f64 {
         let plan = self.plan();
         let mut work = Work::default();
-        self.eval(&plan, x, grad, &mut work)
+        self.eval(&plan, x, grad, &mut work, None)
     }
 
     /// The incidence lists the gradient gathers over (see [`Plan`]).
@@ -213,6 +213,11 @@ impl SpringSystem {
                     fill[j as usize] += 1;
                 }
             }
+            // symmetric, sorted neighbour lists (a skin net's) are their own transpose:
+            // the gradient then reads them, as the Laplacian pass just did, in the same order
+            if bt == b.neighbours && bt_off == b.offsets {
+                (bt_off, bt) = (Vec::new(), Vec::new());
+            }
         }
         // plain springs (one far-end term of weight 1, as every spring of a skin net):
         // the compact copy the gradient reads, half the bytes of springs, terms and
@@ -245,11 +250,25 @@ impl SpringSystem {
 
     /// Energy and gradient: each spring's force computed on its own, then gathered per
     /// node in a fixed order; sums over fixed blocks. The same bits for any thread count.
-    fn eval(&self, plan: &Plan, x: &[[f64; 3]], grad: &mut [[f64; 3]], w: &mut Work) -> f64 {
+    /// With `from`, also the rest stiffness's curvature along the step from there,
+    /// `Σ k (a·(x − from))²` over the springs (`a` a spring's weights: −1 at its node, `w`
+    /// at its terms; for γ), into `w.curvature`: the spring pass reads the ends anyway.
+    fn eval(
+        &self,
+        plan: &Plan,
+        x: &[[f64; 3]],
+        grad: &mut [[f64; 3]],
+        w: &mut Work,
+        from: Option<&[[f64; 3]]>,
+    ) -> f64 {
         const BLOCK: usize = 4096;
         let ns = self.springs.len();
         w.force.resize(ns, [0.0; 3]);
-        w.energy.resize(ns.div_ceil(BLOCK), 0.0);
+        w.energy.resize(ns.div_ceil(BLOCK), [0.0; 2]);
+        let curvature = |k: f64, pa: [f64; 3], pb: [f64; 3], qa: [f64; 3], qb: [f64; 3]| {
+            let d = [0, 1, 2].map(|i| (pb[i] - pa[i]) - (qb[i] - qa[i]));
+            k * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        };
         // a spring's energy and force (on its far end) from its ends, constant and rest length
         // (the force kept in single precision: the gathers read it back, half the bytes,
         // and the sums per node are in double; its rounding, 10⁻⁷ of a spring's force,
@@ -266,23 +285,32 @@ impl SpringSystem {
             Some(p) => forces
                 .zip(p.ends.par_chunks(BLOCK).zip(p.kr.par_chunks(BLOCK)))
                 .for_each(|((f, e), (ends, kr))| {
-                    let mut sum = 0.0;
+                    let (mut sum, mut curv) = (0.0, 0.0);
                     for ((f, &[a, b]), &[k, rest]) in f.iter_mut().zip(ends).zip(kr) {
-                        sum += spring(x[a as usize], x[b as usize], k, rest, f);
+                        let (pa, pb) = (x[a as usize], x[b as usize]);
+                        sum += spring(pa, pb, k, rest, f);
+                        if let Some(o) = from {
+                            curv += curvature(k, pa, pb, o[a as usize], o[b as usize]);
+                        }
                     }
-                    *e = sum;
+                    *e = [sum, curv];
                 }),
             None => forces
                 .zip(self.springs.par_chunks(BLOCK))
                 .for_each(|((f, e), sp)| {
-                    let mut sum = 0.0;
+                    let (mut sum, mut curv) = (0.0, 0.0);
                     for (f, s) in f.iter_mut().zip(sp) {
-                        sum += spring(x[s.a as usize], self.far_end(s, x), s.k, s.rest, f);
+                        let (pa, pb) = (x[s.a as usize], self.far_end(s, x));
+                        sum += spring(pa, pb, s.k, s.rest, f);
+                        if let Some(o) = from {
+                            curv += curvature(s.k, pa, pb, o[s.a as usize], self.far_end(s, o));
+                        }
                     }
-                    *e = sum;
+                    *e = [sum, curv];
                 }),
         }
-        let mut e: f64 = w.energy.iter().sum();
+        let mut e: f64 = w.energy.iter().map(|b| b[0]).sum();
+        w.curvature = w.energy.iter().map(|b| b[1]).sum();
         if let Some(b) = &self.bending {
             // residual Laplacian coordinates r = L x − L x₀, kept as w r (the node's own
             // term of the gradient) and w r / deg (its share to each neighbour), with the
@@ -347,12 +375,17 @@ impl SpringSystem {
                         }
                     }
                 }
-                if self.bending.is_some() {
+                if let Some(b) = &self.bending {
                     // zero for a node without neighbours of its own
                     for k in 0..3 {
                         acc[k] += lap[i][0][k];
                     }
-                    for &j in &plan.bt[plan.bt_off[i] as usize..plan.bt_off[i + 1] as usize] {
+                    let (off, bt) = if plan.bt_off.is_empty() {
+                        (&b.offsets, &b.neighbours)
+                    } else {
+                        (&plan.bt_off, &plan.bt)
+                    };
+                    for &j in &bt[off[i] as usize..off[i + 1] as usize] {
                         for k in 0..3 {
                             acc[k] -= lap[j as usize][1][k];
                         }
@@ -484,7 +517,7 @@ impl SpringSystem {
         let mut g = vec![[0.0; 3]; x.len()];
         let omega = 0.8;
         let mut it = 0;
-        let mut e = self.eval(plan, &x, &mut g, work);
+        let mut e = self.eval(plan, &x, &mut g, work, None);
         let mut res = Self::max_force(&g) / scale;
         while res > p.tol && it < p.max_iterations {
             x.par_iter_mut()
@@ -498,7 +531,7 @@ impl SpringSystem {
                         }
                     }
                 });
-            e = self.eval(plan, &x, &mut g, work);
+            e = self.eval(plan, &x, &mut g, work, None);
             res = Self::max_force(&g) / scale;
             it += 1;
         }
@@ -587,52 +620,6 @@ impl SpringSystem {
         }
         let sym = faer::sparse::SymbolicSparseColMat::new_checked(nf, nf, col_ptr, None, row_idx);
         Ok(SparseColMat::new(sym, val))
-    }
-
-    /// `vᵀ K₀ v` for a displacement `v` of the nodes (zero on fixed ones), `K₀` the rest
-    /// stiffness the preconditioner factors: `Σ k (a·v)²` over the springs, `a` a spring's
-    /// weights (−1 at its node, `w` at its terms). Fixed blocks summed in order: the same
-    /// bits for any thread count.
-    fn rest_curvature(&self, plan: &Plan, v: &[[f64; 3]]) -> f64 {
-        const BLOCK: usize = 4096;
-        if let Some(p) = &plan.plain {
-            // the compact copy: the two ends and the constant
-            let parts: Vec<f64> = p
-                .ends
-                .par_chunks(BLOCK)
-                .zip(p.kr.par_chunks(BLOCK))
-                .map(|(ends, kr)| {
-                    let mut sum = 0.0;
-                    for (&[a, b], &[k, _]) in ends.iter().zip(kr) {
-                        let (p, q) = (v[a as usize], v[b as usize]);
-                        let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
-                        sum += k * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-                    }
-                    sum
-                })
-                .collect();
-            return parts.iter().sum();
-        }
-        let parts: Vec<f64> = self
-            .springs
-            .par_chunks(BLOCK)
-            .map(|sp| {
-                let mut sum = 0.0;
-                for s in sp {
-                    let p = v[s.a as usize];
-                    let mut d = [-p[0], -p[1], -p[2]];
-                    for &(m, w) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
-                        let q = v[m as usize];
-                        for k in 0..3 {
-                            d[k] += w * q[k];
-                        }
-                    }
-                    sum += s.k * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-                }
-                sum
-            })
-            .collect();
-        parts.iter().sum()
     }
 
     /// Moves the free nodes of `x` by the least-rest-energy extension of the fixed nodes'
@@ -729,7 +716,7 @@ impl SpringSystem {
             .reference
             .as_ref()
             .is_some_and(|r| (0..n).any(|i| self.fixed[i] && r[i] != self.positions[i]));
-        let mut e = self.eval(plan, &x, &mut g, work);
+        let mut e = self.eval(plan, &x, &mut g, work, None);
         let mut res = Self::max_force(&g) / scale;
         if nf == 0 || (res <= p.tol && !moved) {
             return Ok((x, report(0, res, e)));
@@ -741,7 +728,7 @@ impl SpringSystem {
         let factor = factor.as_mut().expect("set above");
         if let (true, Some(r)) = (moved, &self.reference) {
             self.carry(plan, order, factor, r, &mut x);
-            e = self.eval(plan, &x, &mut g, work);
+            e = self.eval(plan, &x, &mut g, work, None);
             res = Self::max_force(&g) / scale;
             if res <= p.tol {
                 return Ok((x, report(0, res, e)));
@@ -822,7 +809,7 @@ impl SpringSystem {
                             ];
                         }
                     });
-                e_new = self.eval(plan, &x_new, &mut g_new, work);
+                e_new = self.eval(plan, &x_new, &mut g_new, work, Some(&x));
                 if e_new <= e + 1e-4 * t * slope || t < 1e-10 {
                     break;
                 }
@@ -863,14 +850,8 @@ impl SpringSystem {
             let sy = pdot32(&sv, &yv);
             if sy > 1e-300 {
                 // the rest stiffness's curvature along the step against the actual one
-                // (the step as the nodes moved, in their layout: one read a spring end)
-                work.disp.resize(n, [0.0; 3]);
-                work.disp
-                    .par_iter_mut()
-                    .zip(x_new.par_iter().zip(x.par_iter()))
-                    .with_min_len(4096)
-                    .for_each(|(d, (a, b))| *d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
-                gamma = self.rest_curvature(plan, &work.disp) / sy;
+                // (the former from the accepted point's evaluation)
+                gamma = work.curvature / sy;
                 hist.push_back((sv, yv, 1.0 / sy));
             }
             // stalled: the energy no longer decreases at this precision
@@ -970,6 +951,8 @@ fn update_dot(q: &mut [f64], c: f64, ax: Option<(f64, &[f32])>, d: Option<&[f32]
 struct Plan {
     off: Vec<u32>,
     inc: Vec<(u32, f64)>,
+    /// The transpose of the regularisation's neighbour lists (CSR), empty when they are
+    /// their own.
     bt_off: Vec<u32>,
     bt: Vec<u32>,
     plain: Option<Plain>,
@@ -1004,12 +987,12 @@ pub struct Prepared {
 struct Work {
     /// Each spring's force on its far end, in single precision.
     force: Vec<[f32; 3]>,
-    energy: Vec<f64>,
+    /// Per block of springs: energy, and the curvature along a step (see `eval`).
+    energy: Vec<[f64; 2]>,
+    curvature: f64,
     /// Per node `w r` and `w r / deg`, `r` its residual Laplacian coordinates.
     lap: Vec<[[f64; 3]; 2]>,
     lap_energy: Vec<f64>,
-    /// A step of the nodes (for `γ`).
-    disp: Vec<[f64; 3]>,
 }
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
