@@ -222,8 +222,8 @@ impl Factor {
             inv_diag,
         });
         rayon::join(
-            || sweep(Sweep::Down, &la, ya, 0, top_col, (&[], top_col), sa),
-            || sweep(Sweep::Down, &lb, yb, b_col, top_col, (&[], top_col), sb),
+            || sweep(Pass::down(&la, ya, 0, top_col, sa)),
+            || sweep(Pass::down(&lb, yb, b_col, top_col, sb)),
         );
         for ((y, a), b) in yt.iter_mut().zip(&sa.sink).zip(&sb.sink) {
             for k in 0..4 {
@@ -231,19 +231,11 @@ impl Factor {
                 y[k] += b[k];
             }
         }
-        sweep(
-            Sweep::Both,
-            &lt,
-            yt,
-            top_col,
-            usize::MAX,
-            (&[], top_col),
-            sa,
-        );
+        sweep(Pass::both(&lt, yt, top_col, sa));
         let yt = &*yt;
         rayon::join(
-            || sweep(Sweep::Up, &la, ya, 0, top_col, (yt, top_col), sa),
-            || sweep(Sweep::Up, &lb, yb, b_col, top_col, (yt, top_col), sb),
+            || sweep(Pass::up(&la, ya, 0, (yt, top_col), sa)),
+            || sweep(Pass::up(&lb, yb, b_col, (yt, top_col), sb)),
         );
     }
 }
@@ -259,52 +251,106 @@ enum Sweep {
     Both,
 }
 
-/// One group's substitutions on `y` (its rows, from `y0`), in the AVX2 build when the CPU
-/// has it: the same code compiled twice, without FMA, so the same bits either way. (A
-/// function of its own, not a closure of one with the feature: a closure does not inherit
-/// it, and the kernels inlined into it would be built for baseline SSE2.)
-fn sweep(
+/// One group's substitutions: on `y` (its rows, from `y0`), the sums into rows from `top`
+/// on going to the scratch's sink (forward), the rows past `y`'s end read from `above`
+/// (backward).
+struct Pass<'a> {
     how: Sweep,
-    l: &Lower,
-    y: &mut [[f64; 4]],
+    l: &'a Lower<'a>,
+    y: &'a mut [[f64; 4]],
     y0: usize,
     top: usize,
-    above: (&[[f64; 4]], usize),
-    s: &mut Scratch,
-) {
+    above: (&'a [[f64; 4]], usize),
+    s: &'a mut Scratch,
+}
+
+impl<'a> Pass<'a> {
+    /// Forward.
+    fn down(
+        l: &'a Lower<'a>,
+        y: &'a mut [[f64; 4]],
+        y0: usize,
+        top: usize,
+        s: &'a mut Scratch,
+    ) -> Self {
+        let (how, above) = (Sweep::Down, (&[][..], top));
+        Pass {
+            how,
+            l,
+            y,
+            y0,
+            top,
+            above,
+            s,
+        }
+    }
+
+    /// Backward.
+    fn up(
+        l: &'a Lower<'a>,
+        y: &'a mut [[f64; 4]],
+        y0: usize,
+        above: (&'a [[f64; 4]], usize),
+        s: &'a mut Scratch,
+    ) -> Self {
+        let (how, top) = (Sweep::Up, above.1);
+        Pass {
+            how,
+            l,
+            y,
+            y0,
+            top,
+            above,
+            s,
+        }
+    }
+
+    /// Forward then backward, over the whole of `y` (the top).
+    fn both(l: &'a Lower<'a>, y: &'a mut [[f64; 4]], y0: usize, s: &'a mut Scratch) -> Self {
+        let (how, top, above) = (Sweep::Both, usize::MAX, (&[][..], y0));
+        Pass {
+            how,
+            l,
+            y,
+            y0,
+            top,
+            above,
+            s,
+        }
+    }
+}
+
+/// Runs a [`Pass`], in the AVX2 build when the CPU has it: the same code compiled twice,
+/// without FMA, so the same bits either way. (A function of its own, not a closure of one
+/// with the feature: a closure does not inherit it, and the kernels inlined into it would
+/// be built for baseline SSE2.)
+fn sweep(p: Pass) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above).
-        return unsafe { sweep_avx2(how, l, y, y0, top, above, s) };
+        return unsafe { sweep_avx2(p) };
     }
-    sweep_body(how, l, y, y0, top, above, s)
+    sweep_body(p)
 }
 
 /// [`sweep_body`] compiled with AVX2 (and without FMA).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn sweep_avx2(
-    how: Sweep,
-    l: &Lower,
-    y: &mut [[f64; 4]],
-    y0: usize,
-    top: usize,
-    above: (&[[f64; 4]], usize),
-    s: &mut Scratch,
-) {
-    sweep_body(how, l, y, y0, top, above, s)
+unsafe fn sweep_avx2(p: Pass) {
+    sweep_body(p)
 }
 
 #[inline(always)]
-fn sweep_body(
-    how: Sweep,
-    l: &Lower,
-    y: &mut [[f64; 4]],
-    y0: usize,
-    top: usize,
-    above: (&[[f64; 4]], usize),
-    s: &mut Scratch,
-) {
+fn sweep_body(p: Pass) {
+    let Pass {
+        how,
+        l,
+        y,
+        y0,
+        top,
+        above,
+        s,
+    } = p;
     if how != Sweep::Up {
         if how == Sweep::Down {
             s.sink.fill([0.0; 4]);
