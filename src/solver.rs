@@ -895,9 +895,35 @@ fn pdot(a: &[f64], b: &[f64]) -> f64 {
     let parts: Vec<f64> = a
         .par_chunks(BLOCK)
         .zip(b.par_chunks(BLOCK))
-        .map(|(a, b)| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>())
+        .map(|(a, b)| dot_block(a, b))
         .collect();
     parts.iter().sum()
+}
+
+/// `Σ a·b` over one block in eight interleaved partial sums, added pairwise at the end:
+/// independent chains the compiler vectorises, where one running sum would wait on
+/// every add (the dot products were latency-bound, not bandwidth-bound).
+fn dot_block<A: Copy + Into<f64>, B: Copy + Into<f64>>(a: &[A], b: &[B]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k].into() * y[k].into();
+        }
+    }
+    for (k, (&x, &y)) in ra.iter().zip(rb).enumerate() {
+        acc[k] += x.into() * y.into();
+    }
+    let q = [
+        acc[0] + acc[4],
+        acc[1] + acc[5],
+        acc[2] + acc[6],
+        acc[3] + acc[7],
+    ];
+    (q[0] + q[2]) + (q[1] + q[3])
 }
 
 /// [`pdot`] of two single-precision vectors, in double.
@@ -906,12 +932,7 @@ fn pdot32(a: &[f32], b: &[f32]) -> f64 {
     let parts: Vec<f64> = a
         .par_chunks(BLOCK)
         .zip(b.par_chunks(BLOCK))
-        .map(|(a, b)| {
-            a.iter()
-                .zip(b)
-                .map(|(&x, &y)| x as f64 * y as f64)
-                .sum::<f64>()
-        })
+        .map(|(a, b)| dot_block(a, b))
         .collect();
     parts.iter().sum()
 }
@@ -937,9 +958,7 @@ fn update_dot(q: &mut [f64], c: f64, ax: Option<(f64, &[f32])>, d: Option<&[f32]
                     *qi += a * xi as f64;
                 }
             }
-            d.map_or(0.0, |d| {
-                q.iter().zip(&d[r]).map(|(x, &y)| x * y as f64).sum::<f64>()
-            })
+            d.map_or(0.0, |d| dot_block(q, &d[r]))
         })
         .collect();
     parts.iter().sum()

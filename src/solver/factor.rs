@@ -26,8 +26,11 @@
 //!   backwards, the separator, then the two parts. The parts' updates to the separator go
 //!   to one buffer each and are added in a fixed order, so the result is the same bits on
 //!   one thread or two;
-//! * AVX2 when the CPU has it, chosen at run time: the same code compiled twice, without
-//!   FMA, so the same bits as without.
+//! * AVX2 when the CPU has it, chosen at run time: the sweeps compiled twice, the AVX2
+//!   build's row kernels written in intrinsics (left to the compiler, the backward kernel's
+//!   accumulators came out scalar and spilled to the stack: half a solve's time), each
+//!   lane's products and sums those of the portable kernels in the same order, without
+//!   FMA, so the same bits (tested).
 
 use faer::sparse::SparseColMat;
 use faer::Side;
@@ -65,6 +68,8 @@ pub(super) struct Factor {
     inv_diag: Vec<f64>,
     work: Vec<[f64; 4]>,
     scratch: [Scratch; 2],
+    /// The substitutions in their AVX2 build (the CPU has it; tests may turn it off).
+    avx2: bool,
 }
 
 impl Factor {
@@ -178,6 +183,7 @@ impl Factor {
             inv_diag,
             work: vec![[0.0; 4]; n],
             scratch,
+            avx2: has_avx2(),
         })
     }
 
@@ -220,6 +226,7 @@ impl Factor {
             pattern: &g.pattern,
             values: &g.values,
             inv_diag,
+            avx2: self.avx2,
         });
         rayon::join(
             || sweep(Pass::down(&la, ya, 0, top_col, sa)),
@@ -326,22 +333,34 @@ impl<'a> Pass<'a> {
 /// be built for baseline SSE2.)
 fn sweep(p: Pass) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just above).
+    if p.l.avx2 {
+        // SAFETY: set only when the CPU has AVX2 ([`has_avx2`]).
         return unsafe { sweep_avx2(p) };
     }
-    sweep_body(p)
+    sweep_body::<false>(p)
+}
+
+/// Whether this CPU runs the substitutions' AVX2 build.
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx2");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// [`sweep_body`] compiled with AVX2 (and without FMA).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn sweep_avx2(p: Pass) {
-    sweep_body(p)
+    sweep_body::<true>(p)
 }
 
+/// A [`Pass`]; with `AVX`, its row kernels written with AVX2 intrinsics (the same
+/// operations in the same order as the portable ones, so the same bits), for the AVX2
+/// build alone: left to the compiler, the backward kernel's `G` accumulators of four lanes
+/// came out as scalar code spilled to the stack, half of a solve's time.
 #[inline(always)]
-fn sweep_body(p: Pass) {
+fn sweep_body<const AVX: bool>(p: Pass) {
     let Pass {
         how,
         l,
@@ -356,12 +375,12 @@ fn sweep_body(p: Pass) {
             s.sink.fill([0.0; 4]);
         }
         for node in l.nodes {
-            forward(node, y, y0, top, s, l);
+            forward::<AVX>(node, y, y0, top, s, l);
         }
     }
     if how != Sweep::Down {
         for node in l.nodes.iter().rev() {
-            backward(node, y, y0, above, s, l);
+            backward::<AVX>(node, y, y0, above, s, l);
         }
     }
 }
@@ -405,6 +424,8 @@ struct Lower<'a> {
     pattern: &'a [u32],
     values: &'a [Val],
     inv_diag: &'a [f64],
+    /// Only when the CPU has AVX2.
+    avx2: bool,
 }
 
 impl Lower<'_> {
@@ -430,7 +451,7 @@ impl Lower<'_> {
 /// block, then `y_r −= Σ_j L_rj y_j` for the rows below, those from `top` on into the
 /// scratch's sink instead (`y_r += sink_r` later).
 #[inline(always)]
-fn forward(
+fn forward<const AVX: bool>(
     node: &Supernode,
     y: &mut [[f64; 4]],
     y0: usize,
@@ -448,18 +469,17 @@ fn forward(
         for j in g0..g0 + g {
             let col = &block[j * h..j * h + g0 + g];
             let d = inv[j];
-            let yj = yb[j].map(|v| v * d);
+            let yj = scale::<AVX>(yb[j], d);
             yb[j] = yj;
             for (yi, &l) in yb[j + 1..g0 + g].iter_mut().zip(&col[j + 1..]) {
-                for k in 0..4 {
-                    yi[k] -= l as f64 * yj[k];
-                }
+                sub_scaled::<AVX>(yi, l as f64, &yj);
             }
         }
         let (done, rest) = yb.split_at_mut(g0 + g);
         if !rest.is_empty() {
             by_width!(
                 g,
+                AVX,
                 below_into,
                 &block[g0 * h + g0 + g..],
                 h,
@@ -474,7 +494,7 @@ fn forward(
         let g = (w - g0).min(GROUP);
         let cols = &block[g0 * h + w..];
         let d = &diag[g0..g0 + g];
-        by_width!(g, below, cols, h, d, t, g0 == 0);
+        by_width!(g, AVX, below, cols, h, d, t, g0 == 0);
     }
     for (tr, &r) in t.iter().zip(rows) {
         let r = r as usize;
@@ -483,16 +503,14 @@ fn forward(
         } else {
             &mut s.sink[r - top]
         };
-        for k in 0..4 {
-            yr[k] -= tr[k];
-        }
+        sub_scaled::<AVX>(yr, 1.0, tr);
     }
 }
 
 /// The backward substitution of one supernode on `y` (the rows from `y0`), the rows
 /// below it read from `y` or, past its end, from `top` (the rows from `top0`).
 #[inline(always)]
-fn backward(
+fn backward<const AVX: bool>(
     node: &Supernode,
     y: &mut [[f64; 4]],
     y0: usize,
@@ -517,11 +535,20 @@ fn backward(
     let yb = &mut y[c0..c0 + w];
     for g0 in (0..w).step_by(GROUP).rev() {
         let g = (w - g0).min(GROUP);
-        by_width!(g, above, &block[g0 * h + w..], h, t, &mut yb[g0..g0 + g]);
+        by_width!(
+            g,
+            AVX,
+            above,
+            &block[g0 * h + w..],
+            h,
+            t,
+            &mut yb[g0..g0 + g]
+        );
         let (head, rest) = yb.split_at_mut(g0 + g);
         if !rest.is_empty() {
             by_width!(
                 g,
+                AVX,
                 above,
                 &block[g0 * h + g0 + g..],
                 h,
@@ -533,29 +560,50 @@ fn backward(
             let col = &block[j * h..j * h + g0 + g];
             let mut xj = yb[j];
             for (xi, &l) in yb[j + 1..g0 + g].iter().zip(&col[j + 1..]) {
-                for k in 0..4 {
-                    xj[k] -= l as f64 * xi[k];
-                }
+                sub_scaled::<AVX>(&mut xj, l as f64, xi);
             }
-            let d = inv[j];
-            yb[j] = xj.map(|v| v * d);
+            yb[j] = scale::<AVX>(xj, inv[j]);
         }
     }
 }
 
-/// `f::<g>(args)` for a group of `g` ≤ [`GROUP`] columns: the sums' loop bodies are
-/// specialised by width, so they stay in registers.
+/// `y −= l x`, lane by lane (with `l` = 1, `y −= x`: the product is exact).
+#[inline(always)]
+fn sub_scaled<const AVX: bool>(y: &mut [f64; 4], l: f64, x: &[f64; 4]) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: as in `below_into`.
+        return unsafe { avx2::sub_scaled(y, l, x) };
+    }
+    for k in 0..4 {
+        y[k] -= l * x[k];
+    }
+}
+
+/// `x d`, lane by lane.
+#[inline(always)]
+fn scale<const AVX: bool>(x: [f64; 4], d: f64) -> [f64; 4] {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: as in `below_into`.
+        return unsafe { avx2::scale(x, d) };
+    }
+    x.map(|v| v * d)
+}
+
+/// `f::<g, avx>(args)` for a group of `g` ≤ [`GROUP`] columns: the sums' loop bodies
+/// are specialised by width, so they stay in registers.
 macro_rules! by_width {
-    ($g:expr, $f:ident, $($a:expr),*) => {
+    ($g:expr, $avx:ident, $f:ident, $($a:expr),*) => {
         match $g {
-            1 => $f::<1>($($a),*),
-            2 => $f::<2>($($a),*),
-            3 => $f::<3>($($a),*),
-            4 => $f::<4>($($a),*),
-            5 => $f::<5>($($a),*),
-            6 => $f::<6>($($a),*),
-            7 => $f::<7>($($a),*),
-            _ => $f::<GROUP>($($a),*),
+            1 => $f::<1, $avx>($($a),*),
+            2 => $f::<2, $avx>($($a),*),
+            3 => $f::<3, $avx>($($a),*),
+            4 => $f::<4, $avx>($($a),*),
+            5 => $f::<5, $avx>($($a),*),
+            6 => $f::<6, $avx>($($a),*),
+            7 => $f::<7, $avx>($($a),*),
+            _ => $f::<GROUP, $avx>($($a),*),
         }
     };
 }
@@ -564,7 +612,17 @@ use by_width;
 /// The rows of a diagonal block after a group of `G` of its columns, in the forward
 /// substitution: `y_r −= Σ_j L_rj y_j`, the sum in column order; `cols` as [`below`]'s.
 #[inline(always)]
-fn below_into<const G: usize>(cols: &[Val], h: usize, top: &[[f64; 4]], y: &mut [[f64; 4]]) {
+fn below_into<const G: usize, const AVX: bool>(
+    cols: &[Val],
+    h: usize,
+    top: &[[f64; 4]],
+    y: &mut [[f64; 4]],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: AVX is set only in the AVX2 build, run when the CPU has it.
+        return unsafe { avx2::below_into::<G>(cols, h, top, y) };
+    }
     let x: [[f64; 4]; G] = std::array::from_fn(|j| top[j]);
     let cols: [&[Val]; G] = std::array::from_fn(|j| &cols[j * h..j * h + y.len()]);
     for (r, yr) in y.iter_mut().enumerate() {
@@ -585,13 +643,18 @@ fn below_into<const G: usize>(cols: &[Val], h: usize, top: &[[f64; 4]], y: &mut 
 /// its columns: `t_r = (t_r or 0) + Σ_j L_rj y_j`, the sum in column order; `cols` starts
 /// at the first column's first row below the block, each column `h` long.
 #[inline(always)]
-fn below<const G: usize>(
+fn below<const G: usize, const AVX: bool>(
     cols: &[Val],
     h: usize,
     top: &[[f64; 4]],
     t: &mut [[f64; 4]],
     first: bool,
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: as in `below_into`.
+        return unsafe { avx2::below::<G>(cols, h, top, t, first) };
+    }
     let y: [[f64; 4]; G] = std::array::from_fn(|j| top[j]);
     let cols: [&[Val]; G] = std::array::from_fn(|j| &cols[j * h..j * h + t.len()]);
     for (r, tr) in t.iter_mut().enumerate() {
@@ -608,7 +671,17 @@ fn below<const G: usize>(
 
 /// The same in the backward substitution: `x_j −= Σ_r L_rj x_r`, each sum in row order.
 #[inline(always)]
-fn above<const G: usize>(cols: &[Val], h: usize, t: &[[f64; 4]], top: &mut [[f64; 4]]) {
+fn above<const G: usize, const AVX: bool>(
+    cols: &[Val],
+    h: usize,
+    t: &[[f64; 4]],
+    top: &mut [[f64; 4]],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: as in `below_into`.
+        return unsafe { avx2::above::<G>(cols, h, t, top) };
+    }
     let cols: [&[Val]; G] = std::array::from_fn(|j| &cols[j * h..j * h + t.len()]);
     let mut acc = [[0.0f64; 4]; G];
     for (r, tr) in t.iter().enumerate() {
@@ -622,6 +695,126 @@ fn above<const G: usize>(cols: &[Val], h: usize, t: &[[f64; 4]], top: &mut [[f64
     for (x, a) in top.iter_mut().zip(&acc) {
         for k in 0..4 {
             x[k] -= a[k];
+        }
+    }
+}
+
+/// The row kernels in AVX2 intrinsics: each lane's operations those of the portable
+/// kernels above, in the same order (a product, then a sum; no FMA), so the same bits.
+/// The reads are bounds-checked once per call, by the asserts.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::Val;
+    use std::arch::x86_64::*;
+
+    /// `G` columns' values in row `r` of `cols` (each `h` long), each as four lanes.
+    #[inline(always)]
+    unsafe fn lanes<const G: usize>(c: *const Val, h: usize, r: usize) -> [__m256d; G] {
+        std::array::from_fn(|j| _mm256_set1_pd(*c.add(j * h + r) as f64))
+    }
+
+    #[inline(always)]
+    unsafe fn load(v: &[f64; 4]) -> __m256d {
+        _mm256_loadu_pd(v.as_ptr())
+    }
+
+    #[inline(always)]
+    unsafe fn store(v: &mut [f64; 4], x: __m256d) {
+        _mm256_storeu_pd(v.as_mut_ptr(), x)
+    }
+
+    /// [`super::sub_scaled`].
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) unsafe fn sub_scaled(y: &mut [f64; 4], l: f64, x: &[f64; 4]) {
+        store(
+            y,
+            _mm256_sub_pd(load(y), _mm256_mul_pd(_mm256_set1_pd(l), load(x))),
+        );
+    }
+
+    /// [`super::scale`].
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) unsafe fn scale(x: [f64; 4], d: f64) -> [f64; 4] {
+        let mut out = [0.0; 4];
+        store(&mut out, _mm256_mul_pd(load(&x), _mm256_set1_pd(d)));
+        out
+    }
+
+    /// The columns' reach: `G` columns `h` apart, `m` rows each, within `cols`.
+    #[inline(always)]
+    fn check<const G: usize>(cols: &[Val], h: usize, m: usize) {
+        assert!(m == 0 || G == 0 || (G - 1) * h + m <= cols.len());
+    }
+
+    /// [`super::below_into`].
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) unsafe fn below_into<const G: usize>(
+        cols: &[Val],
+        h: usize,
+        top: &[[f64; 4]],
+        y: &mut [[f64; 4]],
+    ) {
+        check::<G>(cols, h, y.len());
+        let x: [__m256d; G] = std::array::from_fn(|j| load(&top[j]));
+        let c = cols.as_ptr();
+        for (r, yr) in y.iter_mut().enumerate() {
+            let l = lanes::<G>(c, h, r);
+            let mut acc = _mm256_setzero_pd();
+            for j in 0..G {
+                acc = _mm256_add_pd(acc, _mm256_mul_pd(l[j], x[j]));
+            }
+            store(yr, _mm256_sub_pd(load(yr), acc));
+        }
+    }
+
+    /// [`super::below`].
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) unsafe fn below<const G: usize>(
+        cols: &[Val],
+        h: usize,
+        top: &[[f64; 4]],
+        t: &mut [[f64; 4]],
+        first: bool,
+    ) {
+        check::<G>(cols, h, t.len());
+        let y: [__m256d; G] = std::array::from_fn(|j| load(&top[j]));
+        let c = cols.as_ptr();
+        for (r, tr) in t.iter_mut().enumerate() {
+            let l = lanes::<G>(c, h, r);
+            let mut acc = if first { _mm256_setzero_pd() } else { load(tr) };
+            for j in 0..G {
+                acc = _mm256_add_pd(acc, _mm256_mul_pd(l[j], y[j]));
+            }
+            store(tr, acc);
+        }
+    }
+
+    /// [`super::above`].
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) unsafe fn above<const G: usize>(
+        cols: &[Val],
+        h: usize,
+        t: &[[f64; 4]],
+        top: &mut [[f64; 4]],
+    ) {
+        check::<G>(cols, h, t.len());
+        assert!(top.len() >= G);
+        let c = cols.as_ptr();
+        let mut acc = [_mm256_setzero_pd(); G];
+        for (r, tr) in t.iter().enumerate() {
+            let l = lanes::<G>(c, h, r);
+            let v = load(tr);
+            for j in 0..G {
+                acc[j] = _mm256_add_pd(acc[j], _mm256_mul_pd(l[j], v));
+            }
+        }
+        for (x, a) in top.iter_mut().zip(acc) {
+            store(x, _mm256_sub_pd(load(x), a));
         }
     }
 }
@@ -1070,6 +1263,13 @@ mod tests {
             let mut y = b.clone();
             pool.install(|| f.solve(&mut y));
             assert!(y == x, "{threads} threads");
+        }
+        // the portable build gives the same bits as the AVX2 one
+        if f.avx2 {
+            f.avx2 = false;
+            let mut y = b.clone();
+            f.solve(&mut y);
+            assert!(y == x, "portable build");
         }
     }
 
