@@ -20,8 +20,13 @@
 //!   16 MB of L3 here), so this halves what bounds it. The preconditioner is then `L̃L̃ᵀ`
 //!   for the rounded `L̃`: still symmetric positive definite, within f32's precision of
 //!   `K`;
-//! * the rows below a supernode's diagonal block are taken row by row over up to
-//!   [`GROUP`] of its columns, so the sums stay in registers;
+//! * the rows below a supernode's diagonal block (most of the factor) are taken four rows
+//!   at a time over up to [`GROUP`] of its columns, each right-hand side in an array of
+//!   its own (gathered and scattered by 4 × 4 transposes), so each value is converted
+//!   once for the three right-hand sides and no lane is idle: half the instructions of
+//!   taking them row by row with the three right-hand sides as lanes (10.5 M against
+//!   23.5 M a solve of the bench's net under cachegrind). Each column is padded with
+//!   zeros to a multiple of four rows. The diagonal blocks are still taken row by row;
 //! * the two parts are substituted on two threads (forward), then the separator;
 //!   backwards, the separator, then the two parts. The parts' updates to the separator go
 //!   to one buffer each and are added in a fixed order, so the result is the same bits on
@@ -39,20 +44,24 @@ use faer::Side;
 const GROUP: usize = 8;
 
 /// A supernode: columns `c0..c0 + w` (the diagonal block), then the rows
-/// `pattern[pat..pat + m]` below it; its values column-major from `val`, `w + m` a column.
+/// `pattern[pat..pat + m]` below it. Its values from `val`: the diagonal block
+/// column-major (`w` a column), then the rows below column-major, each column padded
+/// with zeros to `m4`, a multiple of 4 (the solves take the rows below four at a time).
 #[derive(Debug, Clone, Copy)]
 struct Supernode {
     c0: usize,
     w: usize,
     pat: usize,
     m: usize,
+    m4: usize,
     val: usize,
 }
 
-/// One thread's scratch: the rows below a supernode, and its sums into the top.
+/// One thread's scratch: the rows below a supernode, one array per right-hand side,
+/// and its sums into the top.
 #[derive(Default)]
 struct Scratch {
-    tmp: Vec<[f64; 4]>,
+    tmp: [Vec<f64>; 3],
     sink: Vec<[f64; 4]>,
 }
 
@@ -152,6 +161,7 @@ impl Factor {
                 w: ns,
                 pat: 0,
                 m: 0,
+                m4: 0,
                 val: 0,
             });
             for j in 0..ns {
@@ -168,11 +178,11 @@ impl Factor {
         let groups = [pa.group.0, pb.group.0, top.0];
         let longest = groups
             .iter()
-            .flat_map(|g| g.nodes.iter().map(|s| s.m))
+            .flat_map(|g| g.nodes.iter().map(|s| s.m4))
             .max()
             .unwrap_or(0);
         let scratch = [0, 1].map(|_| Scratch {
-            tmp: vec![[0.0; 4]; longest],
+            tmp: [0, 1, 2].map(|_| vec![0.0; longest]),
             sink: vec![[0.0; 4]; ns],
         });
         Ok(Factor {
@@ -396,19 +406,42 @@ struct Group {
 }
 
 impl Group {
-    /// The group of `nodes` (its columns contiguous, in order) with its factor's `values`,
+    /// The group of `nodes` (its columns contiguous, in order) with its factor's `values`
+    /// (each node's from its `val`, column-major, `w + m` a column; `m4` is set here),
     /// and one over each of its columns' diagonal entries, in column order.
-    fn new(nodes: Vec<Supernode>, pattern: Vec<u32>, values: &[f64]) -> (Group, Vec<f64>) {
+    fn new(mut nodes: Vec<Supernode>, pattern: Vec<u32>, values: &[f64]) -> (Group, Vec<f64>) {
         let inv = nodes
             .iter()
             .flat_map(|s| (0..s.w).map(move |j| 1.0 / values[s.val + j * (s.w + s.m) + j]))
             .collect();
-        let values = values.iter().map(|&v| v as Val).collect();
+        let size: usize = nodes
+            .iter()
+            .map(|s| s.w * (s.w + s.m.next_multiple_of(4)))
+            .sum();
+        let mut out: Vec<Val> = Vec::with_capacity(size);
+        for s in &mut nodes {
+            let (w, m, h) = (s.w, s.m, s.w + s.m);
+            let m4 = m.next_multiple_of(4);
+            let at = out.len();
+            for j in 0..w {
+                out.extend(
+                    values[s.val + j * h..s.val + j * h + w]
+                        .iter()
+                        .map(|&v| v as Val),
+                );
+            }
+            for j in 0..w {
+                let col = &values[s.val + j * h + w..s.val + (j + 1) * h];
+                out.extend(col.iter().map(|&v| v as Val));
+                out.extend(std::iter::repeat_n(0.0, m4 - m));
+            }
+            (s.m4, s.val) = (m4, at);
+        }
         (
             Group {
                 nodes,
                 pattern,
-                values,
+                values: out,
             },
             inv,
         )
@@ -429,19 +462,21 @@ struct Lower<'a> {
 }
 
 impl Lower<'_> {
-    /// A supernode's columns, rows below its diagonal block, column length, those rows,
-    /// its values, and one over its columns' diagonal entries.
+    /// A supernode's columns, rows below its diagonal block and their padded count, those
+    /// rows, its diagonal block's values and those of the rows below, and one over its
+    /// columns' diagonal entries.
     #[inline(always)]
     #[allow(clippy::type_complexity)]
-    fn parts(&self, node: &Supernode) -> (usize, usize, usize, &[u32], &[Val], &[f64]) {
-        let (w, m) = (node.w, node.m);
-        let h = w + m;
+    fn parts(&self, node: &Supernode) -> (usize, usize, usize, &[u32], &[Val], &[Val], &[f64]) {
+        let (w, m, m4) = (node.w, node.m, node.m4);
+        let d = node.val + w * w;
         (
             w,
             m,
-            h,
+            m4,
             &self.pattern[node.pat..node.pat + m],
-            &self.values[node.val..node.val + h * w],
+            &self.values[node.val..d],
+            &self.values[d..d + w * m4],
             &self.inv_diag[node.c0..node.c0 + w],
         )
     }
@@ -459,7 +494,7 @@ fn forward<const AVX: bool>(
     s: &mut Scratch,
     lower: &Lower,
 ) {
-    let (w, m, h, rows, block, inv) = lower.parts(node);
+    let (w, m, m4, rows, block, below_block, inv) = lower.parts(node);
     let c0 = node.c0 - y0;
     // the diagonal block, GROUP columns at a time: their own triangle, then the rows after
     // them, summed in registers
@@ -467,7 +502,7 @@ fn forward<const AVX: bool>(
     for g0 in (0..w).step_by(GROUP) {
         let g = (w - g0).min(GROUP);
         for j in g0..g0 + g {
-            let col = &block[j * h..j * h + g0 + g];
+            let col = &block[j * w..j * w + g0 + g];
             let d = inv[j];
             let yj = scale::<AVX>(yb[j], d);
             yb[j] = yj;
@@ -481,29 +516,55 @@ fn forward<const AVX: bool>(
                 g,
                 AVX,
                 below_into,
-                &block[g0 * h + g0 + g..],
-                h,
+                &block[g0 * w + g0 + g..],
+                w,
                 &done[g0..],
                 rest
             );
         }
     }
-    let t = &mut s.tmp[..m];
+    if m == 0 {
+        return;
+    }
+    let [t0, t1, t2] = &mut s.tmp;
+    let mut t = [&mut t0[..m4], &mut t1[..m4], &mut t2[..m4]];
     let diag = &y[c0..c0 + w];
     for g0 in (0..w).step_by(GROUP) {
         let g = (w - g0).min(GROUP);
-        let cols = &block[g0 * h + w..];
+        let cols = &below_block[g0 * m4..];
         let d = &diag[g0..g0 + g];
-        by_width!(g, AVX, below, cols, h, d, t, g0 == 0);
+        by_width!(g, AVX, below, cols, m4, d, &mut t, g0 == 0);
     }
-    for (tr, &r) in t.iter().zip(rows) {
+    let t = t.map(|tk| &*tk);
+    let mut i = 0;
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // four rows at a time, transposed in registers
+        while i + 4 <= m {
+            let mut dst: [*mut [f64; 4]; 4] = [std::ptr::null_mut(); 4];
+            for (d, &r) in dst.iter_mut().zip(&rows[i..i + 4]) {
+                let r = r as usize;
+                *d = if r < top {
+                    &mut y[r - y0]
+                } else {
+                    &mut s.sink[r - top]
+                };
+            }
+            // SAFETY: AVX2 build; the rows are distinct, so are the pointers
+            unsafe { avx2::scatter4(t, i, dst) };
+            i += 4;
+        }
+    }
+    for (i, &r) in rows.iter().enumerate().skip(i) {
         let r = r as usize;
         let yr = if r < top {
             &mut y[r - y0]
         } else {
             &mut s.sink[r - top]
         };
-        sub_scaled::<AVX>(yr, 1.0, tr);
+        for k in 0..3 {
+            yr[k] -= t[k][i];
+        }
     }
 }
 
@@ -518,46 +579,75 @@ fn backward<const AVX: bool>(
     s: &mut Scratch,
     lower: &Lower,
 ) {
-    let (w, m, h, rows, block, inv) = lower.parts(node);
+    let (w, m, m4, rows, block, below_block, inv) = lower.parts(node);
     let c0 = node.c0 - y0;
     let end = y.len();
-    let t = &mut s.tmp[..m];
-    for (tr, &r) in t.iter_mut().zip(rows) {
+    let [t0, t1, t2] = &mut s.tmp;
+    let mut t = [&mut t0[..m4], &mut t1[..m4], &mut t2[..m4]];
+    let mut i = 0;
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // four rows at a time, transposed in registers
+        while i + 4 <= m {
+            let mut src: [&[f64; 4]; 4] = [&[0.0; 4]; 4];
+            for (v, &r) in src.iter_mut().zip(&rows[i..i + 4]) {
+                let r = r as usize;
+                *v = if r < y0 + end {
+                    &y[r - y0]
+                } else {
+                    &top[r - top0]
+                };
+            }
+            // SAFETY: AVX2 build
+            unsafe { avx2::gather4(src, &mut t, i) };
+            i += 4;
+        }
+    }
+    for (i, &r) in rows.iter().enumerate().skip(i) {
         let r = r as usize;
-        *tr = if r < y0 + end {
+        let v = if r < y0 + end {
             y[r - y0]
         } else {
             top[r - top0]
         };
+        for k in 0..3 {
+            t[k][i] = v[k];
+        }
     }
+    for tk in &mut t {
+        tk[m..].fill(0.0);
+    }
+    let t = t.map(|tk| &*tk);
     // GROUP columns at a time from the last: the rows below, the diagonal block's rows
     // after them (final already), then their own triangle
     let yb = &mut y[c0..c0 + w];
     for g0 in (0..w).step_by(GROUP).rev() {
         let g = (w - g0).min(GROUP);
-        by_width!(
-            g,
-            AVX,
-            above,
-            &block[g0 * h + w..],
-            h,
-            t,
-            &mut yb[g0..g0 + g]
-        );
+        if m > 0 {
+            by_width!(
+                g,
+                AVX,
+                above_rows,
+                &below_block[g0 * m4..],
+                m4,
+                t,
+                &mut yb[g0..g0 + g]
+            );
+        }
         let (head, rest) = yb.split_at_mut(g0 + g);
         if !rest.is_empty() {
             by_width!(
                 g,
                 AVX,
                 above,
-                &block[g0 * h + g0 + g..],
-                h,
+                &block[g0 * w + g0 + g..],
+                w,
                 rest,
                 &mut head[g0..]
             );
         }
         for j in (g0..g0 + g).rev() {
-            let col = &block[j * h..j * h + g0 + g];
+            let col = &block[j * w..j * w + g0 + g];
             let mut xj = yb[j];
             for (xi, &l) in yb[j + 1..g0 + g].iter().zip(&col[j + 1..]) {
                 sub_scaled::<AVX>(&mut xj, l as f64, xi);
@@ -640,14 +730,16 @@ fn below_into<const G: usize, const AVX: bool>(
 }
 
 /// The rows below a supernode's diagonal block in the forward substitution, for `G` of
-/// its columns: `t_r = (t_r or 0) + Σ_j L_rj y_j`, the sum in column order; `cols` starts
-/// at the first column's first row below the block, each column `h` long.
+/// its columns: `t_kr = (t_kr or 0) + Σ_j L_rj y_jk` for each right-hand side `k`, the
+/// sum in column order; `cols` starts at the first column's first row below the block,
+/// each column `h` long (a multiple of 4, as `t`'s). Vectorised over the rows: each
+/// value is read once for the three right-hand sides.
 #[inline(always)]
 fn below<const G: usize, const AVX: bool>(
     cols: &[Val],
     h: usize,
     top: &[[f64; 4]],
-    t: &mut [[f64; 4]],
+    t: &mut [&mut [f64]; 3],
     first: bool,
 ) {
     #[cfg(target_arch = "x86_64")]
@@ -655,17 +747,46 @@ fn below<const G: usize, const AVX: bool>(
         // SAFETY: as in `below_into`.
         return unsafe { avx2::below::<G>(cols, h, top, t, first) };
     }
-    let y: [[f64; 4]; G] = std::array::from_fn(|j| top[j]);
-    let cols: [&[Val]; G] = std::array::from_fn(|j| &cols[j * h..j * h + t.len()]);
-    for (r, tr) in t.iter_mut().enumerate() {
-        let mut acc = if first { [0.0; 4] } else { *tr };
-        for j in 0..G {
-            let l = cols[j][r] as f64;
-            for k in 0..4 {
-                acc[k] += l * y[j][k];
+    let cols: [&[Val]; G] = std::array::from_fn(|j| &cols[j * h..j * h + t[0].len()]);
+    for (k, tk) in t.iter_mut().enumerate() {
+        let y: [f64; G] = std::array::from_fn(|j| top[j][k]);
+        for (r, tr) in tk.iter_mut().enumerate() {
+            let mut acc = if first { 0.0 } else { *tr };
+            for j in 0..G {
+                acc += cols[j][r] as f64 * y[j];
             }
+            *tr = acc;
         }
-        *tr = acc;
+    }
+}
+
+/// The rows below a supernode's diagonal block in the backward substitution, for `G` of
+/// its columns: `x_jk −= Σ_r L_rj t_kr`, each sum in four partial sums (the rows `r`
+/// mod 4, in row order) added as `(s₀ + s₁) + (s₂ + s₃)`; `cols` and `t` as [`below`]'s.
+#[inline(always)]
+fn above_rows<const G: usize, const AVX: bool>(
+    cols: &[Val],
+    h: usize,
+    t: [&[f64]; 3],
+    top: &mut [[f64; 4]],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: as in `below_into`.
+        return unsafe { avx2::above_rows::<G>(cols, h, t, top) };
+    }
+    let m4 = t[0].len();
+    for (j, x) in top.iter_mut().enumerate().take(G) {
+        let col = &cols[j * h..j * h + m4];
+        for k in 0..3 {
+            let mut acc = [0.0; 4];
+            for (l, tk) in col.chunks_exact(4).zip(t[k].chunks_exact(4)) {
+                for lane in 0..4 {
+                    acc[lane] += l[lane] as f64 * tk[lane];
+                }
+            }
+            x[k] -= (acc[0] + acc[1]) + (acc[2] + acc[3]);
+        }
     }
 }
 
@@ -770,6 +891,12 @@ mod avx2 {
         }
     }
 
+    /// Four rows of column `j` (`h` long) from row `r`.
+    #[inline(always)]
+    unsafe fn rows4(c: *const Val, h: usize, j: usize, r: usize) -> __m256d {
+        _mm256_cvtps_pd(_mm_loadu_ps(c.add(j * h + r)))
+    }
+
     /// [`super::below`].
     #[target_feature(enable = "avx2")]
     #[inline]
@@ -777,20 +904,154 @@ mod avx2 {
         cols: &[Val],
         h: usize,
         top: &[[f64; 4]],
-        t: &mut [[f64; 4]],
+        t: &mut [&mut [f64]; 3],
         first: bool,
     ) {
-        check::<G>(cols, h, t.len());
-        let y: [__m256d; G] = std::array::from_fn(|j| load(&top[j]));
+        let m4 = t[0].len();
+        assert!(m4 % 4 == 0 && t[1].len() == m4 && t[2].len() == m4 && top.len() >= G);
+        check::<G>(cols, h, m4);
         let c = cols.as_ptr();
-        for (r, tr) in t.iter_mut().enumerate() {
-            let l = lanes::<G>(c, h, r);
-            let mut acc = if first { _mm256_setzero_pd() } else { load(tr) };
+        // (loops, not closures: a closure does not inherit the AVX2 feature)
+        let mut y = [[_mm256_setzero_pd(); G]; 3];
+        for k in 0..3 {
             for j in 0..G {
-                acc = _mm256_add_pd(acc, _mm256_mul_pd(l[j], y[j]));
+                y[k][j] = _mm256_set1_pd(top[j][k]);
             }
-            store(tr, acc);
         }
+        let [t0, t1, t2] = t;
+        let tp = [t0.as_mut_ptr(), t1.as_mut_ptr(), t2.as_mut_ptr()];
+        for r4 in 0..m4 / 4 {
+            let r = 4 * r4;
+            let mut l = [_mm256_setzero_pd(); G];
+            for j in 0..G {
+                l[j] = rows4(c, h, j, r);
+            }
+            for k in 0..3 {
+                let mut acc = if first {
+                    _mm256_setzero_pd()
+                } else {
+                    _mm256_loadu_pd(tp[k].add(r))
+                };
+                for j in 0..G {
+                    acc = _mm256_add_pd(acc, _mm256_mul_pd(l[j], y[k][j]));
+                }
+                _mm256_storeu_pd(tp[k].add(r), acc);
+            }
+        }
+    }
+
+    /// [`super::above_rows`]: four columns at a time, so the sums stay in registers.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) unsafe fn above_rows<const G: usize>(
+        cols: &[Val],
+        h: usize,
+        t: [&[f64]; 3],
+        top: &mut [[f64; 4]],
+    ) {
+        let m4 = t[0].len();
+        assert!(m4 % 4 == 0 && t[1].len() == m4 && t[2].len() == m4 && top.len() >= G);
+        check::<G>(cols, h, m4);
+        let c = cols.as_ptr();
+        let mut j0 = 0;
+        while j0 < G {
+            match G - j0 {
+                1 => above4::<1>(c, h, j0, t, top),
+                2 => above4::<2>(c, h, j0, t, top),
+                3 => above4::<3>(c, h, j0, t, top),
+                _ => above4::<4>(c, h, j0, t, top),
+            }
+            j0 += 4;
+        }
+    }
+
+    /// [`above_rows`] for the `W` ≤ 4 columns from `j0`.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn above4<const W: usize>(
+        c: *const Val,
+        h: usize,
+        j0: usize,
+        t: [&[f64]; 3],
+        top: &mut [[f64; 4]],
+    ) {
+        let m4 = t[0].len();
+        let mut acc = [[_mm256_setzero_pd(); 3]; W];
+        let tp = [t[0].as_ptr(), t[1].as_ptr(), t[2].as_ptr()];
+        for r4 in 0..m4 / 4 {
+            let r = 4 * r4;
+            let v = [
+                _mm256_loadu_pd(tp[0].add(r)),
+                _mm256_loadu_pd(tp[1].add(r)),
+                _mm256_loadu_pd(tp[2].add(r)),
+            ];
+            for j in 0..W {
+                let l = rows4(c, h, j0 + j, r);
+                for k in 0..3 {
+                    acc[j][k] = _mm256_add_pd(acc[j][k], _mm256_mul_pd(l, v[k]));
+                }
+            }
+        }
+        for j in 0..W {
+            // (a₀ + a₁) + (a₂ + a₃) for the three sums at once, the fourth lane zero
+            let p = _mm256_hadd_pd(acc[j][0], acc[j][1]);
+            let q = _mm256_hadd_pd(acc[j][2], _mm256_setzero_pd());
+            let lo = _mm256_permute2f128_pd::<0x20>(p, q);
+            let hi = _mm256_permute2f128_pd::<0x31>(p, q);
+            let x = &mut top[j0 + j];
+            store(x, _mm256_sub_pd(load(x), _mm256_add_pd(lo, hi)));
+        }
+    }
+
+    /// `*dst[i] −= (t₀, t₁, t₂, 0)` of row `at + i`, for four rows.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) unsafe fn scatter4(t: [&[f64]; 3], at: usize, dst: [*mut [f64; 4]; 4]) {
+        assert!(at + 4 <= t[0].len() && at + 4 <= t[1].len() && at + 4 <= t[2].len());
+        let a = _mm256_loadu_pd(t[0].as_ptr().add(at));
+        let b = _mm256_loadu_pd(t[1].as_ptr().add(at));
+        let c = _mm256_loadu_pd(t[2].as_ptr().add(at));
+        let z = _mm256_setzero_pd();
+        let (u0, u1) = (_mm256_unpacklo_pd(a, b), _mm256_unpackhi_pd(a, b));
+        let (v0, v1) = (_mm256_unpacklo_pd(c, z), _mm256_unpackhi_pd(c, z));
+        let r = [
+            _mm256_permute2f128_pd::<0x20>(u0, v0),
+            _mm256_permute2f128_pd::<0x20>(u1, v1),
+            _mm256_permute2f128_pd::<0x31>(u0, v0),
+            _mm256_permute2f128_pd::<0x31>(u1, v1),
+        ];
+        for i in 0..4 {
+            let y = &mut *dst[i];
+            store(y, _mm256_sub_pd(load(y), r[i]));
+        }
+    }
+
+    /// Rows `at..at + 4` of `t` (its three arrays) from the first three lanes of `src`.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(super) unsafe fn gather4(src: [&[f64; 4]; 4], t: &mut [&mut [f64]; 3], at: usize) {
+        assert!(at + 4 <= t[0].len() && at + 4 <= t[1].len() && at + 4 <= t[2].len());
+        let y = [load(src[0]), load(src[1]), load(src[2]), load(src[3])];
+        let (u0, u1) = (
+            _mm256_unpacklo_pd(y[0], y[1]),
+            _mm256_unpackhi_pd(y[0], y[1]),
+        );
+        let (u2, u3) = (
+            _mm256_unpacklo_pd(y[2], y[3]),
+            _mm256_unpackhi_pd(y[2], y[3]),
+        );
+        _mm256_storeu_pd(
+            t[0].as_mut_ptr().add(at),
+            _mm256_permute2f128_pd::<0x20>(u0, u2),
+        );
+        _mm256_storeu_pd(
+            t[1].as_mut_ptr().add(at),
+            _mm256_permute2f128_pd::<0x20>(u1, u3),
+        );
+        _mm256_storeu_pd(
+            t[2].as_mut_ptr().add(at),
+            _mm256_permute2f128_pd::<0x31>(u0, u2),
+        );
     }
 
     /// [`super::above`].
@@ -1135,6 +1396,7 @@ impl Ctx<'_> {
                     w: w1,
                     pat,
                     m: h - w1,
+                    m4: 0,
                     val,
                 });
             }
