@@ -62,7 +62,7 @@ pub struct SpringSystem {
     /// Where the nodes were before the fixed ones were moved to their positions, if known:
     /// L-BFGS then starts the free nodes carried along, by the displacement field that
     /// extends the fixed nodes' moves with the least rest-stiffness energy
-    /// (`K_ff u_f = −K_fc u_c`, one solve with the preconditioner's factor), instead of
+    /// (`K_ff u_f = −K_fc u_c`, solved with the preconditioner's factor and refined once), instead of
     /// where they are. A prescribed patch then drags its surroundings with it from the
     /// first iteration (30 instead of 48 iterations for the solver bench's 20 mm push).
     pub reference: Option<Vec<[f64; 3]>>,
@@ -633,48 +633,66 @@ impl SpringSystem {
         x: &mut [[f64; 3]],
     ) {
         let nf = order.len();
-        let u = |i: u32| -> [f64; 3] {
-            if self.fixed[i as usize] {
-                let (p, r) = (self.positions[i as usize], reference[i as usize]);
-                [p[0] - r[0], p[1] - r[1], p[2] - r[2]]
-            } else {
-                [0.0; 3]
-            }
-        };
-        // each spring's a·u_c, then per free node −Σ k a_i (a·u_c), gathered in order
-        let c: Vec<[f64; 3]> = self
-            .springs
-            .par_iter()
-            .with_min_len(4096)
-            .map(|s| {
-                let mut d = u(s.a).map(|v| -v);
-                for &(m, w) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
-                    let q = u(m);
-                    for k in 0..3 {
-                        d[k] += w * q[k];
-                    }
+        let n = self.positions.len();
+        // the displacement: the fixed nodes' move, the free nodes' so far
+        let mut u: Vec<[f64; 3]> = (0..n)
+            .map(|i| {
+                if self.fixed[i] {
+                    let (p, r) = (self.positions[i], reference[i]);
+                    [p[0] - r[0], p[1] - r[1], p[2] - r[2]]
+                } else {
+                    [0.0; 3]
                 }
-                d.map(|v| s.k * v)
             })
             .collect();
+        // the stiffness's shift on the free nodes (as in `stiffness`)
+        let eps = 1e-9 * self.springs.iter().map(|s| s.k).fold(1e-12, f64::max);
         let mut rhs = vec![0.0; 3 * nf];
-        fill_columns(&mut rhs, order, |i| {
-            let mut acc = [0.0; 3];
-            for &(si, wt) in
-                &plan.inc[plan.off[i as usize] as usize..plan.off[i as usize + 1] as usize]
-            {
-                for k in 0..3 {
-                    acc[k] -= wt * c[si as usize][k];
+        // u_f from K_ff u_f = −K_fc u_c, then one step of iterative refinement: the
+        // factor is single precision, and a rigid move should carry rigidly
+        for _ in 0..2 {
+            // the residual −K u over the free nodes: each spring's k a·u, then per free
+            // node −Σ k a_i (a·u) gathered in order, less the shift's eps u_i
+            let c: Vec<[f64; 3]> = self
+                .springs
+                .par_iter()
+                .with_min_len(4096)
+                .map(|s| {
+                    let mut d = u[s.a as usize].map(|v| -v);
+                    for &(m, w) in &self.terms[s.b.0 as usize..s.b.1 as usize] {
+                        let q = u[m as usize];
+                        for k in 0..3 {
+                            d[k] += w * q[k];
+                        }
+                    }
+                    d.map(|v| s.k * v)
+                })
+                .collect();
+            fill_columns(&mut rhs, order, |i| {
+                let ui = u[i as usize];
+                let mut acc = [-eps * ui[0], -eps * ui[1], -eps * ui[2]];
+                for &(si, wt) in
+                    &plan.inc[plan.off[i as usize] as usize..plan.off[i as usize + 1] as usize]
+                {
+                    for k in 0..3 {
+                        acc[k] -= wt * c[si as usize][k];
+                    }
                 }
+                acc
+            });
+            factor.solve(&mut rhs);
+            for (f, &i) in order.iter().enumerate() {
+                let ui = &mut u[i as usize];
+                ui[0] += rhs[f];
+                ui[1] += rhs[nf + f];
+                ui[2] += rhs[2 * nf + f];
             }
-            acc
-        });
-        factor.solve(&mut rhs);
-        for (f, &i) in order.iter().enumerate() {
-            let xi = &mut x[i as usize];
-            xi[0] += rhs[f];
-            xi[1] += rhs[nf + f];
-            xi[2] += rhs[2 * nf + f];
+        }
+        for &i in order {
+            let (xi, ui) = (&mut x[i as usize], u[i as usize]);
+            for k in 0..3 {
+                xi[k] += ui[k];
+            }
         }
     }
 
@@ -716,10 +734,14 @@ impl SpringSystem {
             .reference
             .as_ref()
             .is_some_and(|r| (0..n).any(|i| self.fixed[i] && r[i] != self.positions[i]));
-        let mut e = self.eval(plan, &x, &mut g, work, None);
-        let mut res = Self::max_force(&g) / scale;
-        if nf == 0 || (res <= p.tol && !moved) {
-            return Ok((x, report(0, res, e)));
+        // (a start carried along is evaluated once carried, not before)
+        let (mut e, mut res) = (0.0, f64::INFINITY);
+        if nf == 0 || !moved {
+            e = self.eval(plan, &x, &mut g, work, None);
+            res = Self::max_force(&g) / scale;
+            if nf == 0 || res <= p.tol {
+                return Ok((x, report(0, res, e)));
+            }
         }
         if factor.is_none() {
             let k = self.stiffness(plan, free, nf)?;

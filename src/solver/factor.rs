@@ -4,11 +4,18 @@
 //! unknowns around the limb, [`bisect`]) cuts the unknowns into parts `A` and `B` that
 //! share no stiffness, ordered `A`, `B`, `S`. Then `L_AA`, `L_SA` come from factoring
 //! `K[A∪S, A∪S]` alone (faer: AMD over the part and the separator with the separator
-//! moved last, supernodal, double precision) and `L_BB`, `L_SB` from `K[B∪S, B∪S]`, the
-//! two on two threads; each also gives its update to the separator's block, and
-//! `L_SS = chol(K_SS − L_SA L_SAᵀ − L_SB L_SBᵀ)` is dense. On the solver bench's net
-//! (19 660 unknowns) the separator has 104 and the two parts 9 734 and 9 822; the
-//! factor takes 31–38 ms against 66–85 ms for AMD and faer over the whole.
+//! moved last, supernodal) and `L_BB`, `L_SB` from `K[B∪S, B∪S]`, the two on two
+//! threads; each also gives its update to the separator's block, and
+//! `L_SS = chol(K_SS − L_SA L_SAᵀ − L_SB L_SBᵀ)` is dense (double precision). On the
+//! solver bench's net (19 660 unknowns) the separator has 104 and the two parts 9 734 and
+//! 9 822; the factor takes 31–38 ms against 66–85 ms for AMD and faer over the whole.
+//!
+//! The parts are factored in single precision, which the solves read anyway (about a
+//! fifth off faer's numeric factorization), unless a pivot keeps less than 10⁻⁴ of its
+//! diagonal entry (rounding has eaten it: a node held by nearly nothing, or a rigid
+//! motion kept only by the solver's small shift), in a part or in the separator's
+//! Schur complement, where a nearly singular system shows: then everything is factored
+//! again in double precision, as before (tested).
 //!
 //! The solves are ours, because the preconditioner solves three right-hand sides (x, y, z) at every
 //! L-BFGS iteration and faer's, one dense-kernel call per supernode, are slow on skin
@@ -79,6 +86,9 @@ pub(super) struct Factor {
     scratch: [Scratch; 2],
     /// The substitutions in their AVX2 build (the CPU has it; tests may turn it off).
     avx2: bool,
+    /// The parts were factored in single precision (else in double: see [`separator`]).
+    #[cfg_attr(not(test), allow(dead_code))]
+    single: bool,
 }
 
 impl Factor {
@@ -115,40 +125,26 @@ impl Factor {
             kss: &kss,
             top_col,
         };
-        let (pa, pb) = rayon::join(
-            || ctx.part(0, &members[0], 0),
-            || ctx.part(1, &members[1], na),
-        );
-        let parts = [pa?, pb?];
-        // the separator's factor: chol(K_SS − L_SA L_SAᵀ − L_SB L_SBᵀ), dense
-        let mut d = kss;
-        for p in &parts {
-            if let Some(w) = &p.update {
-                for j in 0..ns {
-                    for i in j..ns {
-                        d[(i, j)] -= w[(i, j)];
-                    }
-                }
-            }
-        }
-        if ns > 0 {
-            let par = faer::Par::Seq;
-            let mut buf = dyn_stack::MemBuffer::new(
-                faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(
-                    ns,
-                    par,
-                    Default::default(),
-                ),
+        // the parts in single precision where they keep their pivots; if the separator
+        // then loses its own (its Schur complement is where a nearly singular system
+        // shows), all again in double
+        let factor_parts = |single: bool| {
+            let (pa, pb) = rayon::join(
+                || ctx.part(0, &members[0], 0, single),
+                || ctx.part(1, &members[1], na, single),
             );
-            faer::linalg::cholesky::llt::factor::cholesky_in_place(
-                d.as_mut(),
-                Default::default(),
-                par,
-                dyn_stack::MemStack::new(&mut buf),
-                Default::default(),
-            )
-            .map_err(|e| format!("stiffness: not positive definite (separator): {e:?}"))?;
-        }
+            Ok::<_, String>([pa?, pb?])
+        };
+        let mut parts = factor_parts(true)?;
+        let d = match separator(&kss, &parts) {
+            Ok(d) => d,
+            Err(_) if parts.iter().any(|p| p.single) => {
+                parts = factor_parts(false)?;
+                separator(&kss, &parts)?
+            }
+            Err(e) => return Err(e),
+        };
+        let single = parts.iter().any(|p| p.single);
         let mut fwd = Vec::with_capacity(n);
         let [pa, pb] = parts;
         fwd.extend_from_slice(&pa.fwd);
@@ -194,6 +190,7 @@ impl Factor {
             work: vec![[0.0; 4]; n],
             scratch,
             avx2: has_avx2(),
+            single,
         })
     }
 
@@ -409,10 +406,14 @@ impl Group {
     /// The group of `nodes` (its columns contiguous, in order) with its factor's `values`
     /// (each node's from its `val`, column-major, `w + m` a column; `m4` is set here),
     /// and one over each of its columns' diagonal entries, in column order.
-    fn new(mut nodes: Vec<Supernode>, pattern: Vec<u32>, values: &[f64]) -> (Group, Vec<f64>) {
+    fn new<T: Copy + Into<f64>>(
+        mut nodes: Vec<Supernode>,
+        pattern: Vec<u32>,
+        values: &[T],
+    ) -> (Group, Vec<f64>) {
         let inv = nodes
             .iter()
-            .flat_map(|s| (0..s.w).map(move |j| 1.0 / values[s.val + j * (s.w + s.m) + j]))
+            .flat_map(|s| (0..s.w).map(move |j| 1.0 / values[s.val + j * (s.w + s.m) + j].into()))
             .collect();
         let size: usize = nodes
             .iter()
@@ -427,12 +428,12 @@ impl Group {
                 out.extend(
                     values[s.val + j * h..s.val + j * h + w]
                         .iter()
-                        .map(|&v| v as Val),
+                        .map(|&v| v.into() as Val),
                 );
             }
             for j in 0..w {
                 let col = &values[s.val + j * h + w..s.val + (j + 1) * h];
-                out.extend(col.iter().map(|&v| v as Val));
+                out.extend(col.iter().map(|&v| v.into() as Val));
                 out.extend(std::iter::repeat_n(0.0, m4 - m));
             }
             (s.m4, s.val) = (m4, at);
@@ -1237,6 +1238,8 @@ struct Part {
     group: (Group, Vec<f64>),
     fwd: Vec<u32>,
     update: Option<faer::Mat<f64>>,
+    /// Factored in single precision.
+    single: bool,
 }
 
 impl Ctx<'_> {
@@ -1244,7 +1247,7 @@ impl Ctx<'_> {
     /// whole factor) and the separator, `K[P∪S, P∪S]`, the part's unknowns first in AMD
     /// order and the separator last: its columns of `P` are the whole factor's, and its
     /// separator block `C` gives `L_SP L_SPᵀ = K_SS − C Cᵀ`.
-    fn part(&self, p: u8, own: &[u32], base: usize) -> Result<Part, String> {
+    fn part(&self, p: u8, own: &[u32], base: usize, single: bool) -> Result<Part, String> {
         use faer::sparse::linalg::cholesky as ch;
         let (np, ns) = (own.len(), self.sep.len());
         if np == 0 {
@@ -1252,6 +1255,7 @@ impl Ctx<'_> {
                 group: (Group::default(), Vec::new()),
                 fwd: Vec::new(),
                 update: None,
+                single: false,
             });
         }
         let at = |i: u32| -> Option<u32> {
@@ -1333,21 +1337,6 @@ impl Ctx<'_> {
             params,
         )
         .map_err(|e| format!("stiffness: symbolic Cholesky failed: {e:?}"))?;
-        let mut values = vec![0.0; symbolic.len_val()];
-        let mut buf = dyn_stack::MemBuffer::new(
-            symbolic.factorize_numeric_llt_scratch::<f64>(faer::Par::Seq, Default::default()),
-        );
-        symbolic
-            .factorize_numeric_llt(
-                &mut values,
-                m.as_ref(),
-                Side::Lower,
-                Default::default(),
-                faer::Par::Seq,
-                dyn_stack::MemStack::new(&mut buf),
-                Default::default(),
-            )
-            .map_err(|e| format!("stiffness: not positive definite: {e:?}"))?;
         // faer's supernodes (columns c0..c0 + w, the rows below, the values' start); small
         // systems come simplicial: one column a supernode, its diagonal entry first
         let mut raw: Vec<(usize, usize, &[u32], usize)> = Vec::new();
@@ -1372,6 +1361,29 @@ impl Ctx<'_> {
                 }
             }
         }
+        // the numeric factorization in single precision (the solves read it so), unless a
+        // pivot is lost to rounding (below 10⁻⁴ of its diagonal entry: a node held by
+        // nearly nothing, a rigid motion kept only by the shift), then in double
+        let single = if single {
+            let m32 = SparseColMat::<u32, f32>::new(
+                m.symbolic()
+                    .to_owned()
+                    .map_err(|e| format!("stiffness: {e:?}"))?,
+                m.val().iter().map(|&v| v as f32).collect(),
+            );
+            factor_numeric(&symbolic, m32.as_ref())
+                .ok()
+                .filter(|v| pivots_kept(&raw, v, &m, &fwd))
+        } else {
+            None
+        };
+        let values = match single {
+            Some(v) => Values::Single(v),
+            None => Values::Double(
+                factor_numeric(&symbolic, m.as_ref())
+                    .map_err(|e| format!("stiffness: not positive definite: {e:?}"))?,
+            ),
+        };
         // the part's columns keep their supernodes (a supernode reaching into the
         // separator keeps its part's columns, the separator's diagonal rows joining the
         // rows below); the separator's columns go to C
@@ -1401,13 +1413,13 @@ impl Ctx<'_> {
                 });
             }
             for j in w1..w {
-                let col = &values[val + j * h..val + (j + 1) * h];
+                let at = val + j * h;
                 let s = c0 + j - np;
                 for i in j..w {
-                    c[(c0 + i - np, s)] = col[i];
+                    c[(c0 + i - np, s)] = values.get(at + i);
                 }
-                for (&r, &v) in rows.iter().zip(&col[w..]) {
-                    c[(r as usize - np, s)] = v;
+                for (i, &r) in rows.iter().enumerate() {
+                    c[(r as usize - np, s)] = values.get(at + w + i);
                 }
             }
         }
@@ -1427,11 +1439,119 @@ impl Ctx<'_> {
             }
         }
         Ok(Part {
-            group: Group::new(nodes, pattern, &values),
+            group: match &values {
+                Values::Single(v) => Group::new(nodes, pattern, v),
+                Values::Double(v) => Group::new(nodes, pattern, v),
+            },
             fwd: fwd[..np].iter().map(|&f| own[f as usize]).collect(),
             update: Some(update),
+            single: matches!(values, Values::Single(_)),
         })
     }
+}
+
+/// The separator's factor `chol(K_SS − L_SA L_SAᵀ − L_SB L_SBᵀ)`, dense, from its block
+/// of `K` and the parts' updates; an error if not positive definite or, when a part was
+/// factored in single precision, if a pivot keeps less than 10⁻⁴ of its diagonal entry.
+fn separator(kss: &faer::Mat<f64>, parts: &[Part; 2]) -> Result<faer::Mat<f64>, String> {
+    let ns = kss.nrows();
+    let mut d = kss.clone();
+    for p in parts {
+        if let Some(w) = &p.update {
+            for j in 0..ns {
+                for i in j..ns {
+                    d[(i, j)] -= w[(i, j)];
+                }
+            }
+        }
+    }
+    if ns > 0 {
+        let par = faer::Par::Seq;
+        let mut buf = dyn_stack::MemBuffer::new(
+            faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(
+                ns,
+                par,
+                Default::default(),
+            ),
+        );
+        faer::linalg::cholesky::llt::factor::cholesky_in_place(
+            d.as_mut(),
+            Default::default(),
+            par,
+            dyn_stack::MemStack::new(&mut buf),
+            Default::default(),
+        )
+        .map_err(|e| format!("stiffness: not positive definite (separator): {e:?}"))?;
+        if parts.iter().any(|p| p.single)
+            && (0..ns).any(|j| !(d[(j, j)] * d[(j, j)] >= 1e-4 * kss[(j, j)]))
+        {
+            return Err("stiffness: a separator pivot lost in single precision".into());
+        }
+    }
+    Ok(d)
+}
+
+/// A part's factor values, in the precision it was factored in.
+enum Values {
+    Single(Vec<f32>),
+    Double(Vec<f64>),
+}
+
+impl Values {
+    fn get(&self, i: usize) -> f64 {
+        match self {
+            Values::Single(v) => v[i] as f64,
+            Values::Double(v) => v[i],
+        }
+    }
+}
+
+/// faer's numeric supernodal (or simplicial) Cholesky factorization of `m` with
+/// `symbolic`'s structure, on this thread.
+fn factor_numeric<T: faer::traits::RealField>(
+    symbolic: &faer::sparse::linalg::cholesky::SymbolicCholesky<u32>,
+    m: faer::sparse::SparseColMatRef<u32, T>,
+) -> Result<Vec<T>, faer::linalg::cholesky::llt::factor::LltError> {
+    let mut values = vec![T::zero_impl(); symbolic.len_val()];
+    let mut buf = dyn_stack::MemBuffer::new(
+        symbolic.factorize_numeric_llt_scratch::<T>(faer::Par::Seq, Default::default()),
+    );
+    symbolic.factorize_numeric_llt(
+        &mut values,
+        m,
+        Side::Lower,
+        Default::default(),
+        faer::Par::Seq,
+        dyn_stack::MemStack::new(&mut buf),
+        Default::default(),
+    )?;
+    Ok(values)
+}
+
+/// Whether every pivot of a factor (`raw`'s supernodes over `values`) keeps at least
+/// 10⁻⁴ of its column's diagonal entry in `m` (columns in `fwd`'s order): a smaller one
+/// is mostly rounding in single precision.
+fn pivots_kept(
+    raw: &[(usize, usize, &[u32], usize)],
+    values: &[f32],
+    m: &SparseColMat<u32, f64>,
+    fwd: &[u32],
+) -> bool {
+    raw.iter().all(|&(c0, w, rows, val)| {
+        let h = w + rows.len();
+        (0..w).all(|j| {
+            let col = fwd[c0 + j] as usize;
+            let d = m
+                .row_idx_of_col_raw(col)
+                .iter()
+                .zip(m.val_of_col(col))
+                .filter(|(&i, _)| i as usize == col)
+                .map(|(_, &v)| v)
+                .sum::<f64>();
+            let l = values[val + j * h + j] as f64;
+            l.is_finite() && l * l >= 1e-4 * d
+        })
+    })
 }
 
 #[cfg(test)]
@@ -1441,9 +1561,14 @@ mod tests {
     /// A grid Laplacian with uneven weights plus a small diagonal (lower triangle),
     /// `side²` unknowns.
     fn grid(side: usize) -> SparseColMat<u32, f64> {
+        grid_shifted(side, |a| 0.01 + (a % 7) as f64 * 0.01)
+    }
+
+    /// The grid Laplacian plus `shift` of each unknown on the diagonal.
+    fn grid_shifted(side: usize, shift: impl Fn(usize) -> f64) -> SparseColMat<u32, f64> {
         let n = side * side;
         let mut trip = Vec::new();
-        let mut diag: Vec<f64> = (0..n).map(|a| 0.01 + (a % 7) as f64 * 0.01).collect();
+        let mut diag: Vec<f64> = (0..n).map(shift).collect();
         for i in 0..side {
             for j in 0..side {
                 let a = i * side + j;
@@ -1583,6 +1708,25 @@ mod tests {
         f.solve(&mut x);
         let err = relative_residual(&k, &x, &b);
         assert!(err < 1e-7, "residual {err}");
+    }
+
+    #[test]
+    fn a_nearly_singular_system_is_factored_in_double() {
+        // the grid's Laplacian alone is singular (its rigid motion); kept definite by a
+        // shift of 10⁻⁹, as the solver's, it loses its last pivots in single precision
+        let k = grid_shifted(45, |_| 1e-9);
+        let n = k.nrows();
+        let b: Vec<f64> = (0..3 * n)
+            .map(|i| ((i * 7919) % 1000) as f64 - 500.0)
+            .collect();
+        let mut f = Factor::new(&k).unwrap();
+        assert!(!f.single, "factored in double");
+        let mut x = b.clone();
+        f.solve(&mut x);
+        let err = relative_residual(&k, &x, &b);
+        assert!(err < 1e-6, "residual {err}");
+        // a definite one is factored in single precision
+        assert!(Factor::new(&grid(45)).unwrap().single);
     }
 
     #[test]
