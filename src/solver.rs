@@ -566,8 +566,7 @@ impl SpringSystem {
                 order[free[i] as usize] = i as u32;
             }
         }
-        // a small shift keeps nodes held by no spring (or a free rigid motion) solvable
-        let eps = 1e-9 * self.springs.iter().map(|s| s.k).fold(1e-12, f64::max);
+        let eps = self.shift();
         // column c (node j): Σ over springs s at j of k_s w_j w_i for every node i of s
         // with free index ≥ c
         let columns: Vec<Vec<(u32, f64)>> = order
@@ -622,6 +621,12 @@ impl SpringSystem {
         Ok(SparseColMat::new(sym, val))
     }
 
+    /// The rest stiffness's shift on its diagonal: it keeps nodes held by no spring (or a
+    /// free rigid motion) solvable.
+    fn shift(&self) -> f64 {
+        1e-9 * self.springs.iter().map(|s| s.k).fold(1e-12, f64::max)
+    }
+
     /// Moves the free nodes of `x` by the least-rest-energy extension of the fixed nodes'
     /// displacement from `reference`: `u_f = −K_ff⁻¹ K_fc u_c`.
     fn carry(
@@ -645,8 +650,7 @@ impl SpringSystem {
                 }
             })
             .collect();
-        // the stiffness's shift on the free nodes (as in `stiffness`)
-        let eps = 1e-9 * self.springs.iter().map(|s| s.k).fold(1e-12, f64::max);
+        let eps = self.shift();
         let mut rhs = vec![0.0; 3 * nf];
         // u_f from K_ff u_f = −K_fc u_c, then one step of iterative refinement: the
         // factor is single precision, and a rigid move should carry rigidly

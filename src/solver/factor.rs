@@ -1450,6 +1450,10 @@ impl Ctx<'_> {
     }
 }
 
+/// The least share of its diagonal entry a pivot squared keeps in a single-precision
+/// factor; below it, rounding has eaten the pivot and the factor is redone in double.
+const PIVOT_KEPT: f64 = 1e-4;
+
 /// The separator's factor `chol(K_SS − L_SA L_SAᵀ − L_SB L_SBᵀ)`, dense, from its block
 /// of `K` and the parts' updates; an error if not positive definite or, when a part was
 /// factored in single precision, if a pivot keeps less than 10⁻⁴ of its diagonal entry.
@@ -1483,7 +1487,7 @@ fn separator(kss: &faer::Mat<f64>, parts: &[Part; 2]) -> Result<faer::Mat<f64>, 
         )
         .map_err(|e| format!("stiffness: not positive definite (separator): {e:?}"))?;
         if parts.iter().any(|p| p.single)
-            && (0..ns).any(|j| !(d[(j, j)] * d[(j, j)] >= 1e-4 * kss[(j, j)]))
+            && (0..ns).any(|j| !(d[(j, j)] * d[(j, j)] >= PIVOT_KEPT * kss[(j, j)]))
         {
             return Err("stiffness: a separator pivot lost in single precision".into());
         }
@@ -1549,7 +1553,7 @@ fn pivots_kept(
                 .map(|(_, &v)| v)
                 .sum::<f64>();
             let l = values[val + j * h + j] as f64;
-            l.is_finite() && l * l >= 1e-4 * d
+            l.is_finite() && l * l >= PIVOT_KEPT * d
         })
     })
 }
