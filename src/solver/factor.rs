@@ -150,6 +150,15 @@ impl Factor {
         fwd.extend_from_slice(&pa.fwd);
         fwd.extend_from_slice(&pb.fwd);
         fwd.extend_from_slice(&members[2]);
+        // a permutation, as `solve`'s scatter from two threads needs
+        let mut seen = vec![false; n];
+        for &f in &fwd {
+            assert!(
+                !std::mem::replace(&mut seen[f as usize], true),
+                "the factor's order repeats an unknown"
+            );
+        }
+        assert_eq!(fwd.len(), n, "the factor's order covers every unknown");
         let mut top = (Vec::new(), Vec::new());
         if ns > 0 {
             top.0.push(Supernode {
@@ -206,26 +215,25 @@ impl Factor {
 
     /// Solves `K v = rhs` in place for three right-hand sides, the columns of `rhs`
     /// (`n` rows each). The same bits for any thread count.
+    ///
+    /// Forward then backward substitution, permuted into `work`: the two groups, then the
+    /// top; the top, then the two groups. Each runs as [`sweep`], in its AVX2 build when
+    /// the CPU has it; each group's rows are gathered from `rhs` and scattered back on its
+    /// own thread.
     pub(super) fn solve(&mut self, rhs: &mut [f64]) {
         let n = self.fwd.len();
-        for (y, &f) in self.work.iter_mut().zip(&self.fwd) {
-            let f = f as usize;
-            *y = [rhs[f], rhs[n + f], rhs[2 * n + f], 0.0];
-        }
-        self.substitute();
-        for (y, &f) in self.work.iter().zip(&self.fwd) {
-            let f = f as usize;
-            (rhs[f], rhs[n + f], rhs[2 * n + f]) = (y[0], y[1], y[2]);
-        }
-    }
-
-    /// Forward then backward substitution of `work`: the two groups, then the top; the
-    /// top, then the two groups. Each runs as [`sweep`], in its AVX2 build when the CPU
-    /// has it.
-    fn substitute(&mut self) {
+        assert_eq!(rhs.len(), 3 * n, "three columns of one row per unknown");
         let (b_col, top_col) = (self.b_col, self.top_col);
+        let (fa, rest) = self.fwd.split_at(b_col);
+        let (fb, ft) = rest.split_at(top_col - b_col);
         let (ya, rest) = self.work.split_at_mut(b_col);
         let (yb, yt) = rest.split_at_mut(top_col - b_col);
+        let gather = |y: &mut [[f64; 4]], fwd: &[u32], rhs: &[f64]| {
+            for (y, &f) in y.iter_mut().zip(fwd) {
+                let f = f as usize;
+                *y = [rhs[f], rhs[n + f], rhs[2 * n + f], 0.0];
+            }
+        };
         let [sa, sb] = &mut self.scratch;
         let inv_diag = &self.inv_diag[..];
         let [la, lb, lt] = self.groups.each_ref().map(|g| Lower {
@@ -235,10 +243,18 @@ impl Factor {
             inv_diag,
             avx2: self.avx2,
         });
+        let src = &*rhs;
         rayon::join(
-            || sweep(Pass::down(&la, ya, 0, top_col, sa)),
-            || sweep(Pass::down(&lb, yb, b_col, top_col, sb)),
+            || {
+                gather(ya, fa, src);
+                sweep(Pass::down(&la, ya, 0, top_col, sa))
+            },
+            || {
+                gather(yb, fb, src);
+                sweep(Pass::down(&lb, yb, b_col, top_col, sb))
+            },
         );
+        gather(yt, ft, src);
         for ((y, a), b) in yt.iter_mut().zip(&sa.sink).zip(&sb.sink) {
             for k in 0..4 {
                 y[k] += a[k];
@@ -247,12 +263,40 @@ impl Factor {
         }
         sweep(Pass::both(&lt, yt, top_col, sa));
         let yt = &*yt;
+        let out = Columns(rhs.as_mut_ptr());
+        let scatter = |y: &[[f64; 4]], fwd: &[u32], out: &Columns| {
+            for (y, &f) in y.iter().zip(fwd) {
+                let f = f as usize;
+                assert!(f < n);
+                // SAFETY: `f < n` and `rhs` has 3 n values; `fwd` is a permutation
+                // (checked in `new`), so the top and the groups write disjoint values,
+                // and nothing else reads or writes `rhs` until they have.
+                unsafe {
+                    *out.0.add(f) = y[0];
+                    *out.0.add(n + f) = y[1];
+                    *out.0.add(2 * n + f) = y[2];
+                }
+            }
+        };
+        scatter(yt, ft, &out);
         rayon::join(
-            || sweep(Pass::up(&la, ya, 0, (yt, top_col), sa)),
-            || sweep(Pass::up(&lb, yb, b_col, (yt, top_col), sb)),
+            || {
+                sweep(Pass::up(&la, ya, 0, (yt, top_col), sa));
+                scatter(ya, fa, &out)
+            },
+            || {
+                sweep(Pass::up(&lb, yb, b_col, (yt, top_col), sb));
+                scatter(yb, fb, &out)
+            },
         );
     }
 }
+
+/// The right-hand sides' columns, written by both groups' threads at their own rows.
+struct Columns(*mut f64);
+
+// SAFETY: shared only by `Factor::solve`'s two groups, which write disjoint values.
+unsafe impl Sync for Columns {}
 
 /// Which substitutions a [`sweep`] does.
 #[derive(Clone, Copy, PartialEq)]
