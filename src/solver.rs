@@ -175,6 +175,53 @@ impl SpringSystem {
 
     /// The incidence lists the gradient gathers over (see [`Plan`]).
     fn plan(&self) -> Plan {
+        // plain springs (one far-end term of weight 1, as every spring of a skin net):
+        // the compact copy the gradient reads, half the bytes of springs, terms and
+        // incidence lists (the evaluations stream them from memory)
+        let plain = self.springs.len() < NODE_END as usize
+            && self
+                .springs
+                .par_iter()
+                .all(|s| s.b.1 == s.b.0 + 1 && self.terms[s.b.0 as usize].1 == 1.0);
+        // the three pieces on their own threads
+        let ((off, inc), ((bt_off, bt), copies)) = rayon::join(
+            || self.incidence(),
+            || {
+                rayon::join(
+                    || self.bending_transpose(),
+                    || {
+                        plain.then(|| {
+                            let ends = self
+                                .springs
+                                .par_iter()
+                                .map(|s| [s.a, self.terms[s.b.0 as usize].0])
+                                .collect();
+                            let kr = self.springs.par_iter().map(|s| [s.k, s.rest]).collect();
+                            (ends, kr)
+                        })
+                    },
+                )
+            },
+        );
+        let plain = copies.map(|(ends, kr)| Plain {
+            ends,
+            kr,
+            inc: inc
+                .par_iter()
+                .map(|&(si, w)| if w < 0.0 { si | NODE_END } else { si })
+                .collect(),
+        });
+        Plan {
+            off,
+            inc,
+            bt_off,
+            bt,
+            plain,
+        }
+    }
+
+    /// Each node's incidences (see [`Plan`]), CSR, in spring order.
+    fn incidence(&self) -> (Vec<u32>, Vec<(u32, f64)>) {
         let n = self.positions.len();
         let mut off = vec![0u32; n + 1];
         for s in &self.springs {
@@ -196,56 +243,38 @@ impl SpringSystem {
                 fill[m as usize] += 1;
             }
         }
-        let (mut bt_off, mut bt) = (vec![0u32; n + 1], Vec::new());
-        if let Some(b) = &self.bending {
-            for &j in &b.neighbours {
-                bt_off[j as usize + 1] += 1;
-            }
-            for i in 0..n {
-                bt_off[i + 1] += bt_off[i];
-            }
-            let mut fill = bt_off.clone();
-            bt = vec![0u32; bt_off[n] as usize];
-            for i in 0..n {
-                let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];
-                for &j in nb {
-                    bt[fill[j as usize] as usize] = i as u32;
-                    fill[j as usize] += 1;
-                }
-            }
-            // symmetric, sorted neighbour lists (a skin net's) are their own transpose:
-            // the gradient then reads them, as the Laplacian pass just did, in the same order
-            if bt == b.neighbours && bt_off == b.offsets {
-                (bt_off, bt) = (Vec::new(), Vec::new());
+        (off, inc)
+    }
+
+    /// The transpose of the regularisation's neighbour lists (CSR), empty when there is
+    /// none or they are their own.
+    fn bending_transpose(&self) -> (Vec<u32>, Vec<u32>) {
+        let n = self.positions.len();
+        let Some(b) = &self.bending else {
+            return (vec![0u32; n + 1], Vec::new());
+        };
+        let mut bt_off = vec![0u32; n + 1];
+        for &j in &b.neighbours {
+            bt_off[j as usize + 1] += 1;
+        }
+        for i in 0..n {
+            bt_off[i + 1] += bt_off[i];
+        }
+        let mut fill = bt_off.clone();
+        let mut bt = vec![0u32; bt_off[n] as usize];
+        for i in 0..n {
+            let nb = &b.neighbours[b.offsets[i] as usize..b.offsets[i + 1] as usize];
+            for &j in nb {
+                bt[fill[j as usize] as usize] = i as u32;
+                fill[j as usize] += 1;
             }
         }
-        // plain springs (one far-end term of weight 1, as every spring of a skin net):
-        // the compact copy the gradient reads, half the bytes of springs, terms and
-        // incidence lists (the evaluations stream them from memory)
-        let plain = self
-            .springs
-            .iter()
-            .all(|s| s.b.1 == s.b.0 + 1 && self.terms[s.b.0 as usize].1 == 1.0)
-            .then(|| Plain {
-                ends: self
-                    .springs
-                    .iter()
-                    .map(|s| [s.a, self.terms[s.b.0 as usize].0])
-                    .collect(),
-                kr: self.springs.iter().map(|s| [s.k, s.rest]).collect(),
-                inc: inc
-                    .iter()
-                    .map(|&(si, w)| if w < 0.0 { si | NODE_END } else { si })
-                    .collect(),
-            })
-            .filter(|_| self.springs.len() < NODE_END as usize);
-        Plan {
-            off,
-            inc,
-            bt_off,
-            bt,
-            plain,
+        // symmetric, sorted neighbour lists (a skin net's) are their own transpose:
+        // the gradient then reads them, as the Laplacian pass just did, in the same order
+        if bt == b.neighbours && bt_off == b.offsets {
+            return (Vec::new(), Vec::new());
         }
+        (bt_off, bt)
     }
 
     /// Energy and gradient: each spring's force computed on its own, then gathered per
@@ -767,11 +796,9 @@ impl SpringSystem {
         pack(&g, &mut gv);
         let mut gv_new = vec![0.0; 3 * nf];
         let mut q = vec![0.0; 3 * nf];
-        // the pairs kept in single precision (the two-loop recursion streams them all twice
-        // an iteration; ρ from the rounded pair, so the recursion stays positive definite)
-        let mut hist: std::collections::VecDeque<(Vec<f32>, Vec<f32>, f64)> =
-            std::collections::VecDeque::new();
-        let mut alphas = Vec::with_capacity(p.memory.max(1));
+        // the pairs kept in single precision (the recursion streams them all twice an
+        // iteration; ρ from the rounded pair, so the recursion stays positive definite)
+        let mut hist: std::collections::VecDeque<Pair> = std::collections::VecDeque::new();
         let mut x_new = x.clone();
         let mut g_new = vec![[0.0; 3]; n];
         let mut it = 0;
@@ -779,32 +806,12 @@ impl SpringSystem {
         // the initial inverse Hessian is gamma K0⁻¹
         let mut gamma = 1.0;
         while res > p.tol && it < p.max_iterations {
-            // two-loop recursion
-            // (each update of q fused with the next pair's dot product: one pass a pair)
-            q.copy_from_slice(&gv);
-            alphas.clear();
-            let mut dot = update_dot(&mut q, 1.0, None, hist.back().map(|(s, _, _)| &s[..]));
-            for (i, (_, y, rho)) in hist.iter().rev().enumerate() {
-                let a = rho * dot;
-                let next = hist.len().checked_sub(i + 2).map(|j| &hist[j].0[..]);
-                dot = update_dot(&mut q, 1.0, Some((-a, y)), next);
-                alphas.push(a);
-            }
-            factor.solve(&mut q);
-            let mut dot = update_dot(&mut q, gamma, None, hist.front().map(|(_, y, _)| &y[..]));
-            for (i, ((s, _, rho), a)) in hist.iter().zip(alphas.iter().rev()).enumerate() {
-                let b = rho * dot;
-                let next = hist.get(i + 1).map(|(_, y, _)| &y[..]);
-                dot = update_dot(&mut q, 1.0, Some((a - b, s)), next);
-            }
             // descent direction d = −q; fall back to the preconditioned gradient
-            let mut slope = -pdot(&gv, &q);
+            let mut slope = -two_loop(&hist, &gv, gamma, &mut q, |v| factor.solve(v));
             if slope >= 0.0 {
                 hist.clear();
                 gamma = 1.0;
-                q.copy_from_slice(&gv);
-                factor.solve(&mut q);
-                slope = -pdot(&gv, &q);
+                slope = -two_loop(&hist, &gv, gamma, &mut q, |v| factor.solve(v));
             }
             // backtracking line search (Armijo), from a step that moves no node by more
             // than half the mean rest length: the equilibrium reached is the one next to
@@ -860,25 +867,27 @@ impl SpringSystem {
             pack(&g_new, &mut gv_new);
             // the new pair (s, y), reusing the oldest pair's storage once the memory is full
             let (mut sv, mut yv) = if hist.len() >= p.memory.max(1) {
-                let (s, y, _) = hist.pop_front().expect("non-empty");
-                (s, y)
+                let old = hist.pop_front().expect("non-empty");
+                for h in hist.iter_mut() {
+                    h.sy_older.remove(0);
+                }
+                (old.s, old.y)
             } else {
                 (vec![0.0; 3 * nf], vec![0.0; 3 * nf])
             };
-            sv.par_iter_mut()
-                .zip(yv.par_iter_mut())
-                .zip(q.par_iter().zip(gv_new.par_iter().zip(gv.par_iter())))
-                .with_min_len(4096)
-                .for_each(|((s, y), (qi, (gn, go)))| {
-                    *s = (-t * qi) as f32;
-                    *y = (gn - go) as f32;
-                });
-            let sy = pdot32(&sv, &yv);
+            let ss: Vec<&[f32]> = hist.iter().map(|h| &h.s[..]).collect();
+            let (sy, sy_older) = new_pair(&mut sv, &mut yv, t, &q, &gv_new, &gv, &ss);
+            drop(ss);
             if sy > 1e-300 {
                 // the rest stiffness's curvature along the step against the actual one
                 // (the former from the accepted point's evaluation)
                 gamma = work.curvature / sy;
-                hist.push_back((sv, yv, 1.0 / sy));
+                hist.push_back(Pair {
+                    s: sv,
+                    y: yv,
+                    rho: 1.0 / sy,
+                    sy_older,
+                });
             }
             // stalled: the energy no longer decreases at this precision
             if e - e_new <= 1e-15 * e.abs().max(1e-300) {
@@ -917,7 +926,6 @@ fn fill_columns(out: &mut [f64], order: &[u32], f: impl Fn(u32) -> [f64; 3] + Sy
 
 /// Dot product over fixed blocks summed in order: the same bits for any thread count.
 fn pdot(a: &[f64], b: &[f64]) -> f64 {
-    const BLOCK: usize = 8192;
     let parts: Vec<f64> = a
         .par_chunks(BLOCK)
         .zip(b.par_chunks(BLOCK))
@@ -952,34 +960,106 @@ fn dot_block<A: Copy + Into<f64>, B: Copy + Into<f64>>(a: &[A], b: &[B]) -> f64 
     (q[0] + q[2]) + (q[1] + q[3])
 }
 
-/// [`pdot`] of two single-precision vectors, in double.
-fn pdot32(a: &[f32], b: &[f32]) -> f64 {
-    const BLOCK: usize = 8192;
-    let parts: Vec<f64> = a
-        .par_chunks(BLOCK)
-        .zip(b.par_chunks(BLOCK))
-        .map(|(a, b)| dot_block(a, b))
-        .collect();
-    parts.iter().sum()
+/// One L-BFGS pair in single precision: the step `s`, the gradient's change `y`, `ρ` =
+/// 1 / `sᵀy` (of the rounded pair), and `s_jᵀ y` for each older pair `j`, oldest first.
+struct Pair {
+    s: Vec<f32>,
+    y: Vec<f32>,
+    rho: f64,
+    sy_older: Vec<f64>,
 }
 
-/// `q ← c·q + a·x` (`c` = 1 and no `x` leave `q` as it is), then `Σ q·d` (0 without `d`),
-/// in one pass over fixed blocks summed in order, as [`pdot`]'s: the same bits as
-/// scaling, adding and then [`pdot`], for any thread count.
-fn update_dot(q: &mut [f64], c: f64, ax: Option<(f64, &[f32])>, d: Option<&[f32]>) -> f64 {
-    const BLOCK: usize = 8192;
-    if c == 1.0 && ax.is_none() && d.is_none() {
-        return 0.0;
+/// The two-loop recursion, `q ← H g` for the pairs `hist` (oldest first) and the initial
+/// inverse Hessian `γ K₀⁻¹` (`solve` applies `K₀⁻¹` in place); returns `gᵀ q`. Its dot
+/// products against the running vector are taken from those against its start and the
+/// pairs' own `s_jᵀ y_i`: four passes over the vectors, not two a pair.
+fn two_loop(
+    hist: &std::collections::VecDeque<Pair>,
+    g: &[f64],
+    gamma: f64,
+    q: &mut [f64],
+    solve: impl FnOnce(&mut [f64]),
+) -> f64 {
+    let k = hist.len();
+    let ss: Vec<&[f32]> = hist.iter().map(|h| &h.s[..]).collect();
+    let ys: Vec<&[f32]> = hist.iter().map(|h| &h.y[..]).collect();
+    // α_i = ρ_i s_iᵀ (g − Σ_{j>i} α_j y_j), newest first
+    let dots = multi_dot(g, &ss);
+    let mut alphas = vec![0.0; k];
+    for i in (0..k).rev() {
+        let mut v = dots[i];
+        for j in i + 1..k {
+            v -= alphas[j] * hist[j].sy_older[i];
+        }
+        alphas[i] = hist[i].rho * v;
     }
+    let terms: Vec<(f64, &[f32])> = ys.iter().zip(&alphas).map(|(y, a)| (-a, *y)).collect();
+    combine(q, Some(g), 1.0, &terms, None);
+    solve(q);
+    // β_i = ρ_i y_iᵀ (γ K₀⁻¹ q + Σ_{j<i} (α_j − β_j) s_j), oldest first
+    let dots = multi_dot(q, &ys);
+    let mut coef: Vec<f64> = Vec::with_capacity(k);
+    for i in 0..k {
+        let mut v = gamma * dots[i];
+        for (j, c) in coef.iter().enumerate() {
+            v += c * hist[i].sy_older[j];
+        }
+        coef.push(alphas[i] - hist[i].rho * v);
+    }
+    let terms: Vec<(f64, &[f32])> = ss.iter().zip(&coef).map(|(s, c)| (*c, *s)).collect();
+    combine(q, None, gamma, &terms, Some(g))
+}
+
+/// Blocks of the parallel passes over the unknowns ([`pdot`], the recursion's): each a
+/// task, its partial sums added in order.
+const BLOCK: usize = 8192;
+
+/// `x·v` for each of `vs`, in one pass over fixed blocks summed in order (as
+/// [`pdot`]'s): the same bits for any thread count.
+fn multi_dot(x: &[f64], vs: &[&[f32]]) -> Vec<f64> {
+    let parts: Vec<Vec<f64>> = x
+        .par_chunks(BLOCK)
+        .enumerate()
+        .map(|(b, xb)| {
+            let r = b * BLOCK..b * BLOCK + xb.len();
+            vs.iter().map(|v| dot_block(xb, &v[r.clone()])).collect()
+        })
+        .collect();
+    sum_blocks(&parts, vs.len())
+}
+
+/// The sums of `k` values over blocks, each block's added in block order.
+fn sum_blocks(parts: &[Vec<f64>], k: usize) -> Vec<f64> {
+    let mut sum = vec![0.0; k];
+    for p in parts {
+        for (o, v) in sum.iter_mut().zip(p) {
+            *o += v;
+        }
+    }
+    sum
+}
+
+/// `q ← c·q₀ + Σ aⱼ vⱼ`, `q₀` = `from` if given, else `q` itself (the terms added in their
+/// order), then `Σ q·d` (0 without `d`), in one pass over fixed blocks summed in order.
+fn combine(
+    q: &mut [f64],
+    from: Option<&[f64]>,
+    c: f64,
+    terms: &[(f64, &[f32])],
+    d: Option<&[f64]>,
+) -> f64 {
     let parts: Vec<f64> = q
         .par_chunks_mut(BLOCK)
         .enumerate()
         .map(|(b, q)| {
             let r = b * BLOCK..b * BLOCK + q.len();
+            if let Some(f) = from {
+                q.copy_from_slice(&f[r.clone()]);
+            }
             if c != 1.0 {
                 q.iter_mut().for_each(|v| *v *= c);
             }
-            if let Some((a, x)) = ax {
+            for &(a, x) in terms {
                 for (qi, &xi) in q.iter_mut().zip(&x[r.clone()]) {
                     *qi += a * xi as f64;
                 }
@@ -988,6 +1068,43 @@ fn update_dot(q: &mut [f64], c: f64, ax: Option<(f64, &[f32])>, d: Option<&[f32]
         })
         .collect();
     parts.iter().sum()
+}
+
+/// A new pair from the step `−t q` and the gradients before and after, into `s` and `y`;
+/// returns `sᵀy` and `s_jᵀ y` for each of `older`, in one pass over fixed blocks summed
+/// in order.
+fn new_pair(
+    s: &mut [f32],
+    y: &mut [f32],
+    t: f64,
+    q: &[f64],
+    g_new: &[f64],
+    g_old: &[f64],
+    older: &[&[f32]],
+) -> (f64, Vec<f64>) {
+    let parts: Vec<Vec<f64>> = s
+        .par_chunks_mut(BLOCK)
+        .zip(y.par_chunks_mut(BLOCK))
+        .enumerate()
+        .map(|(b, (sb, yb))| {
+            let r = b * BLOCK..b * BLOCK + sb.len();
+            for (((si, yi), qi), (gn, go)) in sb
+                .iter_mut()
+                .zip(yb.iter_mut())
+                .zip(&q[r.clone()])
+                .zip(g_new[r.clone()].iter().zip(&g_old[r.clone()]))
+            {
+                *si = (-t * qi) as f32;
+                *yi = (gn - go) as f32;
+            }
+            let mut d = vec![dot_block(sb, yb)];
+            d.extend(older.iter().map(|o| dot_block(&o[r.clone()], yb)));
+            d
+        })
+        .collect();
+    let mut sum = sum_blocks(&parts, older.len() + 1);
+    let sy = sum.remove(0);
+    (sy, sum)
 }
 
 /// For every node, the springs it is an end or a far-end term of, with the weight its
@@ -1062,4 +1179,115 @@ fn laplacian(b: &Bending, x: &[[f64; 3]]) -> Vec<[f64; 3]> {
             [0, 1, 2].map(|k| x[i][k] - m[k])
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deterministic values in [−1, 1).
+    fn noise(seed: u64, n: usize) -> Vec<f64> {
+        let mut x = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (x >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+            })
+            .collect()
+    }
+
+    /// The four-pass recursion against the textbook two-loop recursion (Nocedal and
+    /// Wright, algorithm 7.4) on the same single-precision pairs, over several blocks,
+    /// with a diagonal initial inverse Hessian; and each pair's kept `s_jᵀ y` against a
+    /// plain dot product.
+    #[test]
+    fn the_four_pass_recursion_is_the_two_loop_recursion() {
+        let n = 3 * 7000; // three blocks of the passes
+        let diag: Vec<f64> = noise(1, n).iter().map(|v| 2.0 + v).collect();
+        let mut hist = std::collections::VecDeque::new();
+        for p in 0..6u64 {
+            let (q, g_old) = (noise(10 + p, n), noise(20 + p, n));
+            let t = 0.5 + 0.1 * p as f64;
+            // a curvature along the step: y = D s, D positive
+            let g_new: Vec<f64> = (0..n).map(|i| g_old[i] - t * q[i] * diag[i]).collect();
+            let (mut s, mut y) = (vec![0.0f32; n], vec![0.0f32; n]);
+            let older: Vec<&[f32]> = hist.iter().map(|h: &Pair| &h.s[..]).collect();
+            let (sy, sy_older) = new_pair(&mut s, &mut y, t, &q, &g_new, &g_old, &older);
+            let plain = |a: &[f32], b: &[f32]| -> f64 {
+                a.iter().zip(b).map(|(&u, &v)| u as f64 * v as f64).sum()
+            };
+            assert!((sy - plain(&s, &y)).abs() <= 1e-12 * sy.abs());
+            for (j, h) in hist.iter().enumerate() {
+                let d = plain(&h.s, &y);
+                assert!((sy_older[j] - d).abs() <= 1e-12 * (d.abs() + sy.abs()));
+            }
+            assert!(sy > 0.0);
+            hist.push_back(Pair {
+                s,
+                y,
+                rho: 1.0 / sy,
+                sy_older,
+            });
+        }
+        let g = noise(99, n);
+        let gamma = 0.7;
+        let solve = |v: &mut [f64]| {
+            for (x, d) in v.iter_mut().zip(&diag) {
+                *x /= d;
+            }
+        };
+        let mut q = vec![0.0; n];
+        let gq = two_loop(&hist, &g, gamma, &mut q, solve);
+        // the textbook recursion, in double from the same pairs
+        let dot =
+            |a: &[f64], b: &[f32]| -> f64 { a.iter().zip(b).map(|(&u, &v)| u * v as f64).sum() };
+        let mut r = g.clone();
+        let mut alpha = vec![0.0; hist.len()];
+        for (i, h) in hist.iter().enumerate().rev() {
+            alpha[i] = h.rho * dot(&r, &h.s);
+            for (x, &y) in r.iter_mut().zip(&h.y) {
+                *x -= alpha[i] * y as f64;
+            }
+        }
+        solve(&mut r);
+        r.iter_mut().for_each(|x| *x *= gamma);
+        for (i, h) in hist.iter().enumerate() {
+            let beta = h.rho * dot(&r, &h.y);
+            for (x, &s) in r.iter_mut().zip(&h.s) {
+                *x += (alpha[i] - beta) * s as f64;
+            }
+        }
+        let norm = r.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let diff = q
+            .iter()
+            .zip(&r)
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(
+            diff <= 1e-10 * norm,
+            "four-pass against two-loop: {diff:e} of {norm:e}"
+        );
+        let gr: f64 = g.iter().zip(&r).map(|(a, b)| a * b).sum();
+        assert!((gq - gr).abs() <= 1e-10 * gr.abs(), "gᵀq {gq} against {gr}");
+        // the empty history: γ K₀⁻¹ g
+        let mut q0 = vec![0.0; n];
+        two_loop(
+            &std::collections::VecDeque::new(),
+            &g,
+            gamma,
+            &mut q0,
+            solve,
+        );
+        for i in 0..n {
+            assert!(
+                (q0[i] - gamma * g[i] / diag[i]).abs()
+                    <= 1e-15 * (g[i] / diag[i]).abs().max(1e-300)
+            );
+        }
+    }
 }
