@@ -23,6 +23,9 @@ pub struct Cli {
     /// No progress bars and no summaries (errors are still printed).
     #[arg(long, short, global = true)]
     pub quiet: bool,
+    /// Refuse at once, instead of waiting, when another process is writing the archive.
+    #[arg(long, global = true)]
+    pub no_wait: bool,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -63,6 +66,14 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Write the whole subject (the archive and its sidecar folder ARCHIVE.d/) into one
+    /// self-contained HDF5 file, to move or send; every command reads it as an archive.
+    Pack { archive: PathBuf, out: PathBuf },
+    /// Turn a packed archive (or one made before sidecars) into ARCHIVE and its sidecar
+    /// folder ARCHIVE.d/.
+    Unpack { packed: PathBuf, archive: PathBuf },
+    /// Copy an archive under a new name with its sidecars (hard-linked where possible).
+    Copy { archive: PathBuf, out: PathBuf },
     /// Show the archive's tree: groups, datasets, shapes, dtypes, attributes, provenance.
     Inspect {
         archive: PathBuf,
@@ -691,6 +702,26 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             }
             Ok(())
         })?,
+        Command::Pack { archive, out } => {
+            archive::pack(&archive, &out)?;
+            say(q, format!("packed {} into {}", archive.display(), out.display()));
+        }
+        Command::Unpack { packed, archive } => {
+            archive::unpack(&packed, &archive)?;
+            say(
+                q,
+                format!(
+                    "unpacked {} into {} and {}/",
+                    packed.display(),
+                    archive.display(),
+                    archive::sidecar::folder(&archive).display()
+                ),
+            );
+        }
+        Command::Copy { archive, out } => {
+            archive::copy(&archive, &out)?;
+            say(q, format!("copied {} to {}", archive.display(), out.display()));
+        }
         Command::Inspect { archive, json } => {
             let a = Archive::open(&archive)?;
             let mut t = a.tree()?;
@@ -950,12 +981,12 @@ pub fn rerun(
     Ok(commands.len())
 }
 
-/// Removes a file when dropped (the copy `verify --recompute` works on).
+/// Removes an archive and its sidecars when dropped (the copy `verify --recompute` works on).
 struct RemoveOnDrop(PathBuf);
 
 impl Drop for RemoveOnDrop {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
+        archive::remove(&self.0);
     }
 }
 
@@ -989,7 +1020,8 @@ fn recompute_stages(
     let copy = RemoveOnDrop(
         archive.with_file_name(format!(".{name}.recompute-{}.h5", std::process::id())),
     );
-    std::fs::copy(archive, &copy.0).map_err(Error::io(&copy.0))?;
+    archive::remove(&copy.0);
+    archive::copy(archive, &copy.0)?;
     let mut failed = Vec::new();
     for st in PIPELINE {
         if !records.iter().any(|r| r.stage == st && chosen(r)) {

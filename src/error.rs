@@ -28,6 +28,9 @@ pub enum Error {
     /// A stage asked to read what was made from data that changed since.
     #[error("{file}: {msg}")]
     Stale { file: PathBuf, msg: String },
+    /// Another process holds the archive's writer lock (and waiting was turned off).
+    #[error("{file}: {msg}")]
+    Locked { file: PathBuf, msg: String },
     /// A bad parameter or option.
     #[error("{0}")]
     Param(String),

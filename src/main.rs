@@ -16,7 +16,13 @@ fn main() -> std::process::ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // external links are resolved beside the archive only, never by a prefix from outside
+    // SAFETY: no other thread runs yet.
+    unsafe {
+        std::env::remove_var("HDF5_EXT_PREFIX");
+    }
     let cli = rangebody::cli::Cli::parse();
+    rangebody::archive::lock::set_wait(!cli.no_wait, cli.quiet);
     match rangebody::cli::run(cli) {
         Ok(code) => code,
         Err(e) => {

@@ -176,6 +176,7 @@ impl Archive {
 
     /// Sets a UTF-8 string attribute (replacing it).
     pub(crate) fn set_str(&self, object: &str, name: &str, value: &str) -> Result<()> {
+        self.before_write(object, false)?;
         let loc = self.location(object)?;
         if loc
             .attr_names()
@@ -216,6 +217,7 @@ impl Archive {
     }
 
     pub(super) fn ensure_group(&self, group: &str) -> Result<hdf5::Group> {
+        self.before_write(group, false)?;
         if self.exists(group) {
             self.file.group(group).map_err(self.h5(group))
         } else {
@@ -227,7 +229,9 @@ impl Archive {
 
     /// Replaces a group (removing what was there) and marks its kind.
     fn fresh_group(&self, group: &str, kind: &str) -> Result<hdf5::Group> {
-        if self.exists(group) {
+        // a sidecar group gets a new, empty sidecar (the old one is left as it was)
+        self.before_write(group, true)?;
+        if self.exists(group) && !self.is_external(group) {
             self.file.unlink(group).map_err(self.h5(group))?;
         }
         let g = self.ensure_group(group)?;

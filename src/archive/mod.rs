@@ -8,9 +8,13 @@
 mod checks;
 mod guard;
 mod io;
+pub mod lock;
+mod pack;
 mod provenance;
+pub mod sidecar;
 
 pub use checks::{validate, Problem};
+pub use pack::{copy, pack, remove, unpack};
 pub use provenance::{dataset_checksum, log_records, Record, Verification, VerifyProblem};
 
 use crate::error::{Error, Result};
@@ -21,8 +25,10 @@ use std::path::{Path, PathBuf};
 /// An open archive (read-only, or the writable copy inside [`Archive::modify`]).
 pub struct Archive {
     pub(crate) file: hdf5::File,
-    /// The user's path (not the temporary copy), for messages.
+    /// The user's path (not the temporary copy), for messages and the sidecar folder.
     pub(crate) path: PathBuf,
+    /// The sidecars being written (inside [`Archive::modify`] only).
+    pub(crate) writer: Option<std::sync::Mutex<sidecar::Writer>>,
 }
 
 fn looks_like_hdf5(path: &Path) -> std::io::Result<bool> {
@@ -73,7 +79,8 @@ impl Archive {
         if !self.file.is_read_only() {
             let _ = self.file.flush();
         }
-        let file = std::fs::metadata(self.file.filename())
+        // the file the dataset is stored in: the root, or the sidecar its group lives in
+        let file = std::fs::metadata(ds.filename())
             .map(|m| m.len())
             .unwrap_or(u64::MAX);
         let elem = ds.dtype().map(|t| t.size() as u64).unwrap_or(1);
@@ -115,6 +122,7 @@ impl Archive {
         if subject.trim().is_empty() {
             return Err(Error::Param("--subject must not be empty".into()));
         }
+        let _lock = lock::acquire(path)?;
         let tmp = temp_path(path);
         let r = (|| -> Result<()> {
             let f = hdf5::File::create(&tmp)
@@ -122,6 +130,7 @@ impl Archive {
             let a = Archive {
                 file: f,
                 path: path.to_path_buf(),
+                writer: None,
             };
             let s = Schema::get();
             a.set_str("/", "schema", &s.name)?;
@@ -137,6 +146,10 @@ impl Archive {
         })();
         if r.is_err() {
             let _ = std::fs::remove_file(&tmp);
+        } else {
+            // a replaced archive's sidecars go with it
+            let none = sidecar::Manifest::new();
+            sidecar::after_commit(path, &none, &none, &none);
         }
         r
     }
@@ -159,9 +172,14 @@ impl Archive {
         let a = Archive {
             file: f,
             path: path.to_path_buf(),
+            writer: None,
         };
         match a.get_str("/", "schema") {
-            Ok(s) if s == Schema::get().name => Ok(a),
+            Ok(s) if s == Schema::get().name => {
+                // before anything may follow an external link
+                sidecar::check(&a, false)?;
+                Ok(a)
+            }
             Ok(s) => Err(a.err(
                 "/",
                 format!("root attribute 'schema' is '{s}', expected 'rangebody'"),
@@ -170,37 +188,105 @@ impl Archive {
         }
     }
 
-    /// Runs `f` on a writable copy of the archive and replaces the original only if `f`
-    /// and the final close succeed. An error or a kill at any point leaves the original
-    /// archive byte-for-byte unchanged.
+    /// Runs `f` on a writable copy of the archive's root file and replaces the original
+    /// only if `f` and the final close succeed, holding the archive's writer lock
+    /// ([`lock`]) throughout. The bulky groups `f` writes go to new sidecar files
+    /// ([`sidecar`]), which the copy links and lists; the copy's rename is the commit. An
+    /// error or a kill at any point leaves the archive as it was (byte for byte, its
+    /// sidecars too).
     pub fn modify<T>(path: &Path, f: impl FnOnce(&Archive) -> Result<T>) -> Result<T> {
-        drop(Archive::open(path)?);
+        let _lock = lock::acquire(path)?;
+        let old = Archive::open(path)?;
+        let old_manifest = sidecar::read_manifest(&old)?;
+        drop(old);
         remove_stale_temps(path);
         let tmp = temp_path(path);
-        let r = (|| -> Result<T> {
+        let mut written = sidecar::Manifest::new();
+        let r = (|| -> Result<(T, sidecar::Manifest)> {
             std::fs::copy(path, &tmp).map_err(Error::io(&tmp))?;
             let file = hdf5::File::open_rw(&tmp)
                 .map_err(|e| Error::bad_input(path, format!("cannot open for writing: {e}")))?;
             let a = Archive {
                 file,
                 path: path.to_path_buf(),
+                writer: Some(std::sync::Mutex::new(sidecar::Writer::new(path))),
             };
             let out = f(&a)?;
             a.file.flush().map_err(a.h5("/"))?;
-            a.file
-                .close()
+            let Archive { file, writer, .. } = a;
+            file.close()
                 .map_err(|e| Error::bad_input(path, format!("closing: {e}")))?;
+            let w = writer
+                .expect("a commit's writer")
+                .into_inner()
+                .unwrap_or_else(|e| e.into_inner());
+            written = sidecar::finish(w)?;
+            let manifest = Archive::write_manifest(path, &tmp, &written, &old_manifest)?;
             if std::env::var_os("RANGEBODY_FAULT_BEFORE_COMMIT").is_some() {
                 // Test hook: die like a killed process after writing, before the rename.
                 std::process::abort();
             }
             commit(&tmp, path)?;
-            Ok(out)
+            Ok((out, manifest))
         })();
-        if r.is_err() {
-            let _ = std::fs::remove_file(&tmp);
+        match r {
+            Ok((out, manifest)) => {
+                sidecar::after_commit(path, &manifest, &old_manifest, &written);
+                Ok(out)
+            }
+            Err(e) => {
+                let _ = std::fs::remove_file(&tmp);
+                for leaf in written.keys() {
+                    let _ = std::fs::remove_file(sidecar::folder(path).join(leaf));
+                }
+                Err(e)
+            }
         }
-        r
+    }
+
+    /// Lists the sidecars the committed copy `tmp` links (entries of this commit's, else
+    /// of the archive's earlier ones) in its root attribute; returns the list.
+    fn write_manifest(
+        path: &Path,
+        tmp: &Path,
+        written: &sidecar::Manifest,
+        old: &sidecar::Manifest,
+    ) -> Result<sidecar::Manifest> {
+        let file = hdf5::File::open_rw(tmp)
+            .map_err(|e| Error::bad_input(path, format!("cannot open for writing: {e}")))?;
+        let a = Archive {
+            file,
+            path: path.to_path_buf(),
+            writer: None,
+        };
+        let prefix = format!("{}/", sidecar::folder_name(path));
+        let mut m = sidecar::Manifest::new();
+        for l in sidecar::external_links(&a.file).map_err(|e| a.err("/", e))? {
+            let leaf = l.file.strip_prefix(&prefix).unwrap_or(&l.file);
+            let Some(e) = written.get(leaf).or_else(|| old.get(leaf)) else {
+                return Err(a.err(
+                    &l.path,
+                    format!("external link to '{}' is not a sidecar of this archive", l.file),
+                ));
+            };
+            m.insert(leaf.to_string(), e.clone());
+        }
+        let has = a
+            .file
+            .attr_names()
+            .map(|n| n.iter().any(|x| x == sidecar::MANIFEST))
+            .unwrap_or(false);
+        if !m.is_empty() {
+            a.set_str("/", sidecar::MANIFEST, &serde_json::to_string(&m).expect("json"))?;
+        } else if has {
+            a.file
+                .delete_attr(sidecar::MANIFEST)
+                .map_err(a.h5("/"))?;
+        }
+        let Archive { file, .. } = a;
+        file.close()
+            .map_err(|e| Error::bad_input(path, format!("closing: {e}")))?;
+        Ok(m)
     }
 
     pub fn exists(&self, object: &str) -> bool {
