@@ -158,6 +158,23 @@ if ex:
         ratio = r["seconds"] / base["seconds"] if base and base["seconds"] > 0 else float("nan")
         print(f"| {r['format']} | {r['impl']} | {r['seconds']} | {r['bytes'] / 1e6:.1f} | {ratio:.1f}× |")
 
+commit = [r for r in rows if r["bench"] == "commit"]
+if commit:
+    print("\n## Commits\n")
+    print("What a stage costs on a subject holding ≥ 4 GB of captures, against the same subject without them")
+    print("(bench/commit.rs): the analytic phantom at four stations × two positions, decoded and triangulated;")
+    print("`big` adds synthetic captures (random 8-bit frames, which deflate cannot shrink) in sidecars;")
+    print("`big_packed` is `big` packed into one file, the layout before sidecars, where every commit copies")
+    print("the whole file. The stage is `rangebody run fuse ARCHIVE --voxel 2 --force`, the binary as a user")
+    print("runs it, alternating between the archives. Target: `big` ≤ 1.2× `small`.\n")
+    print("| archive | subject GB | root file MB | run fuse s (median) | min–max s | ÷ small |")
+    print("|---|---|---|---|---|---|")
+    base = next((r["seconds"] for r in commit if r["archive"] == "small"), None)
+    for r in commit:
+        ratio = f"{r['seconds'] / base:.2f}×" if base else ""
+        print(f"| {r['archive']} | {r['bytes'] / 1e9:.2f} | {r['root_bytes'] / 1e6:.1f} | {r['seconds']:.2f} | "
+              f"{r['min']:.2f}–{r['max']:.2f} | {ratio} |")
+
 e2e = [r for r in rows if r["bench"] == "demo"]
 if e2e:
     print("\n## End to end\n")

@@ -74,6 +74,8 @@ pub enum Command {
     Unpack { packed: PathBuf, archive: PathBuf },
     /// Copy an archive under a new name with its sidecars (hard-linked where possible).
     Copy { archive: PathBuf, out: PathBuf },
+    /// Rename an archive with its sidecar folder (`mv` of the file alone breaks its links).
+    Move { archive: PathBuf, out: PathBuf },
     /// Show the archive's tree: groups, datasets, shapes, dtypes, attributes, provenance.
     Inspect {
         archive: PathBuf,
@@ -219,6 +221,10 @@ pub struct SimulateArgs {
     /// Also project row stripes (OpenCV's layout) instead of columns only.
     #[arg(long)]
     pub row_code: bool,
+    /// The cameras' image size, WxH pixels (the field of view stays that of the default
+    /// 1280x1024 camera: the focal length scales with the width).
+    #[arg(long, default_value = "1280x1024", value_parser = parse_camera)]
+    pub camera: (u32, u32),
     /// Print one JSON object: the records written, the seconds taken.
     #[arg(long)]
     pub json: bool,
@@ -704,7 +710,10 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         })?,
         Command::Pack { archive, out } => {
             archive::pack(&archive, &out)?;
-            say(q, format!("packed {} into {}", archive.display(), out.display()));
+            say(
+                q,
+                format!("packed {} into {}", archive.display(), out.display()),
+            );
         }
         Command::Unpack { packed, archive } => {
             archive::unpack(&packed, &archive)?;
@@ -718,9 +727,19 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 ),
             );
         }
+        Command::Move { archive, out } => {
+            archive::rename(&archive, &out)?;
+            say(
+                q,
+                format!("moved {} to {}", archive.display(), out.display()),
+            );
+        }
         Command::Copy { archive, out } => {
             archive::copy(&archive, &out)?;
-            say(q, format!("copied {} to {}", archive.display(), out.display()));
+            say(
+                q,
+                format!("copied {} to {}", archive.display(), out.display()),
+            );
         }
         Command::Inspect { archive, json } => {
             let a = Archive::open(&archive)?;
@@ -759,7 +778,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             json,
         } => {
             let bar = crate::progress::spinner("verify", q || json);
-            let a = Archive::open(&archive)?;
+            let a = Archive::open_to_verify(&archive)?;
             let mut v = a.verify(stage.as_deref())?;
             drop(a);
             bar.finish_and_clear();
@@ -1080,6 +1099,17 @@ fn file_sha256(path: &Path) -> Result<String> {
         .iter()
         .map(|b| format!("{b:02x}"))
         .collect())
+}
+
+/// `--camera WxH`: between 64x48 and 8192x8192 pixels.
+fn parse_camera(s: &str) -> std::result::Result<(u32, u32), String> {
+    let (w, h) = parse_size(s).map_err(|e| e.to_string())?;
+    if !(64..=8192).contains(&w) || !(48..=8192).contains(&h) {
+        return Err(format!(
+            "{w}x{h}: expected a camera between 64x48 and 8192x8192 pixels"
+        ));
+    }
+    Ok((w, h))
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32)> {
@@ -2531,35 +2561,115 @@ pub fn find_data_dir() -> Option<PathBuf> {
     None
 }
 
+/// The demo's steps and their seconds, printed as a table at the end.
+struct Steps {
+    rows: Vec<(String, f64)>,
+}
+
+impl Steps {
+    fn run<T>(&mut self, name: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        let t = std::time::Instant::now();
+        let out = f()?;
+        self.rows
+            .push((name.to_string(), t.elapsed().as_secs_f64()));
+        Ok(out)
+    }
+
+    fn table(&self) -> String {
+        let w = self
+            .rows
+            .iter()
+            .map(|r| r.0.len())
+            .max()
+            .unwrap_or(4)
+            .max(4);
+        let total: f64 = self.rows.iter().map(|r| r.1).sum();
+        let mut s = format!("{:<w$}  {:>8}\n", "step", "seconds");
+        for (name, secs) in &self.rows {
+            s += &format!("{name:<w$}  {secs:>8.1}\n");
+        }
+        s += &format!("{:<w$}  {total:>8.1}\n", "total");
+        s
+    }
+}
+
 /// The demo: the real chessboard captures end to end (calibrated from themselves), then
 /// the simulated four-station rig around the Visible Human phantom end to end (calibrated
-/// from its simulated reference captures).
+/// from its simulated reference captures). Without the shared data, the same pipeline on
+/// the built-in analytic phantom. Ends with a table of each step's seconds.
 pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
-    let data = data.or_else(find_data_dir).ok_or_else(|| {
-        Error::Param(
-            "cannot find the shared data (../shared/data); pass --data DIR or set RANGEBODY_DATA"
-                .into(),
-        )
-    })?;
-    let board = data.join("procam-chessboard");
     std::fs::create_dir_all(out).map_err(Error::io(out))?;
     let t0 = std::time::Instant::now();
+    let mut steps = Steps { rows: Vec::new() };
+    let data = match data {
+        Some(d) if !d.join("procam-chessboard").is_dir() => {
+            return Err(Error::bad_input(
+                &d,
+                "no procam-chessboard/ folder in it (the shared data folder holds procam-chessboard/ and vhf-lower-limb/)",
+            ))
+        }
+        Some(d) => Some(d),
+        None => find_data_dir(),
+    };
+    let archives = match &data {
+        Some(data) => {
+            let arch = demo_chessboard(out, data, &mut steps, q)?;
+            let ph = demo_phantom(out, Some(data), "vhf", &mut steps, q)?;
+            vec![arch, ph]
+        }
+        None => {
+            let here = std::env::current_dir().unwrap_or_default();
+            say(
+                q,
+                format!(
+                    "demo: the shared data folder (procam-chessboard/, vhf-lower-limb/) is not at ../shared/data from {} or from the source tree; \
+                     running the whole pipeline on the built-in analytic phantom instead. \
+                     For the real captures and the Visible Human phantom put the folder at ../shared/data, or pass --data DIR (or set RANGEBODY_DATA)",
+                    here.display()
+                ),
+            );
+            vec![demo_phantom(out, None, "analytic", &mut steps, q)?]
+        }
+    };
+    say(
+        q,
+        format!(
+            "demo: {} valid, exports in {} ({:.1} s)\n{}",
+            archives
+                .iter()
+                .map(|a| a.display().to_string())
+                .collect::<Vec<_>>()
+                .join(" and "),
+            out.display(),
+            t0.elapsed().as_secs_f64(),
+            steps.table()
+        ),
+    );
+    Ok(())
+}
+
+/// The demo's first subject: the real chessboard captures, calibrated from themselves.
+fn demo_chessboard(out: &Path, data: &Path, steps: &mut Steps, q: bool) -> Result<PathBuf> {
+    let board = data.join("procam-chessboard");
     // 1. real captures: calibrated from themselves (the board is the reference)
     let arch = out.join("chessboard.h5");
-    Archive::create(&arch, "procam-chessboard", true)?;
-    for k in 0..3 {
-        import_captures(
-            &arch,
-            &board.join(format!("capture_{k}")),
-            "station0",
-            &format!("pos{k}"),
-            None,
-            q,
-        )?;
-        Archive::modify(&arch, |a| {
-            a.mark_calibration_capture("station0", &format!("pos{k}"))
-        })?;
-    }
+    steps.run("chessboard: import 3 real captures", || {
+        Archive::create(&arch, "procam-chessboard", true)?;
+        for k in 0..3 {
+            import_captures(
+                &arch,
+                &board.join(format!("capture_{k}")),
+                "station0",
+                &format!("pos{k}"),
+                None,
+                q,
+            )?;
+            Archive::modify(&arch, |a| {
+                a.mark_calibration_capture("station0", &format!("pos{k}"))
+            })?;
+        }
+        Ok(())
+    })?;
     let args = StageArgs {
         archive: arch.clone(),
         station: None,
@@ -2568,18 +2678,32 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         force: false,
         json: false,
     };
-    run_decode(&args, q)?;
-    run_calibrate(
-        &CalibrateArgs {
-            stage: args.clone(),
-            reference: Some("chessboard:9x7:75".into()),
-            projector_size: None,
-        },
-        q,
-    )?;
-    run_triangulate(&args, q)?;
-    check_valid(&arch)?;
-    let a = Archive::open(&arch)?;
+    steps.run("chessboard: decode", || run_decode(&args, q))?;
+    steps.run("chessboard: calibrate", || {
+        run_calibrate(
+            &CalibrateArgs {
+                stage: args.clone(),
+                reference: Some("chessboard:9x7:75".into()),
+                projector_size: None,
+            },
+            q,
+        )
+    })?;
+    steps.run("chessboard: triangulate", || run_triangulate(&args, q))?;
+    steps.run("chessboard: validate, export", || {
+        demo_chessboard_exports(out, &arch)
+    })?;
+    steps.run("chessboard: preview", || {
+        preview(&arch, &out.join("preview_chessboard"), false, true)
+    })?;
+    Ok(arch)
+}
+
+/// The chessboard's exports: each range image in every format, the decoded codes as PNG,
+/// the first capture as image stacks and a PNG folder.
+fn demo_chessboard_exports(out: &Path, arch: &Path) -> Result<()> {
+    check_valid(arch)?;
+    let a = Archive::open(arch)?;
     for k in 0..3 {
         for ext in ["ply", "vtp", "vtk", "vtu", "vti", "vtkhdf"] {
             let f = out.join(format!("range_pos{k}.{ext}"));
@@ -2609,33 +2733,48 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         }
         export::export(&a, "captures/station0/pos0", &f, &ExportOptions::default())?;
     }
-    drop(a);
-    // 2. the simulated rig around the Visible Human phantom
+    Ok(())
+}
+
+/// The demo's simulated subject: a four-station rig (two stage positions each) around
+/// the phantom `phantom` (`vhf`, from `data`, or the built-in `analytic`), through every
+/// stage, its exports and pictures.
+fn demo_phantom(
+    out: &Path,
+    data: Option<&Path>,
+    phantom: &str,
+    steps: &mut Steps,
+    q: bool,
+) -> Result<PathBuf> {
     let ph = out.join("phantom.h5");
-    if ph.exists() {
-        std::fs::remove_file(&ph).map_err(Error::io(&ph))?;
-    }
-    simulate(
-        &SimulateArgs {
-            archive: ph.clone(),
-            subject_mesh: None,
-            phantom: Some("vhf".into()),
-            data: Some(data.clone()),
-            subject_scale: 1.0,
-            up: "z".into(),
-            keep_position: false,
-            stations: 4,
-            positions: 2,
-            distance: 800.0,
-            step: 20.0,
-            noise: 1.0,
-            seed: 1,
-            no_floor: false,
-            row_code: false,
-            calibration_captures: true,
-            json: false,
+    archive::remove(&ph);
+    steps.run(
+        &format!("phantom ({phantom}): simulate 4 stations × 2 positions"),
+        || {
+            simulate(
+                &SimulateArgs {
+                    archive: ph.clone(),
+                    subject_mesh: None,
+                    phantom: Some(phantom.into()),
+                    data: data.map(Path::to_path_buf),
+                    subject_scale: 1.0,
+                    up: "z".into(),
+                    keep_position: false,
+                    stations: 4,
+                    positions: 2,
+                    distance: 800.0,
+                    step: 20.0,
+                    noise: 1.0,
+                    seed: 1,
+                    no_floor: false,
+                    row_code: false,
+                    camera: (1280, 1024),
+                    calibration_captures: true,
+                    json: false,
+                },
+                q,
+            )
         },
-        q,
     )?;
     let args = StageArgs {
         archive: ph.clone(),
@@ -2645,65 +2784,108 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
         force: false,
         json: false,
     };
-    run_decode(&args, q)?;
+    steps.run("phantom: decode", || run_decode(&args, q))?;
     // the rig calibrated from its reference captures replaces the true one in /rig (the
     // truth stays in /truth/rig); the subject is measured with the calibrated rig
-    run_calibrate(
-        &CalibrateArgs {
-            stage: args.clone(),
-            reference: None,
-            projector_size: None,
-        },
-        q,
-    )?;
-    run_triangulate(
-        &StageArgs {
-            position: vec!["pos0".into(), "pos1".into()],
-            ..args.clone()
-        },
-        q,
-    )?;
-    run_fuse(
-        &FuseArgs {
-            stage: args.clone(),
-            voxel: 1.0,
-        },
-        q,
-    )?;
-    run_skin(
-        &SkinArgs {
-            stage: args.clone(),
-            spacing: 2.0,
-            model: "cloth".into(),
-        },
-        q,
-    )?;
-    run_fit(
-        &FitArgs {
-            stage: args.clone(),
-            template: "vhf".into(),
-        },
-        q,
-    )?;
+    steps.run("phantom: calibrate the rig", || {
+        run_calibrate(
+            &CalibrateArgs {
+                stage: args.clone(),
+                reference: None,
+                projector_size: None,
+            },
+            q,
+        )
+    })?;
+    steps.run("phantom: triangulate", || {
+        run_triangulate(
+            &StageArgs {
+                position: vec!["pos0".into(), "pos1".into()],
+                ..args.clone()
+            },
+            q,
+        )
+    })?;
+    steps.run("phantom: fuse at 1 mm", || {
+        run_fuse(
+            &FuseArgs {
+                stage: args.clone(),
+                voxel: 1.0,
+            },
+            q,
+        )
+    })?;
+    steps.run("phantom: skin (cloth, 2 mm)", || {
+        run_skin(
+            &SkinArgs {
+                stage: args.clone(),
+                spacing: 2.0,
+                model: "cloth".into(),
+            },
+            q,
+        )
+    })?;
+    steps.run("phantom: fit the anatomy", || {
+        run_fit(
+            &FitArgs {
+                stage: args.clone(),
+                template: "vhf".into(),
+            },
+            q,
+        )
+    })?;
     // the paper's figures 15 (ankle 20°, every toe joint 20°) and 16 (the ankle 20°, the
     // calf swelling)
     for (pose, joints) in [
         ("fig15", vec!["ankle:20".to_string(), "mtp:20".to_string()]),
         ("fig16", vec!["ankle:20".to_string()]),
     ] {
-        run_deform(
-            &DeformArgs {
-                stage: args.clone(),
-                pose: pose.into(),
-                joints,
-                steps: 20,
-                from: None,
-            },
-            q,
-        )?;
+        steps.run(&format!("phantom: deform {pose}"), || {
+            run_deform(
+                &DeformArgs {
+                    stage: args.clone(),
+                    pose: pose.into(),
+                    joints,
+                    steps: 20,
+                    from: None,
+                },
+                q,
+            )
+        })?;
     }
-    check_valid(&ph)?;
-    let a = Archive::open(&ph)?;
+    steps.run("phantom: validate, export", || {
+        demo_phantom_exports(out, &ph)
+    })?;
+    steps.run("phantom: pictures", || {
+        let a = Archive::open(&ph)?;
+        write_phantom_picture(&a, &out.join("phantom.png"))?;
+        drop(a);
+        picture(
+            &ph,
+            "fig15",
+            &out.join("phantom_fig15.png"),
+            "surface",
+            true,
+        )?;
+        picture(
+            &ph,
+            "fig16",
+            &out.join("phantom_fig16.png"),
+            "anatomy",
+            true,
+        )
+    })?;
+    steps.run("phantom: preview", || {
+        preview(&ph, &out.join("preview"), false, true)
+    })?;
+    Ok(ph)
+}
+
+/// The phantom's exports: fusion, skin, anatomy, poses, the truth, the rig, each range
+/// image.
+fn demo_phantom_exports(out: &Path, ph: &Path) -> Result<()> {
+    check_valid(ph)?;
+    let a = Archive::open(ph)?;
     for (art, file) in [
         ("fusion", "phantom_fused.ply"),
         ("fusion", "phantom_fused.vtp"),
@@ -2747,34 +2929,6 @@ pub fn demo(out: &Path, data: Option<PathBuf>, q: bool) -> Result<()> {
             )?;
         }
     }
-    write_phantom_picture(&a, &out.join("phantom.png"))?;
-    drop(a);
-    picture(
-        &ph,
-        "fig15",
-        &out.join("phantom_fig15.png"),
-        "surface",
-        true,
-    )?;
-    picture(
-        &ph,
-        "fig16",
-        &out.join("phantom_fig16.png"),
-        "anatomy",
-        true,
-    )?;
-    preview(&arch, &out.join("preview_chessboard"), false, true)?;
-    preview(&ph, &out.join("preview"), false, true)?;
-    say(
-        q,
-        format!(
-            "demo: {} and {} valid, exports in {} ({:.1} s)",
-            arch.display(),
-            ph.display(),
-            out.display(),
-            t0.elapsed().as_secs_f64()
-        ),
-    );
     Ok(())
 }
 
@@ -3028,13 +3182,16 @@ pub fn simulate(args: &SimulateArgs, q: bool) -> Result<()> {
         (lo[1] + hi[1]) as f64 / 2.0,
         (lo[2] + hi[2]) as f64 / 2.0,
     );
-    let design = RigDesign {
+    let mut design = RigDesign {
         stations: args.stations,
         positions: args.positions,
         distance: args.distance,
         step: args.step.to_radians(),
         ..RigDesign::default()
     };
+    let default_camera = design.station.camera_size;
+    design.station.camera_focal *= args.camera.0 as f64 / default_camera.0 as f64;
+    design.station.camera_size = args.camera;
     let mut stations = ring(&design, centre);
     let plan = if args.calibration_captures {
         let p = crate::capture::calibration::plan(&stations, &design, centre, floor)

@@ -22,6 +22,13 @@ pub enum Error {
         object: String,
         msg: String,
     },
+    /// A file of the archive whose bytes are not the ones it recorded (a sidecar).
+    #[error("{file}: {object}: {msg}")]
+    Tampered {
+        file: PathBuf,
+        object: String,
+        msg: String,
+    },
     /// A stage run before its inputs exist.
     #[error("{file}: {msg}")]
     MissingInput { file: PathBuf, msg: String },

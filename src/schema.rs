@@ -12,6 +12,8 @@ pub struct Schema {
     pub name: String,
     pub version: String,
     pub description: String,
+    /// How the sidecar groups are stored (docs/format.md, "Sidecars").
+    pub sidecars: String,
     pub root: RootSpec,
     pub groups: Vec<GroupSpec>,
 }
@@ -34,6 +36,9 @@ pub struct GroupSpec {
     /// Takes the attributes, datasets and relations of the group with this path.
     #[serde(default)]
     pub like: Option<String>,
+    /// Stored in a file of its own beside the archive, joined by an external link.
+    #[serde(default)]
+    pub sidecar: bool,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -142,6 +147,20 @@ impl Schema {
         })
     }
 
+    /// The group (a concrete path) that holds `object` and is stored in a sidecar, if any.
+    pub fn sidecar_group(&self, object: &str) -> Option<String> {
+        let parts: Vec<&str> = object
+            .trim_matches('/')
+            .split('/')
+            .filter(|s| !s.is_empty())
+            .collect();
+        self.groups.iter().filter(|g| g.sidecar).find_map(|g| {
+            let n = g.path.split('/').count();
+            let head = parts.get(..n)?.join("/");
+            match_path(&g.path, &head).map(|_| head)
+        })
+    }
+
     pub fn group(&self, kind: &str) -> &GroupSpec {
         self.groups
             .iter()
@@ -156,14 +175,22 @@ impl Schema {
             "# Archive format — `{}` schema {}\n\n<!-- Generated from schema/rangebody.schema.json by `rangebody schema --markdown`. Do not edit by hand; a test fails when this file is stale. -->\n\n{}\n\n",
             self.name, self.version, self.description
         ));
+        s.push_str(&format!("## Sidecars\n\n{}\n\n", self.sidecars));
         s.push_str("## Root attributes\n\n| attribute | type | value | doc |\n|---|---|---|---|\n");
         for a in &self.root.attributes {
             s.push_str(&attr_row(a));
         }
         for g in &self.groups {
             s.push_str(&format!(
-                "\n## `/{}` — kind `{}`\n\n{}\n\n",
-                g.path, g.kind, g.doc
+                "\n## `/{}` — kind `{}`\n\n{}{}\n\n",
+                g.path,
+                g.kind,
+                g.doc,
+                if g.sidecar {
+                    " *Sidecar*: stored in a file of its own (see Sidecars)."
+                } else {
+                    ""
+                }
             ));
             s.push_str("| attribute | type | value | required | doc |\n|---|---|---|---|---|\n");
             for a in &g.attributes {

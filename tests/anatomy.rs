@@ -9,6 +9,7 @@ use rangebody::anatomy::{fit, FitParams, SkinQuery, Template};
 /// The VHF phantom scaled 0.85× in length (along the foot) and 1.1× in width: the fit
 /// keeps every joint inside the skin and in anatomical order.
 #[test]
+#[ignore = "full suite (cargo test --release -- --include-ignored): the VHF phantom's fit, 50 s"]
 fn a_subject_that_is_not_the_template() {
     let ph = rangebody::phantom::vhf(
         &common::data().join("vhf-lower-limb"),
@@ -83,8 +84,10 @@ fn a_subject_that_is_not_the_template() {
     assert!(an.bones.len() == 12 && an.missing.iter().any(|m| m.starts_with("femur")));
 }
 
+/// A development check, compiled with `--features dev-checks`: RB_FIT_ARCHIVE names an
+/// archive with /skin/net and /truth.
+#[cfg(feature = "dev-checks")]
 #[test]
-#[ignore = "development: RB_FIT_ARCHIVE names an archive with /skin/net and /truth"]
 fn fit_on_an_archive() {
     let a = std::env::var("RB_FIT_ARCHIVE").expect("RB_FIT_ARCHIVE");
     common::anatomy::anatomy_against_truth(std::path::Path::new(&a));

@@ -23,6 +23,26 @@ fn abort_before_commit_leaves_archive_unchanged() {
     assert_eq!(before, sha(&a), "archive changed by an aborted write");
     ok(&[&"validate", &a]);
     ok(&[&"inspect", &a]);
+    ok(&[&"verify", &a]);
+    // the capture's sidecar was written in full before the abort, and nothing links it
+    let side = rangebody::archive::sidecar::folder(&a);
+    let sidecars = || {
+        std::fs::read_dir(&side)
+            .map(|r| {
+                r.flatten()
+                    .filter(|e| e.file_name().to_string_lossy().ends_with(".h5"))
+                    .count()
+            })
+            .unwrap_or(0)
+    };
+    assert_eq!(sidecars(), 1, "the aborted writer's sidecar");
+    let ar = rangebody::archive::Archive::open(&a).unwrap();
+    assert!(
+        ar.pairs("captures").is_empty(),
+        "{:?}",
+        ar.pairs("captures")
+    );
+    drop(ar);
     // the dead writer's copy is removed by the next writer
     let temps = || {
         std::fs::read_dir(d.path())
@@ -34,6 +54,9 @@ fn abort_before_commit_leaves_archive_unchanged() {
     assert_eq!(temps(), 1, "the aborted writer leaves its copy");
     import_board(&a, "capture_0", "pos0");
     assert_eq!(temps(), 0, "stale copy not removed");
+    // the next commit removes the orphan; the new capture has its own sidecar
+    assert_eq!(sidecars(), 1, "orphan sidecar not removed");
+    ok(&[&"verify", &a]);
 }
 
 #[test]
@@ -42,6 +65,7 @@ fn sigkill_mid_write_leaves_archive_unchanged() {
     let a = archive_with_calibration(d.path());
     import_board(&a, "capture_0", "pos0");
     let before = sha(&a);
+    let files = subject_files(&a);
     // decode + write of a 42-frame capture: kill it once its temporary copy exists
     let mut killed_mid_write = 0;
     for _attempt in 0..5 {
@@ -75,7 +99,9 @@ fn sigkill_mid_write_leaves_archive_unchanged() {
             if !status.success() {
                 killed_mid_write += 1;
                 assert_eq!(before, sha(&a), "archive changed by a killed write");
+                assert_kept(&files, &a, "a killed write");
                 ok(&[&"validate", &a]);
+                ok(&[&"verify", &a]);
             }
         } else {
             let _ = child.kill();

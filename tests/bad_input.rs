@@ -182,6 +182,9 @@ fn wrong_dtype_and_shape_named_by_validate() {
     let (d, a) = setup();
     import_synthetic(d.path(), &a);
     ok(&[&"run", &"decode", &a]);
+    // edited through HDF5 as another tool would, in one file (in a sidecar, any edit is
+    // refused as tampering first: tests/sidecars.rs)
+    pack_in_place(&a);
     // replace a dataset by one of the wrong dtype
     {
         let f = open_unlocked(&a);
@@ -294,6 +297,8 @@ fn a_dataset_claiming_more_than_the_file_holds_fails_at_once() {
     let (d, a) = setup();
     import_synthetic(d.path(), &a);
     ok(&[&"run", &"decode", &a]);
+    // in one file (in a sidecar, any edit is refused as tampering first: tests/sidecars.rs)
+    pack_in_place(&a);
     // a header claiming 2·10^12 bytes (the first map a decode read takes): chunked, no chunk written, so the file stays small;
     // reading it as it claims would allocate a terabyte
     {

@@ -306,6 +306,7 @@ fn poses_at(st: &rangebody::rig::Station) -> Vec<(String, rangebody::rig::Pose)>
 /// not from truth: camera centres and stage axes against the true rig, and the subject
 /// reconstructed with the calibrated rig against the one reconstructed with the true rig.
 #[test]
+#[ignore = "full suite (cargo test --release -- --include-ignored): the full-size rig, 200 s"]
 fn simulated_rig_calibrates_from_its_reference_captures() {
     use common::*;
     let d = tempfile::tempdir().unwrap();
@@ -321,7 +322,7 @@ fn simulated_rig_calibrates_from_its_reference_captures() {
     ]);
     ok(&[&"run", &"decode", &a]);
     let cal = d.path().join("cal.h5");
-    std::fs::copy(&a, &cal).unwrap();
+    rangebody::archive::copy(&a, &cal).unwrap();
     // with the true rig (the measurement positions only)
     let only = [
         &"--position" as &dyn AsRef<std::ffi::OsStr>,

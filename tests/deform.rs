@@ -4,9 +4,10 @@
 
 mod common;
 
-/// RB_DEFORM_ARCHIVE=… [RB_DEFORM_POSE=…]: measures and checks a stored bent pose.
+/// RB_DEFORM_ARCHIVE=… [RB_DEFORM_POSE=…]: measures and checks a stored bent pose (a
+/// development check, compiled with `--features dev-checks`).
+#[cfg(feature = "dev-checks")]
 #[test]
-#[ignore]
 fn a_stored_pose() {
     let a = std::env::var("RB_DEFORM_ARCHIVE").expect("RB_DEFORM_ARCHIVE");
     let p = std::env::var("RB_DEFORM_POSE").unwrap_or("p15".into());

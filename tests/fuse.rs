@@ -51,7 +51,7 @@ fn bunny_scans_fuse_onto_the_reference_surface() {
     .unwrap();
     for voxel in ["1", "0.5"] {
         let f = d.path().join(format!("bunny_{voxel}.h5"));
-        std::fs::copy(&a, &f).unwrap();
+        rangebody::archive::copy(&a, &f).unwrap();
         ok(&[
             &"run",
             &"fuse",

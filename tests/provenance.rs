@@ -70,7 +70,7 @@ fn verify_names_any_tampered_dataset() {
         .datasets_under("/");
     assert!(datasets.len() > 50, "{}", datasets.len());
     assert_eq!(v["datasets"].as_u64().unwrap() as usize, datasets.len());
-    let pristine = std::fs::read(&a).unwrap();
+    let pristine = Snapshot::of(&a);
     // one dataset of every group (each verify reads the whole archive)
     let mut seen = std::collections::BTreeSet::new();
     let sample: Vec<&String> = datasets
@@ -90,12 +90,18 @@ fn verify_names_any_tampered_dataset() {
             .filter(|q| q["kind"] == "tampered")
             .map(|q| q["object"].as_str().unwrap())
             .collect();
-        assert_eq!(tampered, [format!("/{p}")], "{p}: {v}");
+        // a dataset in a sidecar: its file's checksum tells first, then the dataset's
+        let mut expected: Vec<String> = rangebody::archive::sidecar::unit_of(p)
+            .map(|u| format!("/{u}"))
+            .into_iter()
+            .collect();
+        expected.push(format!("/{p}"));
+        assert_eq!(tampered, expected, "{p}: {v}");
         // the later stages that read it are now stale
         assert!(problems
             .iter()
             .all(|q| q["kind"] == "tampered" || q["kind"] == "stale"));
-        std::fs::write(&a, &pristine).unwrap();
+        pristine.restore();
     }
     // a stage's text output names the dataset too, and exits with 2
     assert!(flip(&a, "skin/net/nodes"));
@@ -304,7 +310,8 @@ fn recomputing_every_stage_gives_the_stored_bytes() {
         .unwrap()
         .map(|e| e.unwrap().file_name())
         .collect();
-    assert_eq!(left.len(), 1, "{left:?}");
+    // (the archive, its sidecar folder and its lock file)
+    assert_eq!(left.len(), 3, "{left:?}");
     // a forged dataset whose recorded checksum was forged to match passes the checksums
     // but not the recomputation, which names it
     forge(&a, "skin", "skin/net/nodes");

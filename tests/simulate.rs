@@ -154,6 +154,7 @@ fn foreign_mesh_stanford_bunny_through_simulate_decode_triangulate() {
 }
 
 #[test]
+#[ignore = "full suite (cargo test --release -- --include-ignored): the VHF phantom through every stage, 300 s"]
 fn vhf_phantom_eight_range_images_against_the_true_skin() {
     use common::*;
     let d = tempfile::tempdir().unwrap();

@@ -26,7 +26,7 @@ fn all_groups(a: &Archive, path: &str, out: &mut Vec<String>) {
         } else {
             format!("{path}/{n}")
         };
-        if a.file.group(&p).is_ok() {
+        if a.via(&p).group(&p).is_ok() {
             out.push(p.clone());
             all_groups(a, &p, out);
         }
@@ -117,7 +117,7 @@ pub fn validate(a: &Archive) -> Vec<Problem> {
             let mut symbols = BTreeMap::new();
             for ds_spec in &spec.datasets {
                 let p = format!("{g}/{}", ds_spec.name);
-                let Ok(ds) = a.file.dataset(&p) else {
+                let Ok(ds) = a.via(&p).dataset(&p) else {
                     if ds_spec.required {
                         problems.push(Problem {
                             object: format!("/{p}"),
@@ -154,7 +154,7 @@ pub fn validate(a: &Archive) -> Vec<Problem> {
                 if spec.datasets.iter().any(|d| d.name == n) {
                     continue;
                 }
-                if let Ok(ds) = a.file.dataset(&p) {
+                if let Ok(ds) = a.via(&p).dataset(&p) {
                     if ds.attr("units").is_err() {
                         problems.push(Problem {
                             object: format!("/{p}@units"),
@@ -166,7 +166,8 @@ pub fn validate(a: &Archive) -> Vec<Problem> {
             for r in &spec.relations {
                 let here = format!("{g}/{}", r.dataset);
                 let there = fill(&r.other, &bind);
-                let (Ok(h), Ok(t)) = (a.file.dataset(&here), a.file.dataset(&there)) else {
+                let (Ok(h), Ok(t)) = (a.via(&here).dataset(&here), a.via(&there).dataset(&there))
+                else {
                     continue;
                 };
                 let (hs, ts) = (h.shape(), t.shape());

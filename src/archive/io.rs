@@ -164,11 +164,12 @@ impl Archive {
         if object == "/" || object.is_empty() {
             return Ok((**self.file).clone());
         }
-        if let Ok(g) = self.file.group(object) {
+        let file = self.via(object);
+        let object = object.trim_start_matches('/');
+        if let Ok(g) = file.group(object) {
             return Ok((*g).clone());
         }
-        let ds = self
-            .file
+        let ds = file
             .dataset(object)
             .map_err(|_| self.err(object, "does not exist"))?;
         Ok((**ds).clone())
@@ -218,12 +219,12 @@ impl Archive {
 
     pub(super) fn ensure_group(&self, group: &str) -> Result<hdf5::Group> {
         self.before_write(group, false)?;
+        let file = self.via(group);
+        let path = group.trim_start_matches('/');
         if self.exists(group) {
-            self.file.group(group).map_err(self.h5(group))
+            file.group(path).map_err(self.h5(group))
         } else {
-            self.file
-                .create_group(group.trim_start_matches('/'))
-                .map_err(self.h5(group))
+            file.create_group(path).map_err(self.h5(group))
         }
     }
 
@@ -292,7 +293,7 @@ impl Archive {
             .find(|d| d.name == name)
             .unwrap_or_else(|| panic!("schema group {kind} has no dataset {name}"));
         let path = join(group, name);
-        let ds = self.file.dataset(&path).map_err(|_| {
+        let ds = self.via(&path).dataset(&path).map_err(|_| {
             self.err(
                 &path,
                 format!(
@@ -1623,7 +1624,7 @@ impl Archive {
     }
 
     fn tree_of(&self, path: &str) -> Result<serde_json::Value> {
-        let g = self.file.group(path).map_err(self.h5(path))?;
+        let g = self.via(path).group(path).map_err(self.h5(path))?;
         let mut children = serde_json::Map::new();
         let mut names = g.member_names().map_err(self.h5(path))?;
         names.sort();
@@ -1633,7 +1634,7 @@ impl Archive {
             } else {
                 format!("{path}/{n}")
             };
-            if let Ok(ds) = self.file.dataset(&p) {
+            if let Ok(ds) = self.via(&p).dataset(&p) {
                 let filters: Vec<String> = ds.filters().iter().map(|f| format!("{f:?}")).collect();
                 children.insert(
                     n,

@@ -6,6 +6,7 @@
 //! archive, which replaces the original by a rename only when everything succeeded.
 
 mod checks;
+mod checksum;
 mod guard;
 mod io;
 pub mod lock;
@@ -14,7 +15,7 @@ mod provenance;
 pub mod sidecar;
 
 pub use checks::{validate, Problem};
-pub use pack::{copy, pack, remove, unpack};
+pub use pack::{copy, pack, remove, rename, unpack};
 pub use provenance::{dataset_checksum, log_records, Record, Verification, VerifyProblem};
 
 use crate::error::{Error, Result};
@@ -29,6 +30,39 @@ pub struct Archive {
     pub(crate) path: PathBuf,
     /// The sidecars being written (inside [`Archive::modify`] only).
     pub(crate) writer: Option<std::sync::Mutex<sidecar::Writer>>,
+    /// The committed archive, open read-only (inside [`Archive::modify`] only): the
+    /// committed sidecars are read through it (see [`Archive::via`]).
+    pub(crate) committed: Option<hdf5::File>,
+}
+
+/// How every file of an archive is opened: without HDF5's own file lock. Writers are
+/// serialised by the archive's lock ([`lock`]) and readers only read committed files
+/// (sidecars never change; a root file is replaced by a rename, so a reader keeps the
+/// file it opened), while HDF5's lock would make a reader fail outright on a sidecar that
+/// a writer's copy of the root has open through its external link (HDF5 opens link
+/// targets with the parent's access: read-write). External links inherit the setting from
+/// the file they are followed from.
+pub(crate) mod h5 {
+    use hdf5_metno as hdf5;
+    use std::path::Path;
+
+    fn options() -> hdf5::FileBuilder {
+        let mut b = hdf5::File::with_options();
+        b.with_fapl(|p| p.file_locking(false));
+        b
+    }
+
+    pub fn open(p: &Path) -> hdf5::Result<hdf5::File> {
+        options().open(p)
+    }
+
+    pub fn open_rw(p: &Path) -> hdf5::Result<hdf5::File> {
+        options().open_rw(p)
+    }
+
+    pub fn create(p: &Path) -> hdf5::Result<hdf5::File> {
+        options().create(p)
+    }
 }
 
 fn looks_like_hdf5(path: &Path) -> std::io::Result<bool> {
@@ -78,6 +112,9 @@ impl Archive {
     pub(crate) fn check_size(&self, ds: &hdf5::Dataset, object: &str) -> Result<()> {
         if !self.file.is_read_only() {
             let _ = self.file.flush();
+            if let Some(side) = self.own_sidecar(object) {
+                let _ = side.flush();
+            }
         }
         // the file the dataset is stored in: the root, or the sidecar its group lives in
         let file = std::fs::metadata(ds.filename())
@@ -125,12 +162,13 @@ impl Archive {
         let _lock = lock::acquire(path)?;
         let tmp = temp_path(path);
         let r = (|| -> Result<()> {
-            let f = hdf5::File::create(&tmp)
+            let f = h5::create(&tmp)
                 .map_err(|e| Error::bad_input(path, format!("cannot create HDF5 file: {e}")))?;
             let a = Archive {
                 file: f,
                 path: path.to_path_buf(),
                 writer: None,
+                committed: None,
             };
             let s = Schema::get();
             a.set_str("/", "schema", &s.name)?;
@@ -154,8 +192,19 @@ impl Archive {
         r
     }
 
-    /// Opens an archive read-only, checking that it is HDF5 and a rangebody archive.
+    /// Opens an archive read-only, checking that it is HDF5 and a rangebody archive, and
+    /// that each of its sidecars is where it may be and holds the bytes it recorded.
     pub fn open(path: &Path) -> Result<Archive> {
+        Archive::open_with(path, sidecar::Files::Cached)
+    }
+
+    /// Opens an archive as [`Archive::open`] does, checking only that its sidecars are
+    /// where they may be: [`Archive::verify`] hashes them next, and names what changed.
+    pub fn open_to_verify(path: &Path) -> Result<Archive> {
+        Archive::open_with(path, sidecar::Files::Present)
+    }
+
+    fn open_with(path: &Path, files: sidecar::Files) -> Result<Archive> {
         match looks_like_hdf5(path) {
             Err(e) => return Err(Error::bad_input(path, format!("cannot read archive: {e}"))),
             Ok(false) => {
@@ -167,17 +216,18 @@ impl Archive {
             Ok(true) => {}
         }
         guard::check_global_heaps(path).map_err(|e| Error::bad_input(path, e))?;
-        let f = hdf5::File::open(path)
+        let f = h5::open(path)
             .map_err(|e| Error::bad_input(path, format!("corrupt or unreadable HDF5 file: {e}")))?;
         let a = Archive {
             file: f,
             path: path.to_path_buf(),
             writer: None,
+            committed: None,
         };
         match a.get_str("/", "schema") {
             Ok(s) if s == Schema::get().name => {
                 // before anything may follow an external link
-                sidecar::check(&a, false)?;
+                sidecar::check(&a, files)?;
                 Ok(a)
             }
             Ok(s) => Err(a.err(
@@ -198,18 +248,18 @@ impl Archive {
         let _lock = lock::acquire(path)?;
         let old = Archive::open(path)?;
         let old_manifest = sidecar::read_manifest(&old)?;
-        drop(old);
         remove_stale_temps(path);
         let tmp = temp_path(path);
         let mut written = sidecar::Manifest::new();
         let r = (|| -> Result<(T, sidecar::Manifest)> {
             std::fs::copy(path, &tmp).map_err(Error::io(&tmp))?;
-            let file = hdf5::File::open_rw(&tmp)
+            let file = h5::open_rw(&tmp)
                 .map_err(|e| Error::bad_input(path, format!("cannot open for writing: {e}")))?;
             let a = Archive {
                 file,
                 path: path.to_path_buf(),
                 writer: Some(std::sync::Mutex::new(sidecar::Writer::new(path))),
+                committed: Some(old.file.clone()),
             };
             let out = f(&a)?;
             a.file.flush().map_err(a.h5("/"))?;
@@ -229,6 +279,7 @@ impl Archive {
             commit(&tmp, path)?;
             Ok((out, manifest))
         })();
+        drop(old);
         match r {
             Ok((out, manifest)) => {
                 sidecar::after_commit(path, &manifest, &old_manifest, &written);
@@ -252,12 +303,13 @@ impl Archive {
         written: &sidecar::Manifest,
         old: &sidecar::Manifest,
     ) -> Result<sidecar::Manifest> {
-        let file = hdf5::File::open_rw(tmp)
+        let file = h5::open_rw(tmp)
             .map_err(|e| Error::bad_input(path, format!("cannot open for writing: {e}")))?;
         let a = Archive {
             file,
             path: path.to_path_buf(),
             writer: None,
+            committed: None,
         };
         let prefix = format!("{}/", sidecar::folder_name(path));
         let mut m = sidecar::Manifest::new();
@@ -266,7 +318,10 @@ impl Archive {
             let Some(e) = written.get(leaf).or_else(|| old.get(leaf)) else {
                 return Err(a.err(
                     &l.path,
-                    format!("external link to '{}' is not a sidecar of this archive", l.file),
+                    format!(
+                        "external link to '{}' is not a sidecar of this archive",
+                        l.file
+                    ),
                 ));
             };
             m.insert(leaf.to_string(), e.clone());
@@ -277,11 +332,13 @@ impl Archive {
             .map(|n| n.iter().any(|x| x == sidecar::MANIFEST))
             .unwrap_or(false);
         if !m.is_empty() {
-            a.set_str("/", sidecar::MANIFEST, &serde_json::to_string(&m).expect("json"))?;
+            a.set_str(
+                "/",
+                sidecar::MANIFEST,
+                &serde_json::to_string(&m).expect("json"),
+            )?;
         } else if has {
-            a.file
-                .delete_attr(sidecar::MANIFEST)
-                .map_err(a.h5("/"))?;
+            a.file.delete_attr(sidecar::MANIFEST).map_err(a.h5("/"))?;
         }
         let Archive { file, .. } = a;
         file.close()
@@ -302,7 +359,7 @@ impl Archive {
             } else {
                 cur.clone()
             };
-            let Ok(g) = self.file.group(&parent) else {
+            let Ok(g) = self.via(&parent).group(&parent) else {
                 return false;
             };
             if !g.link_exists(part) {
@@ -319,7 +376,7 @@ impl Archive {
             return Vec::new();
         }
         let mut v = self
-            .file
+            .via(group)
             .group(group)
             .and_then(|g| g.member_names())
             .unwrap_or_default();

@@ -5,7 +5,7 @@
 
 use super::io::attr_string;
 use super::sidecar::{self, external_links, Manifest};
-use super::{commit, lock, temp_path, Archive};
+use super::{commit, h5, lock, temp_path, Archive};
 use crate::error::{Error, Result};
 use hdf5_metno as hdf5;
 use hdf5_metno_sys as sys;
@@ -72,16 +72,18 @@ pub fn pack(archive: &Path, out: &Path) -> Result<()> {
     let tmp = temp_path(out);
     let r = (|| -> Result<()> {
         std::fs::copy(archive, &tmp).map_err(Error::io(&tmp))?;
-        let f = hdf5::File::open_rw(&tmp)
+        let f = h5::open_rw(&tmp)
             .map_err(|e| Error::bad_input(out, format!("cannot open for writing: {e}")))?;
         let dir = sidecar::folder(archive);
         for l in &links {
             let leaf = l.file.rsplit('/').next().unwrap_or_default();
             let side_path = dir.join(leaf);
-            let side = hdf5::File::open(&side_path)
+            let side = h5::open(&side_path)
                 .map_err(|e| Error::bad_input(&side_path, format!("cannot open sidecar: {e}")))?;
             let (parent, last) = split(&l.path);
-            let g = f.group(&parent).map_err(|e| Error::bad_input(out, e.to_string()))?;
+            let g = f
+                .group(&parent)
+                .map_err(|e| Error::bad_input(out, e.to_string()))?;
             g.unlink(&last)
                 .map_err(|e| Error::bad_input(out, e.to_string()))?;
             copy_object(&side, &l.object, &g, &last)
@@ -105,12 +107,18 @@ pub fn pack(archive: &Path, out: &Path) -> Result<()> {
 }
 
 /// Copies the string attributes of `src` onto `dst` (all of ours are strings).
-fn copy_attrs(src: &hdf5::Location, dst: &hdf5::Location, what: &str) -> std::result::Result<(), String> {
+fn copy_attrs(
+    src: &hdf5::Location,
+    dst: &hdf5::Location,
+    what: &str,
+) -> std::result::Result<(), String> {
     for name in src.attr_names().map_err(|e| e.to_string())? {
         let a = src.attr(&name).map_err(|e| e.to_string())?;
-        let v = attr_string(&a)
-            .ok_or_else(|| format!("{what}: attribute '{name}' is not a string"))?;
-        let v: hdf5::types::VarLenUnicode = v.parse().map_err(|e| format!("{what}: attribute '{name}': {e:?}"))?;
+        let v =
+            attr_string(&a).ok_or_else(|| format!("{what}: attribute '{name}' is not a string"))?;
+        let v: hdf5::types::VarLenUnicode = v
+            .parse()
+            .map_err(|e| format!("{what}: attribute '{name}': {e:?}"))?;
         dst.new_attr::<hdf5::types::VarLenUnicode>()
             .create(name.as_str())
             .and_then(|x| x.write_scalar(&v))
@@ -125,7 +133,10 @@ fn copy_attrs(src: &hdf5::Location, dst: &hdf5::Location, what: &str) -> std::re
 pub fn unpack(packed: &Path, out: &Path) -> Result<()> {
     refuse_existing(out)?;
     let src = Archive::open(packed)?;
-    if !external_links(&src.file).map_err(|m| src.err("/", m))?.is_empty() {
+    if !external_links(&src.file)
+        .map_err(|m| src.err("/", m))?
+        .is_empty()
+    {
         return Err(src.err(
             "/",
             "has sidecars already (unpack takes a packed archive; `rangebody pack` makes one)",
@@ -135,17 +146,22 @@ pub fn unpack(packed: &Path, out: &Path) -> Result<()> {
     let tmp = temp_path(out);
     let mut written = Manifest::new();
     let r = (|| -> Result<Manifest> {
-        let f = hdf5::File::create(&tmp)
+        let f = h5::create(&tmp)
             .map_err(|e| Error::bad_input(out, format!("cannot create HDF5 file: {e}")))?;
         let a = Archive {
             file: f,
             path: out.to_path_buf(),
             writer: Some(std::sync::Mutex::new(sidecar::Writer::new(out))),
+            committed: None,
         };
         let bad = |m: String| Error::bad_input(packed, m);
         copy_attrs(&src.file, &a.file, "/").map_err(bad)?;
         for top in src.children("/") {
-            if !sidecar::BULKY.contains(&top.as_str()) || src.file.group(&top).is_err() {
+            let bulky = crate::schema::Schema::get()
+                .groups
+                .iter()
+                .any(|g| g.sidecar && g.path.split('/').next() == Some(top.as_str()));
+            if !bulky || src.file.group(&top).is_err() {
                 copy_object(&src.file, &top, &a.file, &top).map_err(bad)?;
                 continue;
             }
@@ -212,7 +228,7 @@ pub fn copy(archive: &Path, out: &Path) -> Result<()> {
         }
         let (from, to) = (sidecar::folder(archive), sidecar::folder(out));
         std::fs::create_dir_all(&to).map_err(Error::io(&to))?;
-        let f = hdf5::File::open_rw(&tmp)
+        let f = h5::open_rw(&tmp)
             .map_err(|e| Error::bad_input(out, format!("cannot open for writing: {e}")))?;
         let prefix = sidecar::folder_name(out);
         for l in &links {
@@ -222,7 +238,9 @@ pub fn copy(archive: &Path, out: &Path) -> Result<()> {
                 std::fs::copy(&s, &d).map_err(Error::io(&d))?;
             }
             let (parent, last) = split(&l.path);
-            let g = f.group(&parent).map_err(|e| Error::bad_input(out, e.to_string()))?;
+            let g = f
+                .group(&parent)
+                .map_err(|e| Error::bad_input(out, e.to_string()))?;
             g.unlink(&last)
                 .and_then(|_| g.link_external(&format!("{prefix}/{leaf}"), &l.object, &last))
                 .map_err(|e| Error::bad_input(out, e.to_string()))?;
@@ -238,10 +256,21 @@ pub fn copy(archive: &Path, out: &Path) -> Result<()> {
     r
 }
 
-/// Removes an archive and its sidecar folder (what `copy` made, for one).
+/// `rangebody move`: the archive and its sidecars under a new name (a copy with hard links,
+/// then the old name removed), holding the old archive's writer lock.
+pub fn rename(archive: &Path, out: &Path) -> Result<()> {
+    let lock = lock::acquire(archive)?;
+    copy(archive, out)?;
+    drop(lock);
+    remove(archive);
+    Ok(())
+}
+
+/// Removes an archive, its sidecar folder and its lock file (what `copy` made, for one).
 pub fn remove(archive: &Path) {
     let _ = std::fs::remove_file(archive);
     let _ = std::fs::remove_dir_all(sidecar::folder(archive));
+    let _ = std::fs::remove_file(lock::lock_path(archive));
 }
 
 impl Archive {

@@ -119,13 +119,13 @@ impl Archive {
     /// Every dataset at or below `group` (paths, sorted; the group itself if it is one).
     pub fn datasets_under(&self, group: &str) -> Vec<String> {
         let g = group.trim_matches('/');
-        if !g.is_empty() && self.file.dataset(g).is_ok() {
+        if !g.is_empty() && self.via(g).dataset(g).is_ok() {
             return vec![g.to_string()];
         }
         let mut out = Vec::new();
         for name in self.children(if g.is_empty() { "/" } else { g }) {
             let p = if g.is_empty() { name } else { join(g, &name) };
-            if self.file.dataset(&p).is_ok() {
+            if self.via(&p).dataset(&p).is_ok() {
                 out.push(p);
             } else {
                 out.extend(self.datasets_under(&p));
@@ -172,8 +172,13 @@ impl Archive {
     /// inputs changed (or went) after it ran, or when an input was written by a record that
     /// is itself stale (so staleness runs down the pipeline: new fuse parameters make the
     /// skin, the fit and every pose stale).
+    ///
+    /// This reads the records only: a dataset's state is what the record that wrote it
+    /// recorded (a change made behind the records' back is `verify`'s to find), so it takes
+    /// the time of reading the metadata, whatever the size of the data.
     pub fn stale_records(&self) -> Vec<(Record, String)> {
         let mut p = Provenance::new(self);
+        p.recorded = true;
         (0..p.records.len())
             .filter_map(|i| p.stale(i).map(|why| (p.records[i].clone(), why)))
             .collect()
@@ -227,6 +232,26 @@ impl Archive {
             }
         }
         let mut p = Provenance::new(self);
+        // every sidecar's bytes against the list, hashed again
+        for (object, detail) in super::sidecar::check(self, super::sidecar::Files::Rehash)?.1 {
+            v.problems.push(VerifyProblem {
+                kind: "tampered".into(),
+                object,
+                stage: String::new(),
+                record: String::new(),
+                detail,
+            });
+        }
+        // every checksum needed, at once and in parallel
+        let mut wanted: Vec<String> = p
+            .records
+            .iter()
+            .filter(|r| stage.is_none_or(|s| s == r.stage))
+            .flat_map(|r| r.outputs.keys().chain(r.inputs.keys()).cloned())
+            .collect();
+        wanted.sort();
+        wanted.dedup();
+        p.prefetch(&wanted);
         for i in 0..p.records.len() {
             let rec = p.records[i].clone();
             for (path, want) in &rec.outputs {
@@ -300,7 +325,7 @@ impl Archive {
         self.children(group)
             .into_iter()
             .map(|n| join(group, &n))
-            .filter(|p| self.file.dataset(p).is_ok())
+            .filter(|p| self.via(p).dataset(p).is_ok())
             .collect()
     }
 }
@@ -345,7 +370,7 @@ pub struct VerifyProblem {
 /// `sha256:HEX` over the dataset's dtype name, shape and little-endian bytes.
 pub fn dataset_checksum(a: &Archive, path: &str) -> Result<String> {
     let ds = a
-        .file
+        .via(path)
         .dataset(path)
         .map_err(|_| a.err(path, "missing dataset"))?;
     a.check_size(&ds, path)?;
@@ -408,6 +433,8 @@ struct Provenance<'a> {
     sums: BTreeMap<String, Option<String>>,
     /// Per record: not yet known, being worked out, or known (stale with why, or fresh).
     stale: Vec<Option<Option<String>>>,
+    /// Take a dataset's checksum from the record that wrote it instead of its bytes.
+    recorded: bool,
 }
 
 impl<'a> Provenance<'a> {
@@ -426,7 +453,34 @@ impl<'a> Provenance<'a> {
             owner,
             sums: BTreeMap::new(),
             stale: vec![None; n],
+            recorded: false,
         }
+    }
+
+    /// Computes the checksums of `paths` together (in parallel where they stream).
+    fn prefetch(&mut self, paths: &[String]) {
+        let todo: Vec<String> = paths
+            .iter()
+            .filter(|p| !self.sums.contains_key(*p))
+            .cloned()
+            .collect();
+        for (p, s) in todo.iter().zip(self.a.checksums(&todo)) {
+            self.sums.insert(p.clone(), s.ok());
+        }
+    }
+
+    /// A dataset's checksum now (in recorded mode: as recorded by the record that wrote
+    /// it, else `want` when it exists), `None` when it is gone.
+    fn current(&mut self, path: &str, want: &str) -> Option<String> {
+        if !self.recorded {
+            return self.sum(path);
+        }
+        if let Some(&j) = self.owner.get(path) {
+            return self.records[j].outputs.get(path).cloned();
+        }
+        self.a
+            .exists(path.trim_start_matches('/'))
+            .then(|| want.to_string())
     }
 
     fn sum(&mut self, path: &str) -> Option<String> {
@@ -451,7 +505,7 @@ impl<'a> Provenance<'a> {
             .collect();
         let mut why = None;
         for (p, want) in &inputs {
-            match self.sum(p) {
+            match self.current(p, want) {
                 None => why = Some(format!("made from {p}, which is gone")),
                 Some(now) if now != *want => {
                     why = Some(format!("made from {p}, which changed since"))

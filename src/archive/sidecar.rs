@@ -1,7 +1,7 @@
 //! Sidecars: the bulky, write-once groups of an archive in files of their own.
 //!
 //! Every `{station}/{position}` group under `/captures`, `/decode` and `/range` (the
-//! [`BULKY`] groups: image stacks and per-pixel maps, 95 % of a subject's bytes) is written
+//! schema's groups marked `sidecar`: image stacks and per-pixel maps, 95 % of a subject's bytes) is written
 //! to a file of its own in the folder `NAME.d/` beside the archive `NAME` and joined to the
 //! archive by an HDF5 external link at its usual path. h5py, HDFView and ParaView follow
 //! such links, so the subject still opens as one file. A stage's commit
@@ -24,7 +24,7 @@
 //! not re-read gigabytes each time; a file that was changed in any way (its change time
 //! moves, and no user can set it back) is hashed again. `verify` always re-hashes.
 
-use super::Archive;
+use super::{h5, Archive};
 use crate::error::{Error, Result};
 use hdf5_metno as hdf5;
 use hdf5_metno_sys as sys;
@@ -32,9 +32,6 @@ use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::ffi::{c_char, c_void, CStr, CString};
 use std::path::{Path, PathBuf};
-
-/// Top-level groups whose `{station}/{position}` groups live in sidecars.
-pub const BULKY: [&str; 3] = ["captures", "decode", "range"];
 
 /// The root attribute that lists the sidecars.
 pub(crate) const MANIFEST: &str = "sidecars";
@@ -56,14 +53,10 @@ pub fn folder(archive: &Path) -> PathBuf {
     archive.with_file_name(folder_name(archive))
 }
 
-/// The sidecar group (`captures/S/P`) at or above `object`, if it is inside one.
-pub(crate) fn unit_of(object: &str) -> Option<String> {
-    let parts: Vec<&str> = object
-        .trim_matches('/')
-        .split('/')
-        .filter(|s| !s.is_empty())
-        .collect();
-    (parts.len() >= 3 && BULKY.contains(&parts[0])).then(|| parts[..3].join("/"))
+/// The sidecar group (e.g. `captures/S/P`) at or above `object`, if it is inside one:
+/// the schema's groups marked `sidecar`.
+pub fn unit_of(object: &str) -> Option<String> {
+    crate::schema::Schema::get().sidecar_group(object)
 }
 
 /// One sidecar as the root's manifest lists it.
@@ -210,15 +203,28 @@ pub(crate) fn read_manifest(a: &Archive) -> Result<Manifest> {
     }
 }
 
-/// Checks every external link of the archive `a` (opened at `user_path`, which names the
-/// sidecar folder) before anything follows one: inside the subject's folder, listed in the
-/// manifest at its own place, the file there with the listed size and checksum (hashed
-/// again when `rehash`, else when the file changed since it was last hashed). Returns the
-/// manifest's entries that the links use.
-pub(crate) fn check(a: &Archive, rehash: bool) -> Result<Manifest> {
+/// How far [`check`] goes with the sidecar files themselves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Files {
+    /// Hash a file again only when it changed since it was last hashed; a mismatch is an
+    /// error (every command but `verify`).
+    Cached,
+    /// Only that each file is there, a regular file (`verify` opening: it hashes next).
+    Present,
+    /// Hash every file again; mismatches are returned, not errors, once the file's own
+    /// guards pass (`verify`, which then names the datasets that changed).
+    Rehash,
+}
+
+/// Checks every external link of the archive `a` (opened at its user's path, which names
+/// the sidecar folder) before anything follows one: inside the subject's folder, listed
+/// in the manifest at its own place, the file there with the listed size and, as `files`
+/// says, the listed checksum. Returns the manifest's entries that the links use and
+/// (with [`Files::Rehash`]) the sidecars whose bytes differ, as (object, why).
+pub(crate) fn check(a: &Archive, files: Files) -> Result<(Manifest, Vec<(String, String)>)> {
     let links = external_links(&a.file).map_err(|m| a.err("/", m))?;
     if links.is_empty() {
-        return Ok(Manifest::new());
+        return Ok((Manifest::new(), Vec::new()));
     }
     let manifest = read_manifest(a)?;
     let folder_name = folder_name(&a.path);
@@ -229,10 +235,17 @@ pub(crate) fn check(a: &Archive, rehash: bool) -> Result<Manifest> {
             .strip_prefix(&format!("{folder_name}/"))
             .filter(|leaf| plain_leaf(leaf));
         let Some(leaf) = leaf else {
+            // an archive renamed without its folder links the folder of its old name
+            let renamed = l
+                .file
+                .split_once(".d/")
+                .filter(|(dir, leaf)| !dir.contains('/') && plain_leaf(leaf) && !dir.starts_with('.'))
+                .map(|(dir, _)| format!(" (it links the sidecars of an archive named {dir}: renamed or copied without them?)"))
+                .unwrap_or_default();
             return Err(a.err(
                 &l.path,
                 format!(
-                    "external link to '{}' refused: only files inside the subject's folder {folder_name}/ are followed (no absolute path, no '..', no other folder)",
+                    "external link to '{}' refused: only files inside the subject's folder {folder_name}/ are followed (no absolute path, no '..', no other folder){renamed}",
                     l.file
                 ),
             ));
@@ -257,39 +270,55 @@ pub(crate) fn check(a: &Archive, rehash: bool) -> Result<Manifest> {
     let dir = folder(&a.path);
     let mut cache = read_cache(&dir);
     let mut changed = false;
+    let mut differ = Vec::new();
     for (leaf, e) in &used {
         let p = dir.join(leaf);
         let stamp = match stamp_of(&p) {
             Ok(s) => s,
             Err(m) => return Err(a.err(&e.object, format!("sidecar {}: {m}", p.display()))),
         };
-        if stamp.bytes != e.bytes {
-            return Err(a.err(
-                &e.object,
-                format!(
-                    "sidecar {} is {} bytes, the archive recorded {} (tampered, damaged or cut short)",
-                    p.display(),
-                    stamp.bytes,
-                    e.bytes
-                ),
-            ));
+        let tampered = |msg: String| Error::Tampered {
+            file: a.path.clone(),
+            object: e.object.clone(),
+            msg,
+        };
+        let size = (stamp.bytes != e.bytes).then(|| {
+            format!(
+                "sidecar {} is {} bytes, the archive recorded {} (tampered, damaged or cut short)",
+                p.display(),
+                stamp.bytes,
+                e.bytes
+            )
+        });
+        match (files, size) {
+            (Files::Present, _) => continue,
+            (Files::Cached, Some(m)) => return Err(tampered(m)),
+            _ => {}
         }
-        if !rehash && cache.get(leaf).is_some_and(|c| c.stamp == stamp && c.sha256 == e.sha256) {
+        if files == Files::Cached
+            && cache
+                .get(leaf)
+                .is_some_and(|c| c.stamp == stamp && c.sha256 == e.sha256)
+        {
             continue;
         }
-        let got = file_sha256(&p).map_err(|m| a.err(&e.object, format!("sidecar {}: {m}", p.display())))?;
+        let got = file_sha256(&p)
+            .map_err(|m| a.err(&e.object, format!("sidecar {}: {m}", p.display())))?;
+        check_sidecar_file(&p)
+            .map_err(|m| a.err(&e.object, format!("sidecar {}: {m}", p.display())))?;
         if got != e.sha256 {
-            return Err(a.err(
-                &e.object,
-                format!(
-                    "sidecar {}: its checksum differs from the one the archive recorded (tampered or damaged; sha256 {}… instead of {}…)",
-                    p.display(),
-                    &got[..12],
-                    e.sha256.get(..12).unwrap_or("?")
-                ),
-            ));
+            let m = format!(
+                "sidecar {}: its checksum differs from the one the archive recorded (tampered or damaged; sha256 {}… instead of {}…)",
+                p.display(),
+                &got[..12],
+                e.sha256.get(..12).unwrap_or("?")
+            );
+            if files == Files::Cached {
+                return Err(tampered(m));
+            }
+            differ.push((e.object.clone(), m));
+            continue;
         }
-        check_sidecar_file(&p).map_err(|m| a.err(&e.object, format!("sidecar {}: {m}", p.display())))?;
         cache.insert(
             leaf.clone(),
             Cached {
@@ -302,14 +331,14 @@ pub(crate) fn check(a: &Archive, rehash: bool) -> Result<Manifest> {
     if changed {
         write_cache(&dir, &cache);
     }
-    Ok(used)
+    Ok((used, differ))
 }
 
 /// A sidecar's own checks, once its bytes are known to be the recorded ones: no global
 /// heap HDF5 would hang on, and no external link of its own.
 fn check_sidecar_file(p: &Path) -> std::result::Result<(), String> {
     super::guard::check_global_heaps(p)?;
-    let f = hdf5::File::open(p).map_err(|e| format!("not readable as HDF5: {e}"))?;
+    let f = h5::open(p).map_err(|e| format!("not readable as HDF5: {e}"))?;
     let links = external_links(&f)?;
     if let Some(l) = links.first() {
         return Err(format!(
@@ -378,7 +407,9 @@ pub fn file_sha256(p: &Path) -> std::result::Result<String, String> {
     let mut h = Sha256::new();
     let mut buf = vec![0u8; 4 << 20];
     loop {
-        let n = f.read(&mut buf).map_err(|e| format!("cannot be read: {e}"))?;
+        let n = f
+            .read(&mut buf)
+            .map_err(|e| format!("cannot be read: {e}"))?;
         if n == 0 {
             break;
         }
@@ -462,7 +493,13 @@ impl Archive {
         let parts: Vec<&str> = unit.split('/').collect();
         let clean = |s: &str| -> String {
             s.chars()
-                .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
                 .take(40)
                 .collect()
         };
@@ -475,7 +512,7 @@ impl Archive {
         );
         std::fs::create_dir_all(&w.dir).map_err(Error::io(&w.dir))?;
         let path = w.dir.join(&leaf);
-        let side = hdf5::File::create(&path)
+        let side = h5::create(&path)
             .map_err(|e| Error::bad_input(&path, format!("cannot create sidecar: {e}")))?;
         let parent = format!("{}/{}", parts[0], parts[1]);
         side.create_group(parts[0])
@@ -484,10 +521,11 @@ impl Archive {
         if external && !fresh {
             // copy the old sidecar's group: the old file stays as it was
             let src = CString::new(unit.as_str()).expect("no NUL");
+            let from = self.via(&unit);
             let rc = hdf5::sync::sync(|| unsafe {
                 // SAFETY: both files are open; the names are NUL-terminated.
                 sys::h5o::H5Ocopy(
-                    self.file.id(),
+                    from.id(),
                     src.as_ptr(),
                     side.id(),
                     src.as_ptr(),
@@ -496,7 +534,10 @@ impl Archive {
                 )
             });
             if rc < 0 {
-                return Err(self.err(&unit, format!("cannot copy into a new sidecar {}", path.display())));
+                return Err(self.err(
+                    &unit,
+                    format!("cannot copy into a new sidecar {}", path.display()),
+                ));
             }
         } else {
             side.create_group(&unit)
@@ -506,10 +547,39 @@ impl Archive {
         if g.link_exists(parts[2]) {
             g.unlink(parts[2]).map_err(self.h5(&unit))?;
         }
-        g.link_external(&format!("{}/{leaf}", w.prefix), &format!("/{unit}"), parts[2])
-            .map_err(self.h5(&unit))?;
+        g.link_external(
+            &format!("{}/{leaf}", w.prefix),
+            &format!("/{unit}"),
+            parts[2],
+        )
+        .map_err(self.h5(&unit))?;
         w.created.insert(unit, (leaf, side));
         Ok(())
+    }
+
+    /// The file to reach `object` through. Outside a commit: the archive. Inside one: the
+    /// sidecar this commit writes that holds it (its own handle), or, for a group of a
+    /// committed sidecar, the committed archive, open read-only. HDF5 opens a link's target
+    /// with the access of the file it is followed from, and the commit's copy of the root is
+    /// open for writing: followed from it, a committed sidecar would be opened for writing,
+    /// which touches its bytes (and fails for a reader that has it open).
+    pub(crate) fn via(&self, object: &str) -> hdf5::File {
+        if let Some(f) = self.own_sidecar(object) {
+            return f;
+        }
+        if let (Some(c), Some(unit)) = (&self.committed, unit_of(object)) {
+            if self.is_external(&unit) {
+                return c.clone();
+            }
+        }
+        self.file.clone()
+    }
+
+    /// The open sidecar of this commit that holds `object` (writes go through it).
+    pub(crate) fn own_sidecar(&self, object: &str) -> Option<hdf5::File> {
+        let unit = unit_of(object)?;
+        let w = self.writer()?;
+        w.created.get(&unit).map(|(_, f)| f.clone())
     }
 
     /// Whether the link at `object` is an external one (not followed).

@@ -352,3 +352,60 @@ pub fn open_unlocked(a: &Path) -> hdf5_metno::File {
     b.with_fapl(|p| p.file_locking(false));
     b.open_rw(a).unwrap()
 }
+
+/// The SHA-256 of the archive's root file and of each file in its sidecar folder, by
+/// name (the folder's remembered checks, `.verified`, left out).
+pub fn subject_files(a: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut m = std::collections::BTreeMap::new();
+    m.insert(".".to_string(), sha(a));
+    let dir = rangebody::archive::sidecar::folder(a);
+    if let Ok(entries) = std::fs::read_dir(&dir) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name != ".verified" {
+                m.insert(name, sha(&e.path()));
+            }
+        }
+    }
+    m
+}
+
+/// Every file of `before` is still there with the same bytes (files may have been added).
+pub fn assert_kept(before: &std::collections::BTreeMap<String, Vec<u8>>, a: &Path, what: &str) {
+    let now = subject_files(a);
+    for (name, sum) in before {
+        assert_eq!(now.get(name), Some(sum), "{what}: {name} changed or went");
+    }
+}
+
+/// The archive's root file and sidecar files as bytes, to put back after a test edits them.
+pub struct Snapshot(Vec<(PathBuf, Vec<u8>)>);
+
+impl Snapshot {
+    pub fn of(a: &Path) -> Snapshot {
+        let mut v = vec![(a.to_path_buf(), std::fs::read(a).unwrap())];
+        if let Ok(entries) = std::fs::read_dir(rangebody::archive::sidecar::folder(a)) {
+            for e in entries.flatten() {
+                v.push((e.path(), std::fs::read(e.path()).unwrap()));
+            }
+        }
+        Snapshot(v)
+    }
+
+    /// Writes every file back (as new files: hard links elsewhere keep their bytes).
+    pub fn restore(&self) {
+        for (p, b) in &self.0 {
+            let _ = std::fs::remove_file(p);
+            std::fs::write(p, b).unwrap();
+        }
+    }
+}
+
+/// Makes `a` one self-contained file (`rangebody pack` in place), for tests that edit an
+/// archive's datasets through HDF5 as another tool would.
+pub fn pack_in_place(a: &Path) {
+    let packed = a.with_extension("packed.h5");
+    ok(&[&"pack", &a, &packed]);
+    rangebody::archive::remove(a);
+    std::fs::rename(&packed, a).unwrap();
+}

@@ -333,7 +333,8 @@ check("the whole subject as a VTKHDF MultiBlockDataSet opens in pyvista, block b
 
 def verify_detects_flips():
     """`rangebody verify` passes on both demo archives; a byte flipped with h5py in one
-    dataset of every group of a copy makes it fail, naming that dataset; restored, it passes."""
+    dataset of every group of a copy makes it fail, naming that dataset (and, in a sidecar,
+    the sidecar's group first); the packed copy it came from passes."""
     import shutil
     import subprocess
     import tempfile
@@ -349,12 +350,27 @@ def verify_detects_flips():
     for a in (demo / "chessboard.h5", demo / "phantom.h5"):
         v = verify(a)
         assert v["verified"], (a.name, v["problems"][:5])
+    def datasets(g, prefix=""):
+        # h5py's visititems does not follow the external links to the sidecars; walk them
+        out = []
+        for k in g.keys():
+            o = g[k]
+            p = f"{prefix}{k}"
+            if isinstance(o, h5py.Dataset):
+                out.append(p)
+            else:
+                out.extend(datasets(o, p + "/"))
+        return out
+
+    def sidecar_group(p):
+        parts = p.split("/")
+        return "/" + "/".join(parts[:3]) if parts[0] in ("captures", "decode", "range") and len(parts) > 3 else None
+
     with tempfile.TemporaryDirectory() as tmp:
-        c = Path(tmp) / "chessboard.h5"
-        shutil.copy(demo / "chessboard.h5", c)
-        with h5py.File(c, "r") as f:
-            paths = []
-            f.visititems(lambda n, o: paths.append(n) if isinstance(o, h5py.Dataset) else None)
+        packed = Path(tmp) / "packed.h5"
+        subprocess.run([str(exe), "pack", str(demo / "chessboard.h5"), str(packed)], check=True)
+        with h5py.File(demo / "chessboard.h5", "r") as f:
+            paths = datasets(f)
         seen, sample = set(), []
         for p in paths:
             parent = p.rsplit("/", 1)[0]
@@ -362,7 +378,11 @@ def verify_detects_flips():
                 seen.add(parent)
                 sample.append(p)
         assert len(sample) >= 5, sample
-        for p in sample:
+        assert any(sidecar_group(p) for p in sample), sample
+        for k, p in enumerate(sample):
+            # a subject of its own for each flip (its sidecars are new files, not the demo's)
+            c = Path(tmp) / f"c{k}.h5"
+            subprocess.run([str(exe), "unpack", str(packed), str(c)], check=True)
             with h5py.File(c, "r+") as f:
                 d = f[p]
                 a = d[...]
@@ -373,13 +393,10 @@ def verify_detects_flips():
                 d[...] = a
             v = verify(c)
             tampered = [q["object"] for q in v["problems"] if q["kind"] == "tampered"]
-            assert tampered == ["/" + p], (p, v["problems"][:3])
-            with h5py.File(c, "r+") as f:
-                d = f[p]
-                a = d[...]
-                a.view(np.uint8).reshape(-1)[0] ^= 1
-                d[...] = a
-        assert verify(c)["verified"]
+            # in a sidecar, its file's checksum tells first, then the dataset's
+            want = ([sidecar_group(p)] if sidecar_group(p) else []) + ["/" + p]
+            assert tampered == want, (p, v["problems"][:3])
+        assert verify(packed)["verified"]
 
 
 check("verify: both archives pass; a byte flipped with h5py in any group is named", verify_detects_flips)

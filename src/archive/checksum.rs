@@ -1,0 +1,193 @@
+//! Dataset checksums at file speed.
+//!
+//! A dataset's checksum is `sha256:HEX` over `"{dtype};{shape:?};"` and then its values'
+//! little-endian bytes in row-major order ([`super::dataset_checksum`] defines it). For
+//! the datasets we write (chunked along the first axis only, shuffle and deflate, or no
+//! filter, little-endian) the values are streamed from the file without HDF5: the
+//! chunks' addresses come from HDF5 once, then each chunk is read with `pread`,
+//! inflated and unshuffled on the thread pool, and fed to the hash in order; at most a
+//! batch of chunks per dataset is in memory. HDF5 runs its filters on one thread under
+//! its global lock, so its own reads cannot use the second core. Any other dataset (a
+//! foreign filter, big-endian, chunks across the other axes, contiguous) is read through
+//! HDF5 as before.
+
+use super::io::dtype_name;
+use super::Archive;
+use crate::error::Result;
+use hdf5_metno as hdf5;
+use hdf5_metno_sys as sys;
+use rayon::prelude::*;
+use sha2::{Digest, Sha256};
+use std::path::PathBuf;
+
+/// How one dataset's bytes can be streamed.
+struct Plan {
+    /// The file its chunks are in.
+    file: PathBuf,
+    /// The hash's header: `"{dtype};{shape:?};"`.
+    head: String,
+    elem: usize,
+    /// Bytes of one index along the first axis.
+    row_bytes: usize,
+    rows: usize,
+    chunk_rows: usize,
+    /// The pipeline's positions of shuffle and deflate (the only filters streamed).
+    shuffle: Option<u32>,
+    deflate: Option<u32>,
+    /// (first row, address, stored size, filter mask), by first row.
+    chunks: Vec<(u64, u64, u64, u32)>,
+}
+
+/// Chunks hashed per batch (the memory held per dataset).
+const BATCH: usize = 16;
+
+fn plan(a: &Archive, path: &str) -> Option<Plan> {
+    let ds = a.via(path).dataset(path).ok()?;
+    a.check_size(&ds, path).ok()?;
+    let shape = ds.shape();
+    let chunk = ds.chunk()?;
+    if shape.is_empty() || chunk.len() != shape.len() || chunk[1..] != shape[1..] {
+        return None;
+    }
+    let dt = ds.dtype().ok()?;
+    let elem = dt.size();
+    let order = hdf5::sync::sync(|| unsafe { sys::h5t::H5Tget_order(dt.id()) });
+    let little = matches!(
+        order,
+        sys::h5t::H5T_order_t::H5T_ORDER_LE | sys::h5t::H5T_order_t::H5T_ORDER_NONE
+    );
+    let name = dtype_name(&ds);
+    let numeric = [
+        "uint8", "uint16", "uint32", "uint64", "int8", "int16", "int32", "int64", "float32",
+        "float64",
+    ]
+    .contains(&name.as_str());
+    if !little || !numeric {
+        return None;
+    }
+    let (mut shuffle, mut deflate) = (None, None);
+    for (i, f) in ds.filters().iter().enumerate() {
+        match f {
+            hdf5::filters::Filter::Shuffle => shuffle = Some(i as u32),
+            hdf5::filters::Filter::Deflate(_) => deflate = Some(i as u32),
+            _ => return None,
+        }
+    }
+    // chunk addresses are relative to the superblock, which is at 0 in files we write
+    let file = PathBuf::from(ds.filename());
+    let mut f = std::fs::File::open(&file).ok()?;
+    if super::guard::superblock(&mut f).ok()? != Some(0) {
+        return None;
+    }
+    let mut chunks = Vec::new();
+    ds.chunks_visit(|c| {
+        chunks.push((c.offset[0], c.addr, c.size, c.filter_mask));
+        0
+    })
+    .ok()?;
+    chunks.sort_unstable();
+    let chunk_rows = chunk[0].max(1);
+    let rows = shape[0];
+    // every chunk present, one per block of rows (an unwritten chunk reads as fill values)
+    let expected = rows.div_ceil(chunk_rows);
+    if chunks.len() != expected
+        || chunks
+            .iter()
+            .enumerate()
+            .any(|(i, c)| c.0 != (i * chunk_rows) as u64)
+    {
+        return None;
+    }
+    let row_bytes = shape[1..].iter().product::<usize>() * elem;
+    Some(Plan {
+        file,
+        head: format!("{name};{shape:?};"),
+        elem,
+        row_bytes,
+        rows,
+        chunk_rows,
+        shuffle,
+        deflate,
+        chunks,
+    })
+}
+
+/// One chunk's values as stored before the filters (the chunk's full extent).
+fn unfilter(
+    p: &Plan,
+    f: &std::fs::File,
+    c: &(u64, u64, u64, u32),
+) -> std::result::Result<Vec<u8>, String> {
+    use std::os::unix::fs::FileExt;
+    let full = p.chunk_rows * p.row_bytes;
+    let mut raw = vec![0u8; c.2 as usize];
+    f.read_exact_at(&mut raw, c.1)
+        .map_err(|e| format!("reading a chunk at byte {}: {e}", c.1))?;
+    let applied = |pos: Option<u32>| pos.is_some_and(|i| c.3 & (1 << i) == 0);
+    if applied(p.deflate) {
+        let mut out = Vec::with_capacity(full);
+        let mut z = flate2::read::ZlibDecoder::new(&raw[..]);
+        std::io::Read::read_to_end(&mut z, &mut out)
+            .map_err(|e| format!("inflating a chunk at byte {}: {e}", c.1))?;
+        raw = out;
+    }
+    if raw.len() != full {
+        return Err(format!(
+            "a chunk at byte {} holds {} bytes, expected {full}",
+            c.1,
+            raw.len()
+        ));
+    }
+    if applied(p.shuffle) && p.elem > 1 {
+        let n = full / p.elem;
+        let mut out = vec![0u8; full];
+        for (j, plane) in raw.chunks_exact(n).enumerate() {
+            for (i, &b) in plane.iter().enumerate() {
+                out[i * p.elem + j] = b;
+            }
+        }
+        raw = out;
+    }
+    Ok(raw)
+}
+
+fn stream(p: &Plan) -> std::result::Result<String, String> {
+    let f = std::fs::File::open(&p.file).map_err(|e| format!("{}: {e}", p.file.display()))?;
+    let mut h = Sha256::new();
+    h.update(p.head.as_bytes());
+    for batch in p.chunks.chunks(BATCH) {
+        let parts: Vec<std::result::Result<Vec<u8>, String>> =
+            batch.par_iter().map(|c| unfilter(p, &f, c)).collect();
+        for (c, part) in batch.iter().zip(parts) {
+            let part = part?;
+            let rows = (p.rows - c.0 as usize).min(p.chunk_rows);
+            h.update(&part[..rows * p.row_bytes]);
+        }
+    }
+    Ok(format!("sha256:{}", super::sidecar::hex(&h.finalize())))
+}
+
+impl Archive {
+    /// The checksums of `paths` (each as [`super::dataset_checksum`] gives it, or its
+    /// error), the streamable ones in parallel.
+    pub(crate) fn checksums(&self, paths: &[String]) -> Vec<Result<String>> {
+        let plans: Vec<Option<Plan>> = paths
+            .iter()
+            .map(|p| plan(self, p.trim_start_matches('/')))
+            .collect();
+        let fast: Vec<Option<std::result::Result<String, String>>> =
+            plans.par_iter().map(|p| p.as_ref().map(stream)).collect();
+        paths
+            .iter()
+            .zip(fast)
+            .map(|(path, f)| {
+                let path = path.trim_start_matches('/');
+                match f {
+                    Some(Ok(s)) => Ok(s),
+                    Some(Err(m)) => Err(self.err(path, m)),
+                    None => super::dataset_checksum(self, path),
+                }
+            })
+            .collect()
+    }
+}
