@@ -231,7 +231,7 @@ impl Schema {
                 ));
             }
         }
-        s.push_str("\n## Conventions\n\n- Shapes name their dimensions; a name used twice in a group must have one size.\n- Datasets larger than a few kB are chunked and compressed with gzip + shuffle (no LZF: VTK cannot read it).\n- Writes are atomic: a stage writes a copy of the archive and renames it over the original only when complete.\n");
+        s.push_str("\n## Conventions\n\n- Shapes name their dimensions; a name used twice in a group must have one size.\n- Datasets larger than a few kB are chunked and compressed with gzip + shuffle (no LZF: VTK cannot read it).\n- Writes are atomic: a stage writes a copy of the archive's root file (and new sidecars for the groups it writes) and renames the copy over the original only when complete.\n");
         s
     }
 }

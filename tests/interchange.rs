@@ -634,7 +634,8 @@ fn every_cell_of_the_table_is_written_and_the_meshes_read_back() {
                 assert_eq!(ply.cloud.positions, want, "{art}");
             }
             "fusion/points" => {
-                let f = hdf5::File::open(&a).unwrap();
+                // opened as the archive opens it (HDF5 wants one locking flag a file)
+                let f = rangebody::archive::h5::open(&a).unwrap();
                 let sp = f
                     .dataset("fusion/surface_points")
                     .unwrap()

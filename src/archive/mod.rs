@@ -41,8 +41,10 @@ pub struct Archive {
 /// file it opened), while HDF5's lock would make a reader fail outright on a sidecar that
 /// a writer's copy of the root has open through its external link (HDF5 opens link
 /// targets with the parent's access: read-write). External links inherit the setting from
-/// the file they are followed from.
-pub(crate) mod h5 {
+/// the file they are followed from. A program that opens an archive's file with HDF5
+/// itself while an [`Archive`] holds it open must use these too: HDF5 refuses to open
+/// one file twice in a process with different locking flags.
+pub mod h5 {
     use hdf5_metno as hdf5;
     use std::path::Path;
 
@@ -262,15 +264,7 @@ impl Archive {
                 committed: Some(old.file.clone()),
             };
             let out = f(&a)?;
-            a.file.flush().map_err(a.h5("/"))?;
-            let Archive { file, writer, .. } = a;
-            file.close()
-                .map_err(|e| Error::bad_input(path, format!("closing: {e}")))?;
-            let w = writer
-                .expect("a commit's writer")
-                .into_inner()
-                .unwrap_or_else(|e| e.into_inner());
-            written = sidecar::finish(w)?;
+            written = a.close_commit()?;
             let manifest = Archive::write_manifest(path, &tmp, &written, &old_manifest)?;
             if std::env::var_os("RANGEBODY_FAULT_BEFORE_COMMIT").is_some() {
                 // Test hook: die like a killed process after writing, before the rename.
@@ -293,6 +287,22 @@ impl Archive {
                 Err(e)
             }
         }
+    }
+
+    /// Closes a commit's copy of the root file, then the sidecars it wrote (the root let go
+    /// of them), and returns their entries.
+    fn close_commit(self) -> Result<sidecar::Manifest> {
+        self.file.flush().map_err(self.h5("/"))?;
+        let Archive {
+            file, writer, path, ..
+        } = self;
+        file.close()
+            .map_err(|e| Error::bad_input(&path, format!("closing: {e}")))?;
+        let w = writer
+            .expect("a commit's writer")
+            .into_inner()
+            .unwrap_or_else(|e| e.into_inner());
+        sidecar::finish(w)
     }
 
     /// Lists the sidecars the committed copy `tmp` links (entries of this commit's, else

@@ -25,8 +25,26 @@ fn refuse_existing(out: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Checks `archive` (and that `out` is free), copies its root file beside `out` as the
+/// temporary file a commit renames, and returns the root's external links and that file.
+fn root_copy(
+    archive: &Path,
+    out: &Path,
+) -> Result<(Vec<sidecar::ExternalLink>, std::path::PathBuf)> {
+    refuse_existing(out)?;
+    let a = Archive::open(archive)?;
+    let links = external_links(&a.file).map_err(|m| a.err("/", m))?;
+    drop(a);
+    let tmp = temp_path(out);
+    if let Err(e) = std::fs::copy(archive, &tmp) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(Error::io(&tmp)(e));
+    }
+    Ok((links, tmp))
+}
+
 /// Copies the object `src_path` of `src` to `dst_path` of `dst` (with everything below it).
-fn copy_object(
+pub(super) fn copy_object(
     src: &hdf5::Location,
     src_path: &str,
     dst: &hdf5::Location,
@@ -65,13 +83,8 @@ fn split(path: &str) -> (String, String) {
 /// group copied in at its place, no external link, no list of sidecars). Every command
 /// reads it as an archive; `unpack` turns it back into a root file and sidecars.
 pub fn pack(archive: &Path, out: &Path) -> Result<()> {
-    refuse_existing(out)?;
-    let a = Archive::open(archive)?;
-    let links = external_links(&a.file).map_err(|m| a.err("/", m))?;
-    drop(a);
-    let tmp = temp_path(out);
+    let (links, tmp) = root_copy(archive, out)?;
     let r = (|| -> Result<()> {
-        std::fs::copy(archive, &tmp).map_err(Error::io(&tmp))?;
         let f = h5::open_rw(&tmp)
             .map_err(|e| Error::bad_input(out, format!("cannot open for writing: {e}")))?;
         let dir = sidecar::folder(archive);
@@ -186,15 +199,7 @@ pub fn unpack(packed: &Path, out: &Path) -> Result<()> {
                 }
             }
         }
-        a.file.flush().map_err(a.h5("/"))?;
-        let Archive { file, writer, .. } = a;
-        file.close()
-            .map_err(|e| Error::bad_input(out, format!("closing: {e}")))?;
-        let w = writer
-            .expect("a writer")
-            .into_inner()
-            .unwrap_or_else(|e| e.into_inner());
-        written = sidecar::finish(w)?;
+        written = a.close_commit()?;
         let m = Archive::write_manifest(out, &tmp, &written, &Manifest::new())?;
         commit(&tmp, out)?;
         Ok(m)
@@ -216,13 +221,8 @@ pub fn unpack(packed: &Path, out: &Path) -> Result<()> {
 /// copied, its sidecars hard-linked into its own folder (copied where the file system
 /// cannot link) and its links pointed at them.
 pub fn copy(archive: &Path, out: &Path) -> Result<()> {
-    refuse_existing(out)?;
-    let a = Archive::open(archive)?;
-    let links = external_links(&a.file).map_err(|m| a.err("/", m))?;
-    drop(a);
-    let tmp = temp_path(out);
+    let (links, tmp) = root_copy(archive, out)?;
     let r = (|| -> Result<()> {
-        std::fs::copy(archive, &tmp).map_err(Error::io(&tmp))?;
         if links.is_empty() {
             return commit(&tmp, out);
         }

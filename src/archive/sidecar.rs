@@ -520,25 +520,10 @@ impl Archive {
             .map_err(|e| Error::bad_input(&path, format!("cannot write sidecar: {e}")))?;
         if external && !fresh {
             // copy the old sidecar's group: the old file stays as it was
-            let src = CString::new(unit.as_str()).expect("no NUL");
-            let from = self.via(&unit);
-            let rc = hdf5::sync::sync(|| unsafe {
-                // SAFETY: both files are open; the names are NUL-terminated.
-                sys::h5o::H5Ocopy(
-                    from.id(),
-                    src.as_ptr(),
-                    side.id(),
-                    src.as_ptr(),
-                    sys::h5p::H5P_DEFAULT,
-                    sys::h5p::H5P_DEFAULT,
-                )
-            });
-            if rc < 0 {
-                return Err(self.err(
-                    &unit,
-                    format!("cannot copy into a new sidecar {}", path.display()),
-                ));
-            }
+            // (the writer is locked here: not `via`, which would lock it again)
+            super::pack::copy_object(&self.committed_via(&unit), &unit, &side, &unit).map_err(
+                |m| self.err(&unit, format!("{m} into a new sidecar {}", path.display())),
+            )?;
         } else {
             side.create_group(&unit)
                 .map_err(|e| Error::bad_input(&path, format!("cannot write sidecar: {e}")))?;
@@ -564,9 +549,14 @@ impl Archive {
     /// open for writing: followed from it, a committed sidecar would be opened for writing,
     /// which touches its bytes (and fails for a reader that has it open).
     pub(crate) fn via(&self, object: &str) -> hdf5::File {
-        if let Some(f) = self.own_sidecar(object) {
-            return f;
+        match self.own_sidecar(object) {
+            Some(f) => f,
+            None => self.committed_via(object),
         }
+    }
+
+    /// [`Archive::via`] for an object this commit has not written.
+    fn committed_via(&self, object: &str) -> hdf5::File {
         if let (Some(c), Some(unit)) = (&self.committed, unit_of(object)) {
             if self.is_external(&unit) {
                 return c.clone();
