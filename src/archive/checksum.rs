@@ -167,7 +167,85 @@ fn stream(p: &Plan) -> std::result::Result<String, String> {
     Ok(format!("sha256:{}", super::sidecar::hex(&h.finalize())))
 }
 
+/// A dataset's values, little-endian, row-major, its chunks read and inflated in parallel.
+fn read_all(p: &Plan) -> std::result::Result<Vec<u8>, String> {
+    let f = std::fs::File::open(&p.file).map_err(|e| format!("{}: {e}", p.file.display()))?;
+    let mut out = vec![0u8; p.rows * p.row_bytes];
+    out.par_chunks_mut(p.chunk_rows * p.row_bytes)
+        .zip(p.chunks.par_iter())
+        .try_for_each(|(o, c)| {
+            let part = unfilter(p, &f, c)?;
+            o.copy_from_slice(&part[..o.len()]);
+            Ok::<(), String>(())
+        })?;
+    Ok(out)
+}
+
 impl Archive {
+    /// The values of the dataset at `path` as little-endian bytes in row-major order,
+    /// read without HDF5 and in parallel as the checksums are (`None` for a dataset not
+    /// stored so: read it through HDF5). HDF5 inflates on one thread under its global
+    /// lock; a capture's stack of frames is most of what the stages read.
+    pub(crate) fn read_streamed(&self, path: &str) -> Option<Result<Vec<u8>>> {
+        let path = path.trim_start_matches('/');
+        let p = plan(self, path)?;
+        Some(read_all(&p).map_err(|m| self.err(path, m)))
+    }
+
+    /// Whether `path` lies in a committed sidecar (not one this commit writes) whose bytes
+    /// were hashed when the archive was opened.
+    pub(crate) fn in_hashed_sidecar(&self, path: &str) -> bool {
+        let path = path.trim_start_matches('/');
+        self.sidecars_hashed
+            && super::sidecar::unit_of(path).is_some_and(|u| self.is_external(&u))
+            && self.own_sidecar(path).is_none()
+    }
+
+    /// Every recorded output's checksum, by path (`/…`), as its record gives it.
+    pub(crate) fn recorded_outputs(&self) -> std::collections::BTreeMap<String, String> {
+        self.records()
+            .into_iter()
+            .flat_map(|r| r.outputs.into_iter())
+            .collect()
+    }
+
+    /// The checksums of `paths` as stored now. A dataset in a committed sidecar whose bytes
+    /// were hashed at open ([`Archive::in_hashed_sidecar`]) has the checksum its writer
+    /// recorded (`recorded`, from [`Archive::recorded_outputs`]): the sidecar is the file
+    /// that record's commit wrote, byte for byte, and no later commit writes into it. The
+    /// others are computed, together (the streamed reads flush this commit's files first:
+    /// [`Archive::check_size`]).
+    pub(crate) fn current_checksums(
+        &self,
+        paths: &[String],
+        recorded: &std::collections::BTreeMap<String, String>,
+    ) -> Vec<Result<String>> {
+        let known: Vec<Option<String>> = paths
+            .iter()
+            .map(|p| {
+                let key = format!("/{}", p.trim_start_matches('/'));
+                recorded
+                    .get(&key)
+                    .filter(|_| self.in_hashed_sidecar(p))
+                    .cloned()
+            })
+            .collect();
+        let todo: Vec<String> = paths
+            .iter()
+            .zip(&known)
+            .filter(|(_, k)| k.is_none())
+            .map(|(p, _)| p.clone())
+            .collect();
+        let mut computed = self.checksums(&todo).into_iter();
+        known
+            .into_iter()
+            .map(|k| match k {
+                Some(s) => Ok(s),
+                None => computed.next().expect("one a path computed"),
+            })
+            .collect()
+    }
+
     /// The checksums of `paths` (each as [`super::dataset_checksum`] gives it, or its
     /// error), the streamable ones in parallel.
     pub(crate) fn checksums(&self, paths: &[String]) -> Vec<Result<String>> {

@@ -15,30 +15,40 @@ use ndarray::{Array, Array1, Array2, Array3, ArrayView, Dimension};
 use std::collections::BTreeMap;
 use std::str::FromStr;
 
-/// gzip level of capture frames.
-const FRAME_GZIP_LEVEL: u8 = 4;
+/// gzip level of every chunked dataset (capture frames and large arrays).
+const GZIP_LEVEL: u8 = 4;
 
-/// Frame elements as HDF5's shuffle filter lays them out: byte 0 of every element, then
-/// byte 1, ... (little-endian elements).
-pub(crate) trait FrameBytes: Copy + Send + Sync {
-    fn shuffled_bytes(v: &[Self]) -> Vec<u8>;
-}
-impl FrameBytes for u8 {
-    fn shuffled_bytes(v: &[u8]) -> Vec<u8> {
-        v.to_vec()
+/// `bytes` (elements of `elem` bytes) as HDF5's shuffle filter lays them out: byte 0 of
+/// every element, then byte 1, ...
+fn shuffled(bytes: &[u8], elem: usize) -> Vec<u8> {
+    if elem == 1 {
+        return bytes.to_vec();
     }
-}
-impl FrameBytes for u16 {
-    fn shuffled_bytes(v: &[u16]) -> Vec<u8> {
-        let mut out = vec![0u8; v.len() * 2];
-        let (lo, hi) = out.split_at_mut(v.len());
-        for ((l, h), x) in lo.iter_mut().zip(hi.iter_mut()).zip(v) {
-            let b = x.to_le_bytes();
-            *l = b[0];
-            *h = b[1];
+    let n = bytes.len() / elem;
+    let mut out = vec![0u8; bytes.len()];
+    for (i, e) in bytes.chunks_exact(elem).enumerate() {
+        for (j, &b) in e.iter().enumerate() {
+            out[j * n + i] = b;
         }
-        out
     }
+    out
+}
+
+/// The little-endian bytes of a slice of plain numbers (`None` for any other type).
+fn number_bytes<T: H5Type>(v: &[T]) -> Option<&[u8]> {
+    let numeric = matches!(
+        T::type_descriptor(),
+        TypeDescriptor::Integer(_) | TypeDescriptor::Unsigned(_) | TypeDescriptor::Float(_)
+    );
+    if !numeric
+        || !cfg!(target_endian = "little")
+        || T::type_descriptor().size() != std::mem::size_of::<T>()
+    {
+        return None;
+    }
+    // SAFETY: T is a primitive integer or float (no padding, every byte initialised);
+    // the slice covers exactly the elements' bytes.
+    Some(unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<u8>(), std::mem::size_of_val(v)) })
 }
 
 /// The schema's dtype name of a dataset.
@@ -241,7 +251,7 @@ impl Archive {
     }
 
     /// Writes a numeric dataset with its `units`; large ones chunked, gzip + shuffle.
-    pub(crate) fn write_array<T: H5Type, D: Dimension>(
+    pub(crate) fn write_array<T: H5Type + Clone, D: Dimension>(
         &self,
         group: &str,
         name: &str,
@@ -265,11 +275,36 @@ impl Archive {
                 c[0] = shape[0].div_ceil(parts);
                 c
             });
-            b.with_data(&arr)
-                .chunk(chunk)
-                .shuffle()
-                .deflate(4)
-                .create(name)
+            let std = arr.as_standard_layout();
+            let bytes = std.as_slice().and_then(number_bytes);
+            match bytes.filter(|_| chunk[1..] == shape[1..]) {
+                Some(bytes) => {
+                    let ds = g
+                        .new_dataset::<T>()
+                        .shape(shape.clone())
+                        .chunk(chunk.clone())
+                        .shuffle()
+                        .deflate(GZIP_LEVEL)
+                        .create(name)
+                        .map_err(self.h5(&path))?;
+                    let row_bytes = bytes.len() / shape[0].max(1);
+                    self.write_prefiltered(
+                        &ds,
+                        &path,
+                        bytes,
+                        std::mem::size_of::<T>(),
+                        chunk[0],
+                        row_bytes,
+                    )?;
+                    Ok(ds)
+                }
+                None => b
+                    .with_data(&arr)
+                    .chunk(chunk)
+                    .shuffle()
+                    .deflate(GZIP_LEVEL)
+                    .create(name),
+            }
         } else {
             b.with_data(&arr).create(name)
         }
@@ -543,11 +578,9 @@ impl Archive {
         self.set_str(&g, "source", source)
     }
 
-    /// Writes an image stack one frame per chunk, gzip + shuffle, compressing the chunks in
-    /// parallel and handing them to HDF5 pre-filtered (H5Dwrite_chunk): HDF5 itself runs
-    /// its filters on one thread. The file is the same as HDF5's own filter pipeline writes.
-    fn write_frames<T: H5Type + FrameBytes>(&self, group: &str, frames: &Array3<T>) -> Result<()> {
-        use rayon::prelude::*;
+    /// Writes an image stack one frame per chunk, gzip + shuffle (through
+    /// [`Archive::write_prefiltered`]).
+    fn write_frames<T: H5Type + Clone>(&self, group: &str, frames: &Array3<T>) -> Result<()> {
         let path = join(group, "frames");
         let g = self.ensure_group(group)?;
         let (nf, rows, cols) = frames.dim();
@@ -556,30 +589,62 @@ impl Archive {
             .shape([nf, rows, cols])
             .chunk([1, rows, cols])
             .shuffle()
-            .deflate(FRAME_GZIP_LEVEL)
+            .deflate(GZIP_LEVEL)
             .create("frames")
             .map_err(self.h5(&path))?;
         let frames = frames.as_standard_layout();
-        let flat = frames.as_slice().expect("standard layout");
-        let per = rows * cols;
+        let bytes = frames
+            .as_slice()
+            .and_then(number_bytes)
+            .expect("frames are u8 or u16");
+        let row_bytes = rows * cols * std::mem::size_of::<T>();
+        self.write_prefiltered(&ds, &path, bytes, std::mem::size_of::<T>(), 1, row_bytes)?;
+        drop(ds);
+        self.set_str(&path, "units", "DN")
+    }
+
+    /// Writes the values `bytes` (little-endian, row-major, elements of `elem` bytes) of
+    /// the chunked dataset `ds` (gzip + shuffle, chunks of `chunk_rows` rows of `row_bytes`
+    /// along the first axis, whole along the others), compressing the chunks in parallel
+    /// and handing them to HDF5 pre-filtered (H5Dwrite_chunk): HDF5 runs its own filters
+    /// on one thread. The file is the same as HDF5's filter pipeline writes (an edge
+    /// chunk padded with zeros, as HDF5 pads it with the fill value).
+    fn write_prefiltered(
+        &self,
+        ds: &hdf5::Dataset,
+        path: &str,
+        bytes: &[u8],
+        elem: usize,
+        chunk_rows: usize,
+        row_bytes: usize,
+    ) -> Result<()> {
+        use rayon::prelude::*;
+        let full = chunk_rows * row_bytes;
+        let n = bytes.len().div_ceil(full.max(1));
+        let rank = ds.ndim();
         // batches bound the memory held by compressed chunks
-        for batch in (0..nf).collect::<Vec<_>>().chunks(8) {
+        for batch in (0..n).collect::<Vec<_>>().chunks(8) {
             let packed: Vec<Vec<u8>> = batch
                 .par_iter()
                 .map(|&i| {
-                    let raw = T::shuffled_bytes(&flat[i * per..(i + 1) * per]);
+                    let part = &bytes[i * full..((i + 1) * full).min(bytes.len())];
+                    let mut raw = part.to_vec();
+                    raw.resize(full, 0);
+                    let raw = shuffled(&raw, elem);
                     let mut z = flate2::write::ZlibEncoder::new(
                         Vec::with_capacity(raw.len() / 2),
-                        flate2::Compression::new(FRAME_GZIP_LEVEL as u32),
+                        flate2::Compression::new(GZIP_LEVEL as u32),
                     );
                     std::io::Write::write_all(&mut z, &raw).expect("in-memory write");
                     z.finish().expect("in-memory write")
                 })
                 .collect();
             for (&i, c) in batch.iter().zip(&packed) {
-                let offset: [hdf5_metno_sys::h5::hsize_t; 3] = [i as u64, 0, 0];
+                let mut offset = vec![0 as hdf5_metno_sys::h5::hsize_t; rank];
+                offset[0] = (i * chunk_rows) as u64;
                 let rc = hdf5::sync::sync(|| unsafe {
-                    // SAFETY: ds is an open dataset of this file; `c` outlives the call.
+                    // SAFETY: ds is an open dataset of this file; `offset` has its rank;
+                    // `c` outlives the call.
                     hdf5_metno_sys::h5d::H5Dwrite_chunk(
                         ds.id(),
                         hdf5_metno_sys::h5p::H5P_DEFAULT,
@@ -590,12 +655,11 @@ impl Archive {
                     )
                 });
                 if rc < 0 {
-                    return Err(self.err(&path, format!("writing chunk of frame {i} failed")));
+                    return Err(self.err(path, format!("writing chunk {i} failed")));
                 }
             }
         }
-        drop(ds);
-        self.set_str(&path, "units", "DN")
+        Ok(())
     }
 
     /// Writes the fused volume under `/fusion`.
@@ -895,10 +959,23 @@ impl Archive {
         let mut sy = BTreeMap::new();
         let ds = self.checked(&g, "capture", "frames", &mut sy)?;
         let path = format!("{g}/frames");
-        let frames = if dtype_name(&ds) == "uint8" {
-            Frames::U8(ds.read::<u8, ndarray::Ix3>().map_err(self.h5(&path))?)
-        } else {
-            Frames::U16(ds.read::<u16, ndarray::Ix3>().map_err(self.h5(&path))?)
+        let u8s = dtype_name(&ds) == "uint8";
+        let frames = match (self.read_streamed(&path), &ds.shape()[..]) {
+            (Some(bytes), &[n, h, w]) => {
+                let bytes = bytes?;
+                let shape = (n, h, w);
+                if u8s {
+                    Frames::U8(Array3::from_shape_vec(shape, bytes).expect("plan's size"))
+                } else {
+                    let v = bytes
+                        .chunks_exact(2)
+                        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                        .collect();
+                    Frames::U16(Array3::from_shape_vec(shape, v).expect("plan's size"))
+                }
+            }
+            _ if u8s => Frames::U8(ds.read::<u8, ndarray::Ix3>().map_err(self.h5(&path))?),
+            _ => Frames::U16(ds.read::<u16, ndarray::Ix3>().map_err(self.h5(&path))?),
         };
         let _t: Array2<i16> = self.read_checked(&g, "capture", "frame_table", &mut sy)?;
         let cap = Capture { frames, layout };

@@ -33,6 +33,10 @@ pub struct Archive {
     /// The committed archive, open read-only (inside [`Archive::modify`] only): the
     /// committed sidecars are read through it (see [`Archive::via`]).
     pub(crate) committed: Option<hdf5::File>,
+    /// Whether every committed sidecar's bytes were found to be the listed ones when the
+    /// archive was opened ([`sidecar::Files::Cached`]): then a dataset in one is what the
+    /// record that wrote it says, and its recorded checksum stands for its bytes.
+    pub(crate) sidecars_hashed: bool,
 }
 
 /// How every file of an archive is opened: without HDF5's own file lock. Writers are
@@ -171,6 +175,7 @@ impl Archive {
                 path: path.to_path_buf(),
                 writer: None,
                 committed: None,
+                sidecars_hashed: false,
             };
             let s = Schema::get();
             a.set_str("/", "schema", &s.name)?;
@@ -225,6 +230,7 @@ impl Archive {
             path: path.to_path_buf(),
             writer: None,
             committed: None,
+            sidecars_hashed: files == sidecar::Files::Cached,
         };
         match a.get_str("/", "schema") {
             Ok(s) if s == Schema::get().name => {
@@ -262,6 +268,7 @@ impl Archive {
                 path: path.to_path_buf(),
                 writer: Some(std::sync::Mutex::new(sidecar::Writer::new(path))),
                 committed: Some(old.file.clone()),
+                sidecars_hashed: old.sidecars_hashed,
             };
             let out = f(&a)?;
             written = a.close_commit()?;
@@ -320,6 +327,7 @@ impl Archive {
             path: path.to_path_buf(),
             writer: None,
             committed: None,
+            sidecars_hashed: false,
         };
         let prefix = format!("{}/", sidecar::folder_name(path));
         let mut m = sidecar::Manifest::new();

@@ -166,6 +166,7 @@ pub fn unpack(packed: &Path, out: &Path) -> Result<()> {
             path: out.to_path_buf(),
             writer: Some(std::sync::Mutex::new(sidecar::Writer::new(out))),
             committed: None,
+            sidecars_hashed: false,
         };
         let bad = |m: String| Error::bad_input(packed, m);
         copy_attrs(&src.file, &a.file, "/").map_err(bad)?;

@@ -41,12 +41,13 @@ impl Archive {
         self.ensure_group(&g)?;
         let mut records: serde_json::Map<String, serde_json::Value> =
             self.get_json(&g, "records").unwrap_or_default();
+        let recorded = self.recorded_outputs();
         let sums = |paths: &[String]| -> Result<serde_json::Value> {
             let mut m = serde_json::Map::new();
-            for p in paths {
+            for (p, s) in paths.iter().zip(self.current_checksums(paths, &recorded)) {
                 m.insert(
                     format!("/{}", p.trim_start_matches('/')),
-                    serde_json::Value::String(dataset_checksum(self, p)?),
+                    serde_json::Value::String(s?),
                 );
             }
             Ok(serde_json::Value::Object(m))
@@ -232,6 +233,7 @@ impl Archive {
             }
         }
         let mut p = Provenance::new(self);
+        p.hash_all = true;
         // every sidecar's bytes against the list, hashed again
         for (object, detail) in super::sidecar::check(self, super::sidecar::Files::Rehash)?.1 {
             v.problems.push(VerifyProblem {
@@ -435,6 +437,10 @@ struct Provenance<'a> {
     stale: Vec<Option<Option<String>>>,
     /// Take a dataset's checksum from the record that wrote it instead of its bytes.
     recorded: bool,
+    /// Hash every dataset (`verify`), even those of sidecars hashed at open.
+    hash_all: bool,
+    /// The recorded checksums [`Archive::current_checksums`] may stand by (made once).
+    trusted: Option<BTreeMap<String, String>>,
 }
 
 impl<'a> Provenance<'a> {
@@ -454,6 +460,8 @@ impl<'a> Provenance<'a> {
             sums: BTreeMap::new(),
             stale: vec![None; n],
             recorded: false,
+            hash_all: false,
+            trusted: None,
         }
     }
 
@@ -484,11 +492,28 @@ impl<'a> Provenance<'a> {
     }
 
     fn sum(&mut self, path: &str) -> Option<String> {
-        let a = self.a;
-        self.sums
-            .entry(path.to_string())
-            .or_insert_with(|| dataset_checksum(a, path.trim_start_matches('/')).ok())
-            .clone()
+        if !self.sums.contains_key(path) {
+            if self.trusted.is_none() {
+                self.trusted = Some(self.recorded_outputs());
+            }
+            let recorded = self.trusted.as_ref().expect("just made");
+            let s = self.a.current_checksums(&[path.to_string()], recorded);
+            self.sums
+                .insert(path.to_string(), s.into_iter().next().and_then(|s| s.ok()));
+        }
+        self.sums[path].clone()
+    }
+
+    /// Each recorded output's checksum (the trusted sums of [`Archive::current_checksums`]),
+    /// unless this is `verify`'s walk, which hashes every dataset.
+    fn recorded_outputs(&self) -> BTreeMap<String, String> {
+        if self.hash_all {
+            return BTreeMap::new();
+        }
+        self.records
+            .iter()
+            .flat_map(|r| r.outputs.iter().map(|(p, s)| (p.clone(), s.clone())))
+            .collect()
     }
 
     /// Why record `i` is stale, or `None` when it is fresh.

@@ -176,8 +176,12 @@ struct Px {
     v: f32,
 }
 
-/// Counter-based pair of independent standard normal deviates (splitmix64 + Box–Muller):
-/// pixel `i` of a frame takes `.0` or `.1` of pair `i / 2`.
+/// Counter-based pair of independent standard normal deviates (splitmix64 + Marsaglia's
+/// polar method): pixel `i` of a frame takes `.0` or `.1` of pair `i / 2`.
+///
+/// Attempt `k` of pair `p` hashes `(p, k)` to a point (u, v) uniform in [−1, 1)²; the first
+/// with 0 < s = u² + v² < 1 (π/4 of them) gives (u, v) · √(−2 ln s / s), two exact normal
+/// deviates without the sine and cosine of Box–Muller.
 fn gauss_pair(seed: u64, pair: u64) -> (f64, f64) {
     let mix = |mut z: u64| {
         z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -185,13 +189,19 @@ fn gauss_pair(seed: u64, pair: u64) -> (f64, f64) {
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)
     };
-    let a = mix(seed ^ mix(2 * pair));
-    let b = mix(seed ^ mix(2 * pair + 1));
-    let u1 = ((a >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-    let u2 = (b >> 11) as f64 / (1u64 << 53) as f64;
-    let r = (-2.0 * u1.ln()).sqrt();
-    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-    (r * c, r * s)
+    let mut k = 0u64;
+    loop {
+        let h = mix(seed ^ mix(pair.wrapping_mul(64).wrapping_add(k)));
+        let scale = 1.0 / (1u64 << 31) as f64;
+        let u = (h >> 32) as f64 * scale - 1.0;
+        let v = (h & 0xFFFF_FFFF) as f64 * scale - 1.0;
+        let s = u * u + v * v;
+        if s > 0.0 && s < 1.0 {
+            let f = (-2.0 * s.ln() / s).sqrt();
+            return (u * f, v * f);
+        }
+        k += 1;
+    }
 }
 
 /// 5-point Gauss–Hermite nodes and weights (for ∫ f(x) e^{−x²} dx, weights / √π).
@@ -395,7 +405,13 @@ pub fn render(
                 let (g0, g1) = gauss_pair(seed, k as u64);
                 for (j, (oo, &vv)) in o.iter_mut().zip(v).enumerate() {
                     let g = if j == 0 { g0 } else { g1 };
-                    *oo = (vv as f64 + p.noise * g).round().clamp(0.0, max as f64) as u8;
+                    // round half up (as `round` for the positive values kept), saturating
+                    let x = vv as f64 + p.noise * g;
+                    *oo = if x > 0.0 {
+                        (x + 0.5).min(max as f64) as u8
+                    } else {
+                        0
+                    };
                 }
             }
             out
@@ -437,4 +453,54 @@ pub fn shaded_view(scene: &Scene, station: &Station) -> Vec<u8> {
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::gauss_pair;
+
+    /// The sensor noise is standard normal: its moments and the tail fractions of 200 000
+    /// deviates within a few standard errors of N(0, 1)'s, the pair's halves uncorrelated,
+    /// and a pair depends only on (seed, index).
+    #[test]
+    fn noise_deviates_are_standard_normal_and_counter_based() {
+        let n = 100_000u64;
+        let (mut m1, mut m2, mut m4, mut cross, mut beyond2, mut beyond3) =
+            (0.0, 0.0, 0.0, 0.0, 0usize, 0usize);
+        for i in 0..n {
+            let (a, b) = gauss_pair(7, i);
+            for x in [a, b] {
+                m1 += x;
+                m2 += x * x;
+                m4 += x * x * x * x;
+                beyond2 += (x.abs() > 2.0) as usize;
+                beyond3 += (x.abs() > 3.0) as usize;
+            }
+            cross += a * b;
+        }
+        let k = (2 * n) as f64;
+        let (mean, var, kurt) = (m1 / k, m2 / k, m4 / k);
+        assert!(mean.abs() < 4.0 / k.sqrt(), "mean {mean}");
+        assert!((var - 1.0).abs() < 4.0 * (2.0 / k).sqrt(), "variance {var}");
+        assert!(
+            (kurt - 3.0).abs() < 4.0 * (96.0 / k).sqrt(),
+            "fourth moment {kurt}"
+        );
+        assert!(
+            (cross / n as f64).abs() < 4.0 / (n as f64).sqrt(),
+            "correlation"
+        );
+        // P(|x| > 2) = 0.04550, P(|x| > 3) = 0.00270
+        let (p2, p3) = (beyond2 as f64 / k, beyond3 as f64 / k);
+        assert!(
+            (p2 - 0.0455).abs() < 4.0 * (0.0455f64 * 0.9545 / k).sqrt(),
+            "{p2}"
+        );
+        assert!(
+            (p3 - 0.0027).abs() < 4.0 * (0.0027f64 * 0.9973 / k).sqrt(),
+            "{p3}"
+        );
+        assert_eq!(gauss_pair(7, 12345), gauss_pair(7, 12345));
+        assert_ne!(gauss_pair(7, 12345), gauss_pair(8, 12345));
+    }
 }

@@ -207,6 +207,11 @@ pub fn distance_transform(grid: &Grid, sites: &[bool]) -> Vec<f32> {
 }
 
 /// Separable Gaussian blur of a grid field, σ in mm (borders clamped).
+///
+/// Each output is Σ_j k_j · f(t + j − r) with j ascending, clamped at the borders. Along
+/// x the lines are contiguous; along y and z a whole run of `stride` outputs takes the
+/// same weighted rows, so the inner loop runs over contiguous memory (same sums in the
+/// same order as a per-element loop, so bit for bit the same field).
 pub fn gaussian_blur(grid: &Grid, field: &mut [f32], sigma: f64) {
     if sigma <= 0.0 {
         return;
@@ -219,21 +224,43 @@ pub fn gaussian_blur(grid: &Grid, field: &mut [f32], sigma: f64) {
     let sum: f32 = k.iter().sum();
     let k: Vec<f32> = k.iter().map(|v| v / sum).collect();
     let [nx, ny, nz] = grid.dims;
-    for (n, stride) in [(nx, 1usize), (ny, nx), (nz, nx * ny)] {
+    let clamp = |t: usize, j: usize, n: usize| {
+        (t as isize + j as isize - r).clamp(0, n as isize - 1) as usize
+    };
+    if nx > 1 {
+        let src = field.to_vec();
+        field
+            .par_chunks_mut(nx)
+            .zip(src.par_chunks(nx))
+            .for_each(|(out, line)| {
+                for (t, o) in out.iter_mut().enumerate() {
+                    let mut acc = 0.0f32;
+                    for (j, w) in k.iter().enumerate() {
+                        acc += w * line[clamp(t, j, nx)];
+                    }
+                    *o = acc;
+                }
+            });
+    }
+    for (n, stride) in [(ny, nx), (nz, nx * ny)] {
         if n == 1 {
             continue; // a flat axis (an image): nothing to blur
         }
         let src = field.to_vec();
-        field.par_iter_mut().enumerate().for_each(|(i, out)| {
-            let t = (i / stride) % n;
-            let base = i - t * stride;
-            let mut acc = 0.0f32;
-            for (j, w) in k.iter().enumerate() {
-                let tt = (t as isize + j as isize - r).clamp(0, n as isize - 1) as usize;
-                acc += w * src[base + tt * stride];
-            }
-            *out = acc;
-        });
+        field
+            .par_chunks_mut(stride)
+            .enumerate()
+            .for_each(|(c, out)| {
+                let (block, t) = (c / n, c % n);
+                let base = block * n * stride;
+                out.fill(0.0);
+                for (j, w) in k.iter().enumerate() {
+                    let at = base + clamp(t, j, n) * stride;
+                    for (o, v) in out.iter_mut().zip(&src[at..at + stride]) {
+                        *o += w * v;
+                    }
+                }
+            });
     }
 }
 
@@ -521,4 +548,67 @@ pub fn volume(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> f64 {
                 / 6.0
         })
         .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The per-element separable blur the line-wise one replaced.
+    fn blur_per_element(grid: &Grid, field: &mut [f32], sigma: f64) {
+        let s = sigma / grid.h;
+        let r = (3.0 * s).ceil() as isize;
+        let k: Vec<f32> = (-r..=r)
+            .map(|i| (-(i * i) as f64 / (2.0 * s * s)).exp() as f32)
+            .collect();
+        let sum: f32 = k.iter().sum();
+        let k: Vec<f32> = k.iter().map(|v| v / sum).collect();
+        let [nx, ny, nz] = grid.dims;
+        for (n, stride) in [(nx, 1usize), (ny, nx), (nz, nx * ny)] {
+            if n == 1 {
+                continue;
+            }
+            let src = field.to_vec();
+            for (i, out) in field.iter_mut().enumerate() {
+                let t = (i / stride) % n;
+                let base = i - t * stride;
+                let mut acc = 0.0f32;
+                for (j, w) in k.iter().enumerate() {
+                    let tt = (t as isize + j as isize - r).clamp(0, n as isize - 1) as usize;
+                    acc += w * src[base + tt * stride];
+                }
+                *out = acc;
+            }
+        }
+    }
+
+    #[test]
+    fn line_wise_blur_equals_the_per_element_sums_bit_for_bit() {
+        for (dims, sigma) in [
+            ([17, 9, 6], 1.3),
+            ([40, 31, 1], 0.5),
+            ([1, 5, 12], 2.0),
+            ([3, 1, 1], 0.7),
+        ] {
+            let grid = Grid {
+                origin: [0.0; 3],
+                h: 0.8,
+                dims,
+            };
+            let n = grid.len();
+            let mut x = 0x2545_f491_4f6c_dd1du64;
+            let f: Vec<f32> = (0..n)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    (x >> 40) as f32 / 65536.0 - 64.0
+                })
+                .collect();
+            let (mut a, mut b) = (f.clone(), f);
+            gaussian_blur(&grid, &mut a, sigma);
+            blur_per_element(&grid, &mut b, sigma);
+            assert_eq!(a, b, "{dims:?} σ {sigma}");
+        }
+    }
 }
