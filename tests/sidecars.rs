@@ -447,3 +447,38 @@ fn hostile_links_and_tampered_sidecars_are_refused_by_every_command() {
 }
 
 use std::os::unix::fs::OpenOptionsExt;
+
+/// What the stages record and compare is what HDF5 reads: every recorded checksum of
+/// every record (outputs, and inputs, unchanged since) is the one computed through HDF5's
+/// own reader and filters, for the streamed writes and reads of the frames, the decode's
+/// u8/u16/f32 maps and the range images; and a capture read back through the streamed
+/// chunk reader equals HDF5's read of it.
+#[test]
+fn recorded_checksums_and_streamed_reads_are_what_hdf5_reads() {
+    use rangebody::archive::{dataset_checksum, Archive};
+    let d = tempfile::tempdir().unwrap();
+    let a = decoded(d.path());
+    ok(&[&"run", &"triangulate", &a]);
+    let ar = Archive::open(&a).unwrap();
+    let mut n = 0;
+    for r in ar.records() {
+        for (path, want) in r.outputs.iter().chain(&r.inputs) {
+            let got = dataset_checksum(&ar, path.trim_start_matches('/')).unwrap();
+            assert_eq!(&got, want, "{path} in the record of {}", r.output);
+            n += 1;
+        }
+    }
+    assert!(n > 50, "{n} checksums");
+    let st = &stations(&a)[0];
+    let cap = ar.read_capture(st, "pos0").unwrap();
+    let f = rangebody::archive::h5::open(&a).unwrap();
+    let h5: Vec<u8> = f
+        .dataset(&format!("captures/{st}/pos0/frames"))
+        .unwrap()
+        .read_raw::<u8>()
+        .unwrap();
+    match cap.frames {
+        rangebody::capture::Frames::U8(fr) => assert_eq!(fr.as_slice().unwrap(), &h5[..]),
+        _ => panic!("8-bit frames"),
+    }
+}

@@ -125,10 +125,13 @@ fn unfilter(
         .map_err(|e| format!("reading a chunk at byte {}: {e}", c.1))?;
     let applied = |pos: Option<u32>| pos.is_some_and(|i| c.3 & (1 << i) == 0);
     if applied(p.deflate) {
-        let mut out = Vec::with_capacity(full);
-        let mut z = flate2::read::ZlibDecoder::new(&raw[..]);
-        std::io::Read::read_to_end(&mut z, &mut out)
-            .map_err(|e| format!("inflating a chunk at byte {}: {e}", c.1))?;
+        // libdeflate: one call into a buffer of the chunk's size (about twice zlib's speed
+        // on whole buffers); more than that size is an error
+        let mut out = vec![0u8; full];
+        let n = libdeflater::Decompressor::new()
+            .zlib_decompress(&raw, &mut out)
+            .map_err(|e| format!("inflating a chunk at byte {}: {e:?}", c.1))?;
+        out.truncate(n);
         raw = out;
     }
     if raw.len() != full {
@@ -141,14 +144,32 @@ fn unfilter(
     if applied(p.shuffle) && p.elem > 1 {
         let n = full / p.elem;
         let mut out = vec![0u8; full];
-        for (j, plane) in raw.chunks_exact(n).enumerate() {
-            for (i, &b) in plane.iter().enumerate() {
-                out[i * p.elem + j] = b;
+        match p.elem {
+            2 => unshuffle::<2>(&raw, &mut out),
+            4 => unshuffle::<4>(&raw, &mut out),
+            8 => unshuffle::<8>(&raw, &mut out),
+            e => {
+                for (j, plane) in raw.chunks_exact(n).enumerate() {
+                    for (o, &b) in out[j..].iter_mut().step_by(e).zip(plane) {
+                        *o = b;
+                    }
+                }
             }
         }
         raw = out;
     }
     Ok(raw)
+}
+
+/// Undoes HDF5's shuffle of `E`-byte elements: element i's byte j is at `j·n + i`.
+fn unshuffle<const E: usize>(raw: &[u8], out: &mut [u8]) {
+    let n = raw.len() / E;
+    let planes: [&[u8]; E] = std::array::from_fn(|j| &raw[j * n..(j + 1) * n]);
+    for (i, o) in out.chunks_exact_mut(E).enumerate() {
+        for j in 0..E {
+            o[j] = planes[j][i];
+        }
+    }
 }
 
 fn stream(p: &Plan) -> std::result::Result<String, String> {
@@ -267,5 +288,28 @@ impl Archive {
                 }
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::unshuffle;
+    use crate::archive::io::shuffled;
+
+    /// Undoing the shuffle gives back the elements, for every element size we store.
+    #[test]
+    fn unshuffle_inverts_the_shuffle() {
+        let bytes: Vec<u8> = (0..8 * 1000u32).map(|i| (i * 2_654_435_761 >> 13) as u8).collect();
+        for e in [2usize, 4, 8] {
+            let s = shuffled(&bytes, e);
+            assert_ne!(s, bytes);
+            let mut back = vec![0u8; bytes.len()];
+            match e {
+                2 => unshuffle::<2>(&s, &mut back),
+                4 => unshuffle::<4>(&s, &mut back),
+                _ => unshuffle::<8>(&s, &mut back),
+            }
+            assert_eq!(back, bytes, "element size {e}");
+        }
     }
 }

@@ -20,7 +20,7 @@ const GZIP_LEVEL: u8 = 4;
 
 /// `bytes` (elements of `elem` bytes) as HDF5's shuffle filter lays them out: byte 0 of
 /// every element, then byte 1, ...
-fn shuffled(bytes: &[u8], elem: usize) -> Vec<u8> {
+pub(super) fn shuffled(bytes: &[u8], elem: usize) -> Vec<u8> {
     if elem == 1 {
         return bytes.to_vec();
     }

@@ -271,16 +271,13 @@ pub(crate) fn check(a: &Archive, files: Files) -> Result<(Manifest, Vec<(String,
     let mut cache = read_cache(&dir);
     let mut changed = false;
     let mut differ = Vec::new();
+    // the guards of every file first, then the files to hash, hashed side by side
+    let mut todo = Vec::new();
     for (leaf, e) in &used {
         let p = dir.join(leaf);
         let stamp = match stamp_of(&p) {
             Ok(s) => s,
             Err(m) => return Err(a.err(&e.object, format!("sidecar {}: {m}", p.display()))),
-        };
-        let tampered = |msg: String| Error::Tampered {
-            file: a.path.clone(),
-            object: e.object.clone(),
-            msg,
         };
         let size = (stamp.bytes != e.bytes).then(|| {
             format!(
@@ -292,7 +289,7 @@ pub(crate) fn check(a: &Archive, files: Files) -> Result<(Manifest, Vec<(String,
         });
         match (files, size) {
             (Files::Present, _) => continue,
-            (Files::Cached, Some(m)) => return Err(tampered(m)),
+            (Files::Cached, Some(m)) => return Err(tampered(a, e, m)),
             _ => {}
         }
         if files == Files::Cached
@@ -302,8 +299,14 @@ pub(crate) fn check(a: &Archive, files: Files) -> Result<(Manifest, Vec<(String,
         {
             continue;
         }
-        let got = file_sha256(&p)
-            .map_err(|m| a.err(&e.object, format!("sidecar {}: {m}", p.display())))?;
+        todo.push((leaf, e, p, stamp));
+    }
+    let sums: Vec<std::result::Result<String, String>> = {
+        use rayon::prelude::*;
+        todo.par_iter().map(|(_, _, p, _)| file_sha256(p)).collect()
+    };
+    for ((leaf, e, p, stamp), got) in todo.into_iter().zip(sums) {
+        let got = got.map_err(|m| a.err(&e.object, format!("sidecar {}: {m}", p.display())))?;
         check_sidecar_file(&p)
             .map_err(|m| a.err(&e.object, format!("sidecar {}: {m}", p.display())))?;
         if got != e.sha256 {
@@ -314,7 +317,7 @@ pub(crate) fn check(a: &Archive, files: Files) -> Result<(Manifest, Vec<(String,
                 e.sha256.get(..12).unwrap_or("?")
             );
             if files == Files::Cached {
-                return Err(tampered(m));
+                return Err(tampered(a, e, m));
             }
             differ.push((e.object.clone(), m));
             continue;
@@ -332,6 +335,14 @@ pub(crate) fn check(a: &Archive, files: Files) -> Result<(Manifest, Vec<(String,
         write_cache(&dir, &cache);
     }
     Ok((used, differ))
+}
+
+fn tampered(a: &Archive, e: &Entry, msg: String) -> Error {
+    Error::Tampered {
+        file: a.path.clone(),
+        object: e.object.clone(),
+        msg,
+    }
 }
 
 /// A sidecar's own checks, once its bytes are known to be the recorded ones: no global
