@@ -299,7 +299,9 @@ mod tests {
     /// Undoing the shuffle gives back the elements, for every element size we store.
     #[test]
     fn unshuffle_inverts_the_shuffle() {
-        let bytes: Vec<u8> = (0..8 * 1000u32).map(|i| (i * 2_654_435_761 >> 13) as u8).collect();
+        let bytes: Vec<u8> = (0..8 * 1000u32)
+            .map(|i| (i * 2_654_435_761 >> 13) as u8)
+            .collect();
         for e in [2usize, 4, 8] {
             let s = shuffled(&bytes, e);
             assert_ne!(s, bytes);
