@@ -206,6 +206,16 @@ pub fn distance_transform(grid: &Grid, sites: &[bool]) -> Vec<f32> {
     g.into_iter().map(|v| (v.sqrt() * grid.h) as f32).collect()
 }
 
+/// The normalised weights k_{−r..=r} of a Gaussian of σ = `s` cells, r = ⌈3s⌉.
+fn gaussian_kernel(s: f64) -> (isize, Vec<f32>) {
+    let r = (3.0 * s).ceil() as isize;
+    let k: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f64 / (2.0 * s * s)).exp() as f32)
+        .collect();
+    let sum: f32 = k.iter().sum();
+    (r, k.iter().map(|v| v / sum).collect())
+}
+
 /// Separable Gaussian blur of a grid field, σ in mm (borders clamped).
 ///
 /// Each output is Σ_j k_j · f(t + j − r) with j ascending, clamped at the borders. Along
@@ -216,13 +226,7 @@ pub fn gaussian_blur(grid: &Grid, field: &mut [f32], sigma: f64) {
     if sigma <= 0.0 {
         return;
     }
-    let s = sigma / grid.h;
-    let r = (3.0 * s).ceil() as isize;
-    let k: Vec<f32> = (-r..=r)
-        .map(|i| (-(i * i) as f64 / (2.0 * s * s)).exp() as f32)
-        .collect();
-    let sum: f32 = k.iter().sum();
-    let k: Vec<f32> = k.iter().map(|v| v / sum).collect();
+    let (r, k) = gaussian_kernel(sigma / grid.h);
     let [nx, ny, nz] = grid.dims;
     let clamp = |t: usize, j: usize, n: usize| {
         (t as isize + j as isize - r).clamp(0, n as isize - 1) as usize
@@ -556,13 +560,7 @@ mod tests {
 
     /// The per-element separable blur the line-wise one replaced.
     fn blur_per_element(grid: &Grid, field: &mut [f32], sigma: f64) {
-        let s = sigma / grid.h;
-        let r = (3.0 * s).ceil() as isize;
-        let k: Vec<f32> = (-r..=r)
-            .map(|i| (-(i * i) as f64 / (2.0 * s * s)).exp() as f32)
-            .collect();
-        let sum: f32 = k.iter().sum();
-        let k: Vec<f32> = k.iter().map(|v| v / sum).collect();
+        let (r, k) = gaussian_kernel(sigma / grid.h);
         let [nx, ny, nz] = grid.dims;
         for (n, stride) in [(nx, 1usize), (ny, nx), (nz, nx * ny)] {
             if n == 1 {

@@ -391,6 +391,10 @@ def verify_detects_flips():
                 b = a.view(np.uint8).reshape(-1)
                 b[0] ^= 1
                 d[...] = a
+                # a dataset reached through an external link lives in the sidecar's file,
+                # which closing the root does not close: flush it, let it go
+                d.file.flush()
+                del d
             v = verify(c)
             tampered = [q["object"] for q in v["problems"] if q["kind"] == "tampered"]
             # in a sidecar, its file's checksum tells first, then the dataset's
