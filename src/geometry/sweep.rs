@@ -215,23 +215,36 @@ impl Sweep {
         let t = unit(lerp(self.tangents[i], self.tangents[i + 1]));
         let n = lerp(self.normals[i], self.normals[i + 1]);
         let n = unit(sub(n, scale(t, dot(n, t))));
-        (self.axis.point(s), t, n, cross(t, n))
+        // the axis point at s (Spline::point, without locating s again)
+        let o = lerp(self.axis.samples[i], self.axis.samples[i + 1]);
+        (o, t, n, cross(t, n))
     }
 
-    /// The radius at angle index `j` and arc length `s` (clamped to the end sections).
-    fn radius_j(&self, j: usize, s: f64) -> f64 {
+    /// Where arc length `s` falls among the sections: before the first (`None`, 0), past
+    /// the last (`None`, last), or in segment `Some(k)` between sections k and k + 1.
+    fn section_of(&self, s: f64) -> (Option<usize>, usize) {
         let sec = &self.sections;
         if sec.len() == 1 || s <= sec[0].s {
-            return sec[0].radii[j];
+            return (None, 0);
         }
         let last = sec.len() - 1;
         if s >= sec[last].s {
-            return sec[last].radii[j];
+            return (None, last);
         }
         let seg = sec
             .partition_point(|x| x.s <= s)
             .saturating_sub(1)
             .min(last - 1);
+        (Some(seg), seg)
+    }
+
+    /// The radius at angle index `j` and arc length `s` (clamped to the end sections), `at`
+    /// being [`Sweep::section_of`]`(s)`.
+    fn radius_j(&self, at: (Option<usize>, usize), j: usize, s: f64) -> f64 {
+        let sec = &self.sections;
+        let Some(seg) = at.0 else {
+            return sec[at.1].radii[j];
+        };
         let t = [sec[seg].s, sec[seg + 1].s];
         let y = [[sec[seg].radii[j]], [sec[seg + 1].radii[j]]];
         let m = [[self.m2[j][seg]], [self.m2[j][seg + 1]]];
@@ -245,7 +258,8 @@ impl Sweep {
         let j = (x.floor() as usize) % m;
         let f = x - x.floor();
         // periodic Catmull–Rom across the angles: C¹ about the axis
-        let r = |k: isize| self.radius_j((j as isize + k).rem_euclid(m as isize) as usize, s);
+        let at = self.section_of(s);
+        let r = |k: isize| self.radius_j(at, (j as isize + k).rem_euclid(m as isize) as usize, s);
         let (p0, p1, p2, p3) = (r(-1), r(0), r(1), r(2));
         let (f2, f3) = (f * f, f * f * f);
         (0.5 * (2.0 * p1
