@@ -11,19 +11,7 @@ use std::time::{Duration, Instant};
 /// The analytic phantom at two stations, one position each, 640×512 cameras, decoded.
 fn decoded(dir: &Path) -> PathBuf {
     let a = dir.join("a.h5");
-    ok(&[
-        &"simulate",
-        &a,
-        &"--phantom",
-        &"analytic",
-        &"--stations",
-        &"2",
-        &"--positions",
-        &"1",
-        &"--camera",
-        &"640x512",
-    ]);
-    ok(&[&"run", &"decode", &a]);
+    analytic_decoded(&a, 2, &[&"--camera", &"640x512"]);
     a
 }
 

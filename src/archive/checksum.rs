@@ -202,6 +202,14 @@ fn read_all(p: &Plan) -> std::result::Result<Vec<u8>, String> {
     Ok(out)
 }
 
+/// The output checksums of `records`, by path (`/…`).
+pub(crate) fn outputs_of(records: &[super::Record]) -> std::collections::BTreeMap<String, String> {
+    records
+        .iter()
+        .flat_map(|r| r.outputs.iter().map(|(p, s)| (p.clone(), s.clone())))
+        .collect()
+}
+
 impl Archive {
     /// The values of the dataset at `path` as little-endian bytes in row-major order,
     /// read without HDF5 and in parallel as the checksums are (`None` for a dataset not
@@ -224,10 +232,7 @@ impl Archive {
 
     /// Every recorded output's checksum, by path (`/…`), as its record gives it.
     pub(crate) fn recorded_outputs(&self) -> std::collections::BTreeMap<String, String> {
-        self.records()
-            .into_iter()
-            .flat_map(|r| r.outputs.into_iter())
-            .collect()
+        outputs_of(&self.records())
     }
 
     /// The checksums of `paths` as stored now. A dataset in a committed sidecar whose bytes

@@ -109,9 +109,7 @@ pub fn pack(archive: &Path, out: &Path) -> Result<()> {
             f.delete_attr(sidecar::MANIFEST)
                 .map_err(|e| Error::bad_input(out, e.to_string()))?;
         }
-        f.close()
-            .map_err(|e| Error::bad_input(out, format!("closing: {e}")))?;
-        commit(&tmp, out)
+        close_and_commit(f, &tmp, out)
     })();
     if r.is_err() {
         let _ = std::fs::remove_file(&tmp);
@@ -246,9 +244,7 @@ pub fn copy(archive: &Path, out: &Path) -> Result<()> {
                 .and_then(|_| g.link_external(&format!("{prefix}/{leaf}"), &l.object, &last))
                 .map_err(|e| Error::bad_input(out, e.to_string()))?;
         }
-        f.close()
-            .map_err(|e| Error::bad_input(out, format!("closing: {e}")))?;
-        commit(&tmp, out)
+        close_and_commit(f, &tmp, out)
     })();
     if r.is_err() {
         let _ = std::fs::remove_file(&tmp);
@@ -287,4 +283,11 @@ impl Archive {
         g.unlink(&last).map_err(self.h5(unit))?;
         copy_object(&src.file, unit, &g, &last).map_err(|m| src.err(unit, m))
     }
+}
+
+/// Closes the finished temporary file `tmp` and renames it over `out` (the commit).
+fn close_and_commit(f: hdf5::File, tmp: &Path, out: &Path) -> Result<()> {
+    f.close()
+        .map_err(|e| Error::bad_input(out, format!("closing: {e}")))?;
+    commit(tmp, out)
 }

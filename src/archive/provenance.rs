@@ -510,10 +510,7 @@ impl<'a> Provenance<'a> {
         if self.hash_all {
             return BTreeMap::new();
         }
-        self.records
-            .iter()
-            .flat_map(|r| r.outputs.iter().map(|(p, s)| (p.clone(), s.clone())))
-            .collect()
+        super::checksum::outputs_of(&self.records)
     }
 
     /// Why record `i` is stale, or `None` when it is fresh.

@@ -327,30 +327,38 @@ pub fn percentile(v: &mut [f64], q: f64) -> f64 {
 }
 pub mod deform;
 
-/// The analytic phantom simulated at `stations` stations (one position each), decoded and
-/// triangulated into `a`.
-pub fn analytic_ranges(a: &Path, stations: usize) {
-    ok(&[
+/// The analytic phantom simulated into `a` at `stations` stations, one position each,
+/// with `extra` simulate options (e.g. `--camera 640x512`), then decoded.
+pub fn analytic_decoded(a: &Path, stations: usize, extra: &[&dyn AsRef<std::ffi::OsStr>]) {
+    let n = stations.to_string();
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![
         &"simulate",
         &a,
         &"--phantom",
         &"analytic",
         &"--stations",
-        &stations.to_string(),
+        &n,
         &"--positions",
         &"1",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    ok(&args);
     ok(&[&"run", &"decode", &a]);
+}
+
+/// The analytic phantom simulated at `stations` stations (one position each), decoded and
+/// triangulated into `a`.
+pub fn analytic_ranges(a: &Path, stations: usize) {
+    analytic_decoded(a, stations, &[]);
     ok(&[&"run", &"triangulate", &a]);
 }
 
-/// The archive opened for writing without HDF5's file lock: children spawned meanwhile by
-/// other tests of the same binary inherit the descriptor (HDF5 opens files without
-/// O_CLOEXEC), and with it the lock, which makes their own opens of the file fail.
+/// The archive opened for writing as the archive opens it, without HDF5's file lock:
+/// children spawned meanwhile by other tests of the same binary inherit the descriptor
+/// (HDF5 opens files without O_CLOEXEC), and with it the lock, which makes their own
+/// opens of the file fail.
 pub fn open_unlocked(a: &Path) -> hdf5_metno::File {
-    let mut b = hdf5_metno::File::with_options();
-    b.with_fapl(|p| p.file_locking(false));
-    b.open_rw(a).unwrap()
+    rangebody::archive::h5::open_rw(a).unwrap()
 }
 
 /// The SHA-256 of the archive's root file and of each file in its sidecar folder, by
