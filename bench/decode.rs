@@ -20,7 +20,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
-    let data = rangebody::cli::find_data_dir().expect("shared data");
+    let data = rangebody::phantom::find_data_dir().expect("shared data");
     let dir = data.join("procam-chessboard/capture_0");
     let t = Instant::now();
     let (cap, _) =

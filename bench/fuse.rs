@@ -30,8 +30,9 @@ fn main() {
         .filter(|(s, p)| !a.is_calibration_capture(s, p))
         .collect();
     let (views, names, mut zs) =
-        rangebody::cli::fuse_views(&a, &pairs, 3.0, &indicatif::ProgressBar::hidden()).unwrap();
-    let floor = rangebody::cli::detect_floor(&mut zs);
+        rangebody::pipeline::fuse::views(&a, &pairs, 3.0, &indicatif::ProgressBar::hidden())
+            .unwrap();
+    let floor = rangebody::pipeline::fuse::detect_floor(&mut zs);
     drop(zs);
 
     // the views for the peer

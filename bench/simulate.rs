@@ -12,7 +12,7 @@ use rangebody::rig::{ring, RigDesign};
 use std::time::Instant;
 
 fn main() {
-    let data = rangebody::cli::find_data_dir().expect("shared data");
+    let data = rangebody::phantom::find_data_dir().expect("shared data");
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()

@@ -20,6 +20,7 @@
 //! spring from every skin node to its nearest point on a bone, the muscle or the groove
 //! between tibia and muscle ([`fat_springs`]).
 
+use crate::geometry::vec3::{axpy, dot, norm, sub, unit};
 use crate::geometry::{Profile, Sweep, SweepSection, SweepSpec};
 use crate::phantom::{Joint, Phantom};
 use parry3d::query::{PointQuery, Ray, RayCast};
@@ -172,22 +173,6 @@ impl Anatomy {
     }
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
-fn unit(a: [f64; 3]) -> [f64; 3] {
-    let l = norm(a).max(1e-300);
-    a.map(|v| v / l)
-}
-fn axpy(a: [f64; 3], t: f64, d: [f64; 3]) -> [f64; 3] {
-    [a[0] + t * d[0], a[1] + t * d[1], a[2] + t * d[2]]
-}
 fn centroid(p: &[[f64; 3]]) -> [f64; 3] {
     let mut c = [0.0; 3];
     for q in p {

@@ -26,7 +26,7 @@
 //! equilibrium.
 
 use crate::anatomy::{parent_joint, Anatomy};
-use crate::geometry::cylinder::{add, scale, unit};
+use crate::geometry::vec3::{add, scale, unit_recip as unit};
 use crate::geometry::{cross, dot, sub, Sweep};
 use crate::skin::{SkinNet, SkinParams};
 use crate::solver::{Method, Prepared, Report, SolveParams, SpringSystem};

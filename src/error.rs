@@ -38,6 +38,14 @@ pub enum Error {
     /// Another process holds the archive's writer lock (and waiting was turned off).
     #[error("{file}: {msg}")]
     Locked { file: PathBuf, msg: String },
+    /// A stage that could not do its work on the inputs it was given (the data's fault,
+    /// not the parameters').
+    #[error("{file}: {stage}: {msg}")]
+    Failed {
+        file: PathBuf,
+        stage: &'static str,
+        msg: String,
+    },
     /// A bad parameter or option.
     #[error("{0}")]
     Param(String),

@@ -328,6 +328,54 @@ fn measured(points: &ndarray::Array3<f32>, y: usize, x: usize) -> Option<[f64; 3
     q.iter().all(|c| c.is_finite()).then(|| q.map(|c| c as f64))
 }
 
+/// The memory [`fuse`] needs on these views with these parameters (bytes; an upper
+/// bound within a small factor) and what it is made of. Per measured point above the floor
+/// its copy and its surface voxel's sums (≈ 104 B), per block of B³ voxels over the points'
+/// bounding box (padded as `fuse` pads it) its vote (64 B), per block holding points its
+/// labels (≈ 600 B), per pixel of a view with a camera its depth map and pyramid (≈ 10 B).
+pub fn estimate(views: &[View], p: &FuseParams) -> (u64, String) {
+    let h = p.voxel;
+    let floor_cut = p.floor.map(|f| f + h);
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    let (mut n, mut pixels) = (0u64, 0u64);
+    for v in views {
+        if v.camera.is_some() {
+            pixels += (v.points.len() / 3) as u64;
+        }
+        for q in v
+            .points
+            .as_slice()
+            .into_iter()
+            .flat_map(|f| f.chunks_exact(3))
+        {
+            if q.iter().all(|c| c.is_finite()) && !floor_cut.is_some_and(|f| (q[2] as f64) < f) {
+                n += 1;
+                for k in 0..3 {
+                    lo[k] = lo[k].min(q[k] as f64);
+                    hi[k] = hi[k].max(q[k] as f64);
+                }
+            }
+        }
+    }
+    if n == 0 {
+        return (0, "no points".into());
+    }
+    let bl = B as f64 * h;
+    let extent = [0, 1, 2].map(|k| hi[k] - lo[k]);
+    let nb: f64 = extent
+        .iter()
+        .map(|e| ((e + 4.0 * bl) / bl).ceil() + 1.0)
+        .product();
+    let bytes = 104.0 * n as f64 + 64.0 * nb + 600.0 * nb.min(n as f64) + 10.0 * pixels as f64;
+    (
+        bytes.min(u64::MAX as f64) as u64,
+        format!(
+            "{n} points over {:.0} × {:.0} × {:.0} mm: {nb:.3e} blocks of {B}³ voxels of {h} mm",
+            extent[0], extent[1], extent[2]
+        ),
+    )
+}
+
 /// Fuses range images into the extended octree.
 pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
     if !(p.voxel > 0.0 && p.voxel.is_finite()) {

@@ -3,14 +3,16 @@
 //!
 //! Stages are plain functions from typed inputs and parameters to typed outputs
 //! ([`decode::decode`], [`range::triangulate`]); they never open files. The
-//! [`archive`] module is the only code that touches HDF5; [`import`] and [`export`] sit
-//! at the edge with the neutral formats of the `converters` crate.
+//! [`pipeline`] layer runs them on an archive (selection, freshness, reading, the commit,
+//! provenance); the [`archive`] module is the only code that touches HDF5; [`import`] and
+//! [`export`] sit at the edge with the neutral formats of the `converters` crate. The
+//! command line (`src/main.rs`, `src/cli/`) parses, dispatches and reports. See
+//! docs/architecture.md.
 
 pub mod anatomy;
 pub mod archive;
 pub mod calibrate;
 pub mod capture;
-pub mod cli;
 pub mod decode;
 pub mod deform;
 pub mod error;
@@ -19,6 +21,7 @@ pub mod fuse;
 pub mod geometry;
 pub mod import;
 pub mod phantom;
+pub mod pipeline;
 pub mod preview;
 pub mod progress;
 pub mod range;

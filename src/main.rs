@@ -1,6 +1,6 @@
-//! The `rangebody` command: parse, dispatch, report errors.
+//! The `rangebody` command: parse, dispatch, report errors (the commands are in `cli/`).
 
-use clap::Parser;
+mod cli;
 
 /// mimalloc keeps freed pages for reuse: with the system allocator every large buffer
 /// (a decode writes ~14 MB of outputs) goes back to the OS and is page-faulted in again
@@ -21,13 +21,16 @@ fn main() -> std::process::ExitCode {
     unsafe {
         std::env::remove_var("HDF5_EXT_PREFIX");
     }
-    let cli = rangebody::cli::Cli::parse();
+    let cli = match cli::parse() {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
     rangebody::archive::lock::set_wait(!cli.no_wait, cli.quiet);
-    match rangebody::cli::run(cli) {
+    match cli::run(cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("rangebody: error: {e}");
-            std::process::ExitCode::from(1)
+            eprintln!("rangebody: error: {}", cli::advised(&e));
+            std::process::ExitCode::from(cli::EXIT_ERROR)
         }
     }
 }

@@ -485,3 +485,102 @@ fn summary_rows(node: &serde_json::Value, rows: &mut Vec<String>, depth: usize) 
         }
     }
 }
+
+/// `rangebody picture`: a pose's start and last step side by side, as a PNG.
+pub fn picture(archive: &Path, pose: &str, out: &Path, style: &str, q: bool) -> Result<()> {
+    let style = match style {
+        "surface" => export::PictureStyle::Surface,
+        "anatomy" => export::PictureStyle::Anatomy,
+        _ => {
+            return Err(Error::Param(format!(
+                "--style {style}: expected surface or anatomy"
+            )))
+        }
+    };
+    let bar = crate::progress::spinner("picture", q);
+    let a = Archive::open(archive)?;
+    let (net, skin) = a.read_skin()?;
+    let an = a.read_anatomy()?;
+    let p = a.read_pose(pose)?;
+    if p.last().nodes.len() != net.nodes.len() {
+        return Err(Error::Archive {
+            file: archive.to_path_buf(),
+            object: format!("/poses/{pose}"),
+            msg: "made from another skin than the archive now holds".into(),
+        });
+    }
+    let (w, h, rgb) = export::pose_picture(&net, &skin, &an, &p, style).map_err(Error::Param)?;
+    bar.finish_and_clear();
+    image::RgbImage::from_raw(w as u32, h as u32, rgb)
+        .expect("buffer size")
+        .save_with_format(out, image::ImageFormat::Png)
+        .map_err(|e| Error::bad_input(out, format!("cannot write PNG: {e}")))?;
+    Ok(())
+}
+
+/// A shaded picture of the truth skin from a three-quarter view (our own ray caster).
+pub fn write_phantom_picture(a: &Archive, out: &Path) -> Result<()> {
+    use crate::rig::{Station, StationDesign};
+    let skin = a.read_truth_mesh("skin")?;
+    let scene = crate::capture::simulate::Scene::from_mesh(
+        &skin.points.positions,
+        &skin.triangles,
+        Some(-1e-3),
+    )
+    .map_err(Error::Param)?;
+    let zmax = skin
+        .points
+        .positions
+        .iter()
+        .map(|p| p[2])
+        .fold(f32::MIN, f32::max) as f64;
+    let target = nalgebra::Vector3::new(0.0, 0.0, zmax * 0.45);
+    let eye = nalgebra::Vector3::new(-650.0, 750.0, zmax * 0.85);
+    let design = StationDesign {
+        camera_size: (720, 960),
+        camera_focal: 1250.0,
+        ..StationDesign::default()
+    };
+    let st = Station::designed("view", eye, target, &design);
+    let save = |img: Vec<u8>, (w, h): (u32, u32), out: &Path| {
+        image::GrayImage::from_raw(w, h, img)
+            .expect("size")
+            .save_with_format(out, image::ImageFormat::Png)
+            .map_err(|e| Error::bad_input(out, format!("cannot write PNG: {e}")))
+    };
+    save(
+        crate::capture::simulate::shaded_view(&scene, &st),
+        (720, 960),
+        out,
+    )?;
+    // a close-up of the toes, when the subject has them
+    let tips: Vec<[f64; 3]> = a
+        .read_truth_landmarks()?
+        .into_iter()
+        .filter(|l| l.0.starts_with("toe"))
+        .map(|l| l.1)
+        .collect();
+    if !tips.is_empty() {
+        let c = [0, 1, 2].map(|k| tips.iter().map(|t| t[k]).sum::<f64>() / tips.len() as f64);
+        let l = c[0].hypot(c[1]).max(1e-9);
+        let d = [c[0] / l, c[1] / l];
+        let target = nalgebra::Vector3::new(c[0] - 20.0 * d[0], c[1] - 20.0 * d[1], 12.0);
+        let eye = nalgebra::Vector3::new(c[0] + 110.0 * d[0], c[1] + 110.0 * d[1], 60.0);
+        let design = StationDesign {
+            camera_size: (800, 600),
+            camera_focal: 900.0,
+            ..StationDesign::default()
+        };
+        let st = Station::designed("toes", eye, target, &design);
+        let toes = out.with_file_name(format!(
+            "{}_toes.png",
+            out.file_stem().unwrap_or_default().to_string_lossy()
+        ));
+        save(
+            crate::capture::simulate::shaded_view(&scene, &st),
+            (800, 600),
+            &toes,
+        )?;
+    }
+    Ok(())
+}

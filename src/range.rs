@@ -10,7 +10,6 @@
 
 use crate::capture::{Axis, FrameLayout};
 use crate::decode::Decoded;
-use crate::error::{Error, Result};
 use crate::rig::{Camera, Station};
 use nalgebra::{Vector2, Vector3};
 use ndarray::{Array2, Array3};
@@ -64,62 +63,7 @@ impl Default for TriangulateParams {
     }
 }
 
-impl TriangulateParams {
-    pub const KEYS: [&'static str; 5] = [
-        "axis",
-        "min_depth",
-        "max_depth",
-        "normal_step",
-        "normal_max_edge",
-    ];
-    pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
-        let num = || -> Result<f64> {
-            value
-                .parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite() && *v >= 0.0)
-                .ok_or_else(|| {
-                    Error::Param(format!(
-                        "triangulate parameter {key}={value}: expected a number ≥ 0"
-                    ))
-                })
-        };
-        match key {
-            "axis" => {
-                self.axis = match value {
-                    "auto" => AxisChoice::Auto,
-                    "column" => AxisChoice::Column,
-                    "row" => AxisChoice::Row,
-                    "both" => AxisChoice::Both,
-                    _ => {
-                        return Err(Error::Param(format!(
-                            "axis={value}: expected auto, column, row or both"
-                        )))
-                    }
-                }
-            }
-            "min_depth" => self.min_depth = num()?,
-            "normal_max_edge" => self.normal_max_edge = num()?,
-            "normal_step" => {
-                let v = num()?;
-                if v.fract() != 0.0 || v > 64.0 {
-                    return Err(Error::Param(format!(
-                        "normal_step={value}: expected a whole number 0 to 64"
-                    )));
-                }
-                self.normal_step = v as u32
-            }
-            "max_depth" => self.max_depth = num()?,
-            _ => {
-                return Err(Error::Param(format!(
-                    "unknown triangulate parameter '{key}' (known: {})",
-                    Self::KEYS.join(", ")
-                )))
-            }
-        }
-        Ok(())
-    }
-}
+impl TriangulateParams {}
 
 /// A range image: one 3-D point (world mm) per camera pixel, NaN where not valid.
 #[derive(Debug, Clone, PartialEq)]

@@ -2,7 +2,7 @@
 //! meshes (Gouraud, two-sided Lambert with a head light and a fill light) and lines, both
 //! depth-tested, through a pinhole camera. No display or GPU needed.
 
-use crate::geometry::cylinder::{add, scale, unit};
+use crate::geometry::vec3::{add, scale, unit_recip as unit};
 use crate::geometry::{cross, dot, sub};
 
 /// A pinhole camera looking from `eye` at `target`, `up` roughly up in the picture.

@@ -33,6 +33,7 @@
 //! the nodes.
 
 use crate::fuse::Fused;
+use crate::geometry::vec3::dist;
 use crate::solver::SpringSystem;
 use rustc_hash::FxHashMap as HashMap;
 use serde::{Deserialize, Serialize};
@@ -557,10 +558,6 @@ fn face_normal_sums(nodes: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f64; 3]> {
         }
     }
     acc
-}
-
-fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
 /// The largest set of faces connected through shared edges.

@@ -26,6 +26,7 @@
 
 mod factor;
 
+use crate::geometry::vec3::dist;
 use factor::Factor;
 use faer::sparse::SparseColMat;
 use rayon::prelude::*;
@@ -1155,10 +1156,6 @@ struct Work {
     /// Per node `w r` and `w r / deg`, `r` its residual Laplacian coordinates.
     lap: Vec<[[f64; 3]; 2]>,
     lap_energy: Vec<f64>,
-}
-
-fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
 /// Laplacian coordinates: each node minus the mean of its neighbours (zero without any).

@@ -483,7 +483,10 @@ impl Archive {
         if !self.exists(&g) {
             return Err(Error::MissingInput {
                 file: self.path.clone(),
-                msg: format!("/{g}: no such station (run `rangebody import calibration` first; stations: {})", list_or_none(&self.stations())),
+                msg: format!(
+                    "/{g}: no such station (stations: {})",
+                    list_or_none(&self.stations())
+                ),
             });
         }
         let mut sy = BTreeMap::new();
@@ -807,7 +810,7 @@ impl Archive {
         if !self.exists(g) {
             return Err(Error::MissingInput {
                 file: self.path.clone(),
-                msg: "/skin/net: no skin yet (run `rangebody run skin` first)".into(),
+                msg: "/skin/net: no skin yet".into(),
             });
         }
         let k = "skin_net";
@@ -845,7 +848,7 @@ impl Archive {
         if !self.exists(g) {
             return Err(Error::MissingInput {
                 file: self.path.clone(),
-                msg: "/fusion: not fused yet (run `rangebody run fuse` first)".into(),
+                msg: "/fusion: not fused yet".into(),
             });
         }
         let k = "fusion";
@@ -947,14 +950,27 @@ impl Archive {
         Ok(l)
     }
 
-    pub fn read_capture(&self, station: &str, position: &str) -> Result<Capture> {
+    /// The bit depth of a capture's frames (8 or 16), from its dataset's type.
+    pub fn capture_bit_depth(&self, station: &str, position: &str) -> Result<u32> {
+        let g = self.capture_group(station, position)?;
+        let ds = self.checked(&g, "capture", "frames", &mut BTreeMap::new())?;
+        Ok(if dtype_name(&ds) == "uint8" { 8 } else { 16 })
+    }
+
+    /// The group of a capture, which must exist.
+    fn capture_group(&self, station: &str, position: &str) -> Result<String> {
         let g = format!("captures/{station}/{position}");
         if !self.exists(&g) {
             return Err(Error::MissingInput {
                 file: self.path.clone(),
-                msg: format!("/{g}: no such capture (run `rangebody import captures` first)"),
+                msg: format!("/{g}: no such capture"),
             });
         }
+        Ok(g)
+    }
+
+    pub fn read_capture(&self, station: &str, position: &str) -> Result<Capture> {
+        let g = self.capture_group(station, position)?;
         let layout = self.read_layout(station, position)?;
         let mut sy = BTreeMap::new();
         let ds = self.checked(&g, "capture", "frames", &mut sy)?;
@@ -1018,7 +1034,7 @@ impl Archive {
         if !self.exists(&g) {
             return Err(Error::MissingInput {
                 file: self.path.clone(),
-                msg: format!("/{g}: not decoded yet (run `rangebody run decode` first)"),
+                msg: format!("/{g}: not decoded yet"),
             });
         }
         let mut sy = BTreeMap::new();
@@ -1079,7 +1095,7 @@ impl Archive {
         if !self.exists(&g) {
             return Err(Error::MissingInput {
                 file: self.path.clone(),
-                msg: format!("/{g}: not triangulated yet (run `rangebody run triangulate` first)"),
+                msg: format!("/{g}: not triangulated yet"),
             });
         }
         let mut sy = BTreeMap::new();
@@ -1430,7 +1446,7 @@ impl Archive {
             return Err(Error::MissingInput {
                 file: self.path.clone(),
                 msg: format!(
-                    "/{g}: no such pose (have: {}; run `rangebody run deform --pose {name}` first)",
+                    "/{g}: no such pose (have: {})",
                     if have.is_empty() {
                         "none".to_string()
                     } else {
@@ -1495,7 +1511,7 @@ impl Archive {
         if !self.exists(g) || !self.exists("anatomy/bones") {
             return Err(Error::MissingInput {
                 file: self.path.clone(),
-                msg: "/anatomy: not fitted yet (run `rangebody run fit` first)".into(),
+                msg: "/anatomy: not fitted yet".into(),
             });
         }
         let json = |name: &str| -> Result<serde_json::Value> {
@@ -1648,7 +1664,7 @@ impl Archive {
         if !self.exists(&g) {
             return Err(Error::MissingInput {
                 file: self.path.clone(),
-                msg: format!("/{g}: no such truth mesh (run `rangebody simulate` first)"),
+                msg: format!("/{g}: no such truth mesh"),
             });
         }
         let mut sy = BTreeMap::new();

@@ -16,7 +16,7 @@ pub mod sidecar;
 
 pub use checks::{validate, Problem};
 pub use pack::{copy, pack, remove, rename, unpack};
-pub use provenance::{dataset_checksum, log_records, Record, Verification, VerifyProblem};
+pub use provenance::{dataset_checksum, log_records, Record, Replay, Verification, VerifyProblem};
 
 use crate::error::{Error, Result};
 use crate::schema::Schema;

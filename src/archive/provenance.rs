@@ -25,17 +25,17 @@ pub fn log_records(on: bool) -> Vec<(String, String)> {
 impl Archive {
     // ---- provenance ----
 
-    /// Records how `output_group` was made: parameters, the command line that made it
-    /// (`run …` without the program and the archive; empty for imports and simulate, which
-    /// bring data from outside and are not re-run), and checksums of the input and output
-    /// datasets. Records of other outputs of the same stage are kept.
+    /// Records how `output_group` was made: parameters, how to make it again (`replay`;
+    /// none for imports and simulate, which bring data from outside and are not re-run),
+    /// and checksums of the input and output datasets. Records of other outputs of the
+    /// same stage are kept.
     pub fn record_provenance(
         &self,
         stage: &str,
         output_group: &str,
         parameters: serde_json::Value,
         inputs: &[String],
-        command: &[String],
+        replay: Option<&Replay>,
     ) -> Result<()> {
         let g = format!("provenance/{stage}");
         self.ensure_group(&g)?;
@@ -103,7 +103,8 @@ impl Archive {
                 "tool_version": env!("CARGO_PKG_VERSION"),
                 "git_commit": option_env!("RANGEBODY_GIT_COMMIT").unwrap_or("unknown"),
                 "time": now,
-                "command": if command.is_empty() { serde_json::Value::Null } else { serde_json::json!(command) },
+                "command": replay.map_or(serde_json::Value::Null, |r| serde_json::json!(r.command)),
+                "invocation": replay.map_or(serde_json::Value::Null, |r| r.invocation.clone()),
             }),
         );
         self.set_str(&g, "kind", "provenance")?;
@@ -162,6 +163,7 @@ impl Archive {
                             .collect()
                     }),
                     parameters: rec["parameters"].clone(),
+                    invocation: Some(rec["invocation"].clone()).filter(|v| !v.is_null()),
                     output,
                 });
             }
@@ -423,6 +425,19 @@ pub struct Record {
     /// `None` for imports and simulate, and for records written before commands were kept.
     pub command: Option<Vec<String>>,
     pub parameters: serde_json::Value,
+    /// What was run, as JSON (the pipeline's invocation: stage, selection, options,
+    /// parameters), which `rerun` replays; `None` for sources and records written before
+    /// invocations were kept (those are re-run from `command`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub invocation: Option<serde_json::Value>,
+}
+
+/// How a record's output can be made again: the invocation (JSON, which `rerun` replays)
+/// and the command line that runs it (for people).
+#[derive(Debug, Clone)]
+pub struct Replay {
+    pub command: Vec<String>,
+    pub invocation: serde_json::Value,
 }
 
 /// The records of an archive with checksums computed on demand (each dataset once) and

@@ -100,47 +100,7 @@ impl Default for CalibrateParams {
     }
 }
 
-impl CalibrateParams {
-    pub const KEYS: [&'static str; 4] = [
-        "camera_distortion",
-        "projector_distortion",
-        "window",
-        "corner_sigma",
-    ];
-    pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
-        let bad = || Error::Param(format!("calibrate parameter {key}={value}: not valid"));
-        match key {
-            "camera_distortion" => {
-                self.camera_distortion = DistortionTerms::parse(value).ok_or_else(bad)?
-            }
-            "projector_distortion" => {
-                self.projector_distortion = DistortionTerms::parse(value).ok_or_else(bad)?
-            }
-            "window" => self.window = value.parse().ok().filter(|&w| w >= 3).ok_or_else(bad)?,
-            "corner_window" => {
-                self.corners.window = value
-                    .parse()
-                    .ok()
-                    .filter(|&w| (2..=30).contains(&w))
-                    .ok_or_else(bad)?
-            }
-            "corner_sigma" => {
-                self.corners.sigma = value
-                    .parse()
-                    .ok()
-                    .filter(|&s: &f64| s > 0.3)
-                    .ok_or_else(bad)?
-            }
-            _ => {
-                return Err(Error::Param(format!(
-                    "calibrate has no parameter {key} (known: {})",
-                    Self::KEYS.join(", ")
-                )))
-            }
-        }
-        Ok(())
-    }
-}
+impl CalibrateParams {}
 
 /// One calibration capture of a station: its name (for errors and reports), the white
 /// frame and the decoded projector coordinates.

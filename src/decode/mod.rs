@@ -12,7 +12,6 @@
 //! The result does not depend on the thread count.
 
 use crate::capture::{Axis, AxisLayout, Capture, CodeKind, FrameLayout, Frames};
-use crate::error::{Error, Result};
 use ndarray::Array2;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -61,6 +60,13 @@ fn default_support() -> u32 {
     0
 }
 
+/// The defaults for 8-bit captures.
+impl Default for DecodeParams {
+    fn default() -> Self {
+        Self::defaults_for(8)
+    }
+}
+
 impl DecodeParams {
     /// The defaults, scaled to the bit depth (grey levels given for 8 bits). Chosen by
     /// measurement on the real procam-chessboard captures, whose black squares return
@@ -93,63 +99,6 @@ impl DecodeParams {
             stripe_smooth: 0,
             sub_stripe: false,
         }
-    }
-
-    pub const KEYS: [&'static str; 7] = [
-        "sub_stripe",
-        "stripe_smooth",
-        "shadow_threshold",
-        "contrast_threshold",
-        "max_code_jump",
-        "min_support",
-        "smooth_radius",
-    ];
-
-    /// Applies `KEY=VALUE` settings.
-    pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
-        let v: f64 = value
-            .parse()
-            .ok()
-            .filter(|v: &f64| v.is_finite() && (*v >= 0.0 || key == "max_code_jump"))
-            .ok_or_else(|| {
-                Error::Param(format!(
-                    "decode parameter {key}={value}: expected a number ≥ 0"
-                ))
-            })?;
-        match key {
-            "sub_stripe" if v == 0.0 || v == 1.0 => self.sub_stripe = v == 1.0,
-            "sub_stripe" => {
-                return Err(Error::Param(format!("sub_stripe={value}: expected 0 or 1")))
-            }
-            "max_code_jump" => self.max_code_jump = v,
-            "stripe_smooth" if v <= 16.0 && v.fract() == 0.0 => self.stripe_smooth = v as u32,
-            "stripe_smooth" => {
-                return Err(Error::Param(format!(
-                    "stripe_smooth={value}: expected a whole number 0 to 16"
-                )))
-            }
-            "smooth_radius" if v <= 8.0 && v.fract() == 0.0 => self.smooth_radius = v as u32,
-            "smooth_radius" => {
-                return Err(Error::Param(format!(
-                    "smooth_radius={value}: expected a whole number 0 to 8"
-                )))
-            }
-            "min_support" if v <= 8.0 && v.fract() == 0.0 => self.min_support = v as u32,
-            "min_support" => {
-                return Err(Error::Param(format!(
-                    "min_support={value}: expected a whole number 0 to 8"
-                )))
-            }
-            "shadow_threshold" => self.shadow_threshold = v,
-            "contrast_threshold" => self.contrast_threshold = v,
-            _ => {
-                return Err(Error::Param(format!(
-                    "unknown decode parameter '{key}' (known: {})",
-                    Self::KEYS.join(", ")
-                )))
-            }
-        }
-        Ok(())
     }
 }
 

@@ -8,21 +8,8 @@
 //! section is carried by a rotation-minimising frame (double reflection, Wang et al. 2008),
 //! so a straight axis gives an untwisted tube and a bent one does not spin.
 
-use super::{cross, dot, sub};
+use super::vec3::{add, cross, dot, norm, scale, sub, unit_recip as unit};
 use crate::error::{Error, Result};
-
-pub(crate) fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-pub(crate) fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
-    a.map(|v| v * s)
-}
-pub(crate) fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
-pub(crate) fn unit(a: [f64; 3]) -> [f64; 3] {
-    scale(a, 1.0 / norm(a).max(1e-300))
-}
 
 /// Samples per control-point segment in the arc-length table.
 const PER_SEGMENT: usize = 64;

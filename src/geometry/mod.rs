@@ -5,8 +5,10 @@
 
 pub mod cylinder;
 pub mod sweep;
+pub mod vec3;
 pub use cylinder::{GeneralizedCylinder, Section, Spline};
 pub use sweep::{Profile, Sweep, SweepSection, SweepSpec};
+pub use vec3::{add, axpy, cross, dist, dot, norm, scale, sub, unit, unit_recip};
 
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -465,20 +467,6 @@ pub fn iso_surface(grid: &Grid, field: &[f32]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>)
     }
     let out: Vec<[u32; 3]> = raw.into_iter().map(|(a, b, c, _)| [a, b, c]).collect();
     (verts, out)
-}
-
-pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// Counts edges by how many triangles share them: (edges shared by exactly two, others).

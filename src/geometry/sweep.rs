@@ -13,10 +13,9 @@
 //! section, a cubic spline through those points, and the nearest point on that curve.
 
 use super::cylinder::{
-    add, natural_eval, natural_second_derivatives, norm, rotation_minimising_normals, scale, unit,
-    Spline,
+    natural_eval, natural_second_derivatives, rotation_minimising_normals, Spline,
 };
-use super::{cross, dot, sub};
+use super::vec3::{add, cross, dot, norm, scale, sub, unit_recip as unit};
 use crate::error::{Error, Result};
 use parry3d::query::PointQuery;
 use serde::{Deserialize, Serialize};

@@ -602,7 +602,7 @@ fn joints(parts: &[Part]) -> Result<Vec<Joint>> {
     let (med, lat) = (lowest(tibia), lowest(fibula));
     let f = |a: [f32; 3]| a.map(|c| c as f64);
     let (med, lat) = (f(med), f(lat));
-    let axis = norm([lat[0] - med[0], lat[1] - med[1], lat[2] - med[2]]);
+    let axis = crate::geometry::vec3::unit([lat[0] - med[0], lat[1] - med[1], lat[2] - med[2]]);
     let ankle = Joint {
         name: "ankle".into(),
         centre: [0, 1, 2].map(|k| (med[k] + lat[k]) / 2.0),
@@ -637,11 +637,6 @@ fn joints(parts: &[Part]) -> Result<Vec<Joint>> {
         axis: kaxis,
     };
     Ok(vec![knee, ankle])
-}
-
-fn norm(v: [f64; 3]) -> [f64; 3] {
-    let l = (v.iter().map(|x| x * x).sum::<f64>()).sqrt();
-    v.map(|x| x / l)
 }
 
 /// A generalized cylinder of the analytic phantom: an axis through `axis` and round or
@@ -851,4 +846,24 @@ pub fn analytic(voxel: f64) -> Phantom {
         landmarks,
         dorsiflexion: 0.0,
     }
+}
+
+/// Finds `shared/data` beside an ancestor of the working folder or of the source tree.
+pub fn find_data_dir() -> Option<std::path::PathBuf> {
+    if let Some(d) = std::env::var_os("RANGEBODY_DATA") {
+        return Some(std::path::PathBuf::from(d));
+    }
+    let starts = [
+        std::env::current_dir().ok(),
+        Some(std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))),
+    ];
+    for s in starts.into_iter().flatten() {
+        for anc in s.ancestors() {
+            let d = anc.join("shared/data");
+            if d.join("procam-chessboard").is_dir() {
+                return Some(d);
+            }
+        }
+    }
+    None
 }

@@ -20,6 +20,7 @@
 //!    medio-lateral, perpendicular to the ray.
 
 use crate::error::{Error, Result};
+use crate::geometry::vec3::{cross, dot, sub, unit};
 use crate::geometry::{distance_transform, voxelize_into, Grid};
 use converters::TriMesh;
 
@@ -54,24 +55,6 @@ pub struct Rays {
     pub head_radius: [f64; 5],
     /// Each ray's shaft centre in the slab where the five shafts are apart.
     pub shafts: [[f64; 3]; 5],
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn unit(v: [f64; 3]) -> [f64; 3] {
-    let l = dot(v, v).sqrt().max(1e-12);
-    v.map(|c| c / l)
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 /// Principal axis (largest variance) of a point set, by power iteration.

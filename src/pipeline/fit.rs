@@ -1,0 +1,170 @@
+//! `run fit`: the anatomy template fitted to the skin net and the fused surface: bones,
+//! joints, the calf muscle and its groove, fat springs (`/anatomy`).
+
+use super::params::{Key, Kind, Spec};
+use super::{Ctx, Invocation, Job, Stage};
+use crate::anatomy::{Anatomy, FitParams, SkinQuery, Template};
+use crate::archive::Archive;
+use crate::error::{Error, Result};
+use crate::fuse::Fused;
+use crate::skin::SkinNet;
+use serde::{Deserialize, Serialize};
+
+pub struct Fit;
+
+/// What `run fit` takes besides its parameters.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Options {
+    /// `vhf` (shipped, fitted to the Visible Human bones) or a template JSON file.
+    pub template: String,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            template: "vhf".into(),
+        }
+    }
+}
+
+/// `run fit`'s parameters (the fit's, with the calf's two gains by name).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Params {
+    pub min_fat: f64,
+    pub iterations: usize,
+    pub calf_gain_ml: f64,
+    pub calf_gain_ap: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        let f = FitParams::default();
+        Params {
+            min_fat: f.min_fat,
+            iterations: f.iterations,
+            calf_gain_ml: f.calf_gain[0],
+            calf_gain_ap: f.calf_gain[1],
+        }
+    }
+}
+
+impl Params {
+    fn fit(&self) -> FitParams {
+        FitParams {
+            min_fat: self.min_fat,
+            iterations: self.iterations,
+            calf_gain: [self.calf_gain_ml, self.calf_gain_ap],
+        }
+    }
+}
+
+pub struct Input {
+    net: SkinNet,
+    fused: Option<Fused>,
+    template: Template,
+}
+
+impl Stage for Fit {
+    const NAME: &'static str = "fit";
+    const SPEC: Spec = &[
+        Key::new(
+            "min_fat",
+            Kind::Num {
+                min: 0.0,
+                open: false,
+            },
+            "fat never thinner than this between a bone or the muscle and the skin (mm)",
+        ),
+        Key::new(
+            "iterations",
+            Kind::Int {
+                min: 1,
+                max: 100_000,
+            },
+            "ICP iterations",
+        ),
+        Key::new(
+            "calf_gain_ml",
+            Kind::Real,
+            "the calf's medio-lateral swelling per radian of plantar flexion",
+        ),
+        Key::new(
+            "calf_gain_ap",
+            Kind::Real,
+            "the calf's antero-posterior swelling per radian of plantar flexion",
+        ),
+    ];
+    type Options = Options;
+    type Params = Params;
+    type Input = Input;
+    type Work = (Anatomy, &'static str);
+
+    fn jobs(a: &Archive, _: &Invocation, _: &Options) -> Result<Vec<Job>> {
+        let mut inputs = a.datasets_under("skin/net");
+        inputs.extend(a.datasets_of("fusion"));
+        Ok(vec![Job {
+            output: "anatomy".into(),
+            inputs,
+            ..Default::default()
+        }])
+    }
+
+    fn read(a: &Archive, _: &Job, o: &Options, _: &Params) -> Result<Input> {
+        let template = Template::load(&o.template).map_err(Error::Param)?;
+        let (net, _) = a.read_skin()?;
+        // the envelope the bones must stay inside: the fused surface, or, for a skin
+        // imported without a fusion (`import mesh --as skin`), the skin's own faces
+        let fused = if a.exists("fusion") {
+            Some(a.read_fusion()?)
+        } else {
+            None
+        };
+        Ok(Input {
+            net,
+            fused,
+            template,
+        })
+    }
+
+    fn compute(i: Input, _: &Options, p: &Params, cx: &Ctx) -> Result<Self::Work> {
+        let (envelope, source) = match i.fused {
+            Some(fused) => {
+                let (ev, et) = crate::fuse::surface_mesh(&fused);
+                drop(fused);
+                (SkinQuery::from_f32(&ev, &et), "/skin/net, /fusion")
+            }
+            None => (SkinQuery::new(&i.net.nodes, &i.net.faces), "/skin/net"),
+        };
+        let envelope = envelope.map_err(cx.fail())?;
+        let an = crate::anatomy::fit(&i.net.nodes, &envelope, &i.template, &p.fit())
+            .map_err(cx.fail())?;
+        cx.bar.inc(1);
+        Ok((an, source))
+    }
+
+    fn write(
+        a: &Archive,
+        _: &Job,
+        o: &Options,
+        p: &Params,
+        (an, source): &Self::Work,
+    ) -> Result<serde_json::Value> {
+        a.write_anatomy(an, source)?;
+        Ok(serde_json::json!({ "template": o.template, "parameters": p.fit() }))
+    }
+
+    fn summary(_: &Job, _: &Options, _: &Params, (an, _): &Self::Work) -> String {
+        let mut rest = an.fat.rest.clone();
+        rest.sort_by(f64::total_cmp);
+        format!(
+            "fit template {}: {} bones, {} joints, calf {}, {} fat springs (median {:.1} mm); missing: {}",
+            an.template,
+            an.bones.len(),
+            an.joints.len(),
+            if an.muscle.is_some() { "yes" } else { "no" },
+            an.fat.rest.len(),
+            rest.get(rest.len() / 2).copied().unwrap_or(0.0),
+            if an.missing.is_empty() { "nothing".to_string() } else { an.missing.join("; ") }
+        )
+    }
+}

@@ -1,0 +1,301 @@
+//! `simulate`: the captures a ring of stations on tilting stages would record of a
+//! subject (a phantom, or any mesh stood on the floor), with its truth and the designed
+//! rig. A source: recorded, not re-run.
+
+use crate::archive::Archive;
+use crate::capture::FrameLayout;
+use crate::error::{Error, Result};
+use crate::import;
+use std::path::PathBuf;
+
+/// What to simulate (the options of `rangebody simulate`).
+#[derive(Debug, Clone)]
+pub struct Request {
+    /// The archive (created when missing).
+    pub archive: PathBuf,
+    /// Any triangle mesh (.stl, .ply, .obj), in millimetres after scaling.
+    pub subject_mesh: Option<PathBuf>,
+    /// `vhf` (the default without a mesh) or `analytic`.
+    pub phantom: Option<String>,
+    /// The folder holding vhf-lower-limb/.
+    pub data: Option<PathBuf>,
+    pub subject_scale: f64,
+    /// The mesh's up axis (x, y or z), turned to world z.
+    pub up: String,
+    /// Keep the mesh where it is instead of standing it on the floor at the origin.
+    pub keep_position: bool,
+    pub stations: usize,
+    pub positions: usize,
+    /// Camera distance from the subject's axis (mm).
+    pub distance: f64,
+    /// Degrees between stage positions.
+    pub step: f64,
+    /// Sensor noise σ (grey levels).
+    pub noise: f64,
+    pub seed: u64,
+    pub no_floor: bool,
+    pub calibration_captures: bool,
+    pub row_code: bool,
+    /// The cameras' image size (pixels).
+    pub camera: (u32, u32),
+}
+
+/// `rangebody simulate`: a subject mesh in a ring of stations, rendered.
+pub fn simulate(args: &Request, q: bool) -> Result<String> {
+    use crate::capture::simulate::{render, Scene, SimParams};
+    use crate::rig::{ring, RigDesign};
+    if args.stations == 0 || args.positions == 0 {
+        return Err(Error::Param(
+            "--stations and --positions must be at least 1".into(),
+        ));
+    }
+    if !(args.subject_scale.is_finite() && args.subject_scale > 0.0)
+        || !(args.distance > 0.0)
+        || !(args.noise >= 0.0)
+    {
+        return Err(Error::Param(
+            "--subject-scale and --distance must be positive, --noise ≥ 0".into(),
+        ));
+    }
+    let mut phantom = None;
+    let (mut mesh, source, attribution) = match (&args.subject_mesh, args.phantom.as_deref()) {
+        (Some(f), _) => (
+            import::read_mesh(f)?,
+            f.display().to_string(),
+            "subject mesh given to rangebody simulate".to_string(),
+        ),
+        (None, None | Some("vhf")) => {
+            let data = args
+                .data
+                .clone()
+                .or_else(crate::phantom::find_data_dir)
+                .ok_or_else(|| {
+                    Error::Param(
+                    "cannot find the shared data (../shared/data/vhf-lower-limb); pass --data DIR"
+                        .into(),
+                )
+                })?;
+            let ph = crate::phantom::vhf(
+                &data.join("vhf-lower-limb"),
+                &crate::phantom::PhantomParams::default(),
+            )?;
+            let m = ph.skin.clone();
+            let (src, att) = (
+                format!("vhf phantom from {}", ph.source),
+                ph.attribution.clone(),
+            );
+            phantom = Some(ph);
+            (m, src, att)
+        }
+        (None, Some("analytic")) => {
+            let ph = crate::phantom::analytic(10.0);
+            let m = ph.skin.clone();
+            let (src, att) = (ph.source.clone(), ph.attribution.clone());
+            phantom = Some(ph);
+            (m, src, att)
+        }
+        (None, Some(other)) => {
+            return Err(Error::Param(format!(
+                "--phantom {other}: the phantoms are vhf and analytic"
+            )))
+        }
+    };
+    if phantom.is_some() && (args.subject_scale != 1.0 || args.up != "z" || args.keep_position) {
+        return Err(Error::Param(
+            "--subject-scale, --up and --keep-position apply to --subject-mesh only".into(),
+        ));
+    }
+    let s = args.subject_scale as f32;
+    // right-handed turns taking the given up axis to z
+    let turn = |p: [f32; 3]| -> Result<[f32; 3]> {
+        Ok(match args.up.as_str() {
+            "z" => p,
+            "y" => [p[0], -p[2], p[1]],
+            "x" => [p[1], p[2], p[0]],
+            other => return Err(Error::Param(format!("--up {other}: expected x, y or z"))),
+        })
+    };
+    for p in mesh.points.positions.iter_mut() {
+        let q = turn(*p)?;
+        *p = [q[0] * s, q[1] * s, q[2] * s];
+    }
+    let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+    for p in &mesh.points.positions {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    if !args.keep_position {
+        let shift = [-(lo[0] + hi[0]) / 2.0, -(lo[1] + hi[1]) / 2.0, -lo[2]];
+        for p in mesh.points.positions.iter_mut() {
+            *p = [p[0] + shift[0], p[1] + shift[1], p[2] + shift[2]];
+        }
+        // a phantom's anatomy moves with its skin
+        if let Some(ph) = phantom.as_mut() {
+            for p in ph
+                .parts
+                .iter_mut()
+                .flat_map(|x| x.mesh.points.positions.iter_mut())
+            {
+                *p = [p[0] + shift[0], p[1] + shift[1], p[2] + shift[2]];
+            }
+            for j in ph.joints.iter_mut() {
+                for k in 0..3 {
+                    j.centre[k] += shift[k] as f64;
+                }
+            }
+        }
+        for k in 0..3 {
+            lo[k] += shift[k];
+            hi[k] += shift[k];
+        }
+    }
+    let floor = (!args.no_floor).then_some(lo[2] as f64 - 1e-3);
+    let scene =
+        Scene::from_mesh(&mesh.points.positions, &mesh.triangles, floor).map_err(Error::Param)?;
+    let centre = nalgebra::Vector3::new(
+        (lo[0] + hi[0]) as f64 / 2.0,
+        (lo[1] + hi[1]) as f64 / 2.0,
+        (lo[2] + hi[2]) as f64 / 2.0,
+    );
+    let mut design = RigDesign {
+        stations: args.stations,
+        positions: args.positions,
+        distance: args.distance,
+        step: args.step.to_radians(),
+        ..RigDesign::default()
+    };
+    let default_camera = design.station.camera_size;
+    design.station.camera_focal *= args.camera.0 as f64 / default_camera.0 as f64;
+    design.station.camera_size = args.camera;
+    let mut stations = ring(&design, centre);
+    let plan = if args.calibration_captures {
+        let p = crate::capture::calibration::plan(&stations, &design, centre, floor)
+            .map_err(Error::Param)?;
+        for st in stations.iter_mut() {
+            if let Some(stage) = st.stage.as_mut() {
+                stage.positions.extend(p.extra_positions.iter().cloned());
+            }
+        }
+        Some(p)
+    } else {
+        None
+    };
+    let pw = design.station.projector_size;
+    let layout = if args.row_code {
+        FrameLayout::opencv_graycode(pw.0, pw.1)
+    } else {
+        FrameLayout::gray_columns(pw.0)
+    };
+    let params = SimParams {
+        noise: args.noise,
+        seed: args.seed,
+        ..SimParams::default()
+    };
+    if !args.archive.exists() {
+        let subject = match &args.subject_mesh {
+            Some(f) => f
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "subject".into()),
+            None => "vhf-phantom".into(),
+        };
+        Archive::create(&args.archive, &subject, false)?;
+    }
+    let total =
+        (stations.len() * args.positions + plan.as_ref().map_or(0, |p| p.shots.len())) as u64;
+    let pb = crate::progress::bar(total, "simulate", q);
+    Archive::modify(&args.archive, |a| {
+        a.write_truth_mesh("skin", &mesh, &source, &attribution)?;
+        if let Some(ph) = &phantom {
+            for part in &ph.parts {
+                a.write_truth_mesh(&part.name, &part.mesh, &ph.source, &ph.attribution)?;
+            }
+            a.write_truth_joints(&ph.joints)?;
+            a.write_truth_landmarks(&ph.landmarks)?;
+            a.set_str("/", "attribution", &ph.attribution)?;
+        }
+        for (si, st) in stations.iter().enumerate() {
+            let mut st = st.clone();
+            if args.row_code {
+                st.projector.coded.row = true;
+            }
+            a.write_station(&st, Some("rangebody simulate"))?;
+            a.write_truth_station(&st)?;
+            for pi in 0..args.positions {
+                let pos = format!("pos{pi}");
+                let cap = render(
+                    &scene,
+                    &st.at_position(&pos),
+                    &layout,
+                    &params,
+                    (si * 1000 + pi) as u64,
+                )
+                .map_err(Error::Param)?;
+                a.write_capture(&st.name, &pos, &cap, "rangebody simulate")?;
+                a.record_provenance(
+                    "simulate",
+                    &format!("captures/{}/{pos}", st.name),
+                    serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "rig": design, "render": params, "floor": floor}),
+                    &[],
+                    None,
+                )?;
+                pb.inc(1);
+            }
+        }
+        if let Some(plan) = &plan {
+            let reference = serde_json::to_string(&plan.reference).expect("json");
+            for (k, shot) in plan.shots.iter().enumerate() {
+                let mut st = stations[shot.station].clone();
+                if args.row_code {
+                    st.projector.coded.row = true;
+                }
+                let cap = render(
+                    &plan.scenes[shot.scene],
+                    &st.at_position(&shot.stage_position),
+                    &layout,
+                    &params,
+                    (500_000 + k) as u64,
+                )
+                .map_err(Error::Param)?;
+                a.write_capture(&st.name, &shot.name, &cap, "rangebody simulate")?;
+                a.mark_calibration_capture(&st.name, &shot.name)?;
+                a.set_calibration_info(
+                    &st.name,
+                    &shot.name,
+                    &shot.stage_position,
+                    Some(&reference),
+                )?;
+                a.record_provenance(
+                    "simulate",
+                    &format!("captures/{}/{}", st.name, shot.name),
+                    serde_json::json!({"calibration": plan.reference.name, "stage_position": shot.stage_position, "rig": design, "render": params}),
+                    &[],
+                    None,
+                )?;
+                pb.inc(1);
+            }
+        }
+        // the truth and the designed rig are the simulator's outputs too
+        let what = serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "rig": design, "floor": floor});
+        a.record_provenance("simulate", "truth", what.clone(), &[], None)?;
+        for st in &stations {
+            a.record_provenance(
+                "simulate",
+                &format!("rig/stations/{}", st.name),
+                what.clone(),
+                &[],
+                None,
+            )?;
+        }
+        Ok(())
+    })?;
+    pb.finish_and_clear();
+    Ok(format!(
+        "simulated {total} captures of {} ({} triangles) into {}",
+        source,
+        mesh.triangles.len(),
+        args.archive.display()
+    ))
+}
