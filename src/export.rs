@@ -805,7 +805,7 @@ fn export_pose(
     match what {
         "" | "skin" => {
             let mut body = crate::deform::Body::new(&net, &skin, &an, &pose.params)
-                .map_err(|e| mismatch(e))?;
+                .map_err(&mismatch)?;
             let force = body.forces(last);
             export_mesh(&pose_mesh(&net, last, Some(&force)), out, ext, opt)?;
             Ok(vec![out.to_path_buf()])
@@ -847,7 +847,7 @@ fn export_pose(
             }
         }
         "anatomy" | "bones" | "muscles" => {
-            let posed = crate::deform::posed_anatomy(&an, last).map_err(|e| mismatch(e))?;
+            let posed = crate::deform::posed_anatomy(&an, last).map_err(&mismatch)?;
             let which = match what {
                 "bones" => AnatomyParts::Bones,
                 "muscles" => AnatomyParts::Muscles,
@@ -858,7 +858,7 @@ fn export_pose(
         }
         "fat" => {
             let body = crate::deform::Body::new(&net, &skin, &an, &pose.params)
-                .map_err(|e| mismatch(e))?;
+                .map_err(&mismatch)?;
             let mut posed = an.clone();
             posed.fat.anchor = body.anchors(last);
             let mut moved = net.clone();

@@ -410,7 +410,7 @@ fn index_html(a: &Archive, pics: &[Picture]) -> Result<String> {
     let mut rows = Vec::new();
     summary_rows(&tree, &mut rows, 0);
     for r in rows.iter().take(400) {
-        h.push_str(&r);
+        h.push_str(r);
     }
     if rows.len() > 400 {
         h.push_str(&format!(

@@ -439,7 +439,7 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
             if t == 13 {
                 continue;
             }
-            let d = [t % 3, (t / 3) % 3, t / 9].map(|v| v as i32 - 1);
+            let d = [t % 3, (t / 3) % 3, t / 9].map(|v| v - 1);
             if let Some(&j) = node_of.get(&[k[0] + d[0], k[1] + d[1], k[2] + d[2]]) {
                 let (ni, nj) = (normals[i], normals[j as usize]);
                 if (i as u32) < j && ni[0] * nj[0] + ni[1] * nj[1] + ni[2] * nj[2] > 0.0 {

@@ -127,6 +127,7 @@ fn sixteen_bit_frames_decode_like_eight_bit() {
 }
 
 #[test]
+#[allow(clippy::excessive_precision)] // the digits as the calibration file writes them
 fn yaml_calibration_equals_xml() {
     // the same calibration written as OpenCV FileStorage YAML
     let xml = std::fs::read_to_string(board().join("calibration_result.xml")).unwrap();

@@ -28,6 +28,7 @@ fn verify(a: &Path) -> (bool, serde_json::Value) {
 
 /// Flips the lowest bit of the dataset's first element, through the HDF5 library (as a
 /// user editing the file with h5py would); false for an empty dataset.
+#[allow(clippy::redundant_closure_call)] // the macro names each type's flip as a closure
 fn flip(a: &Path, path: &str) -> bool {
     let f = open_unlocked(a);
     let ds = f.dataset(path).unwrap();

@@ -305,7 +305,7 @@ mod tests {
     #[test]
     fn unshuffle_inverts_the_shuffle() {
         let bytes: Vec<u8> = (0..8 * 1000u32)
-            .map(|i| (i * 2_654_435_761 >> 13) as u8)
+            .map(|i| ((i * 2_654_435_761) >> 13) as u8)
             .collect();
         for e in [2usize, 4, 8] {
             let s = shuffled(&bytes, e);

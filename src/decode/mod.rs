@@ -270,8 +270,7 @@ fn decode_axis_smoothed<T: Px>(
         }
         for r in r0..r1 {
             let base = (r - r0) * cols;
-            let full;
-            match along {
+            let full = match along {
                 Along::X => {
                     let row = &diff[(r - lo) * cols..(r - lo + 1) * cols];
                     acc.copy_from_slice(row);
@@ -283,7 +282,7 @@ fn decode_axis_smoothed<T: Px>(
                             *x += y;
                         }
                     }
-                    full = None;
+                    None
                 }
                 _ => {
                     // sliding window over rows a0..a1
@@ -318,9 +317,9 @@ fn decode_axis_smoothed<T: Px>(
                             }
                         }
                     }
-                    full = Some(thr[a1 - a0]);
+                    Some(thr[a1 - a0])
                 }
-            }
+            };
             let gb = &mut g[base..base + cols];
             let ob = &mut ok[base..base + cols];
             match full {

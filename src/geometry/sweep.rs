@@ -102,8 +102,8 @@ pub struct Sweep {
 const QUERY_RING_MM: f64 = 1.0;
 
 impl Sweep {
-    /// Sweeps `sections` (by arc length `s`, all with the same number of radii ≥ 8, radii
-    /// > 0) along the natural spline through `control`; the frame's first normal starts
+    /// Sweeps `sections` (by arc length `s`, all with the same number of radii ≥ 8, each
+    /// radius positive) along the natural spline through `control`; the frame's first normal starts
     /// as `up` made perpendicular to the start tangent.
     pub fn new(
         control: Vec<[f64; 3]>,

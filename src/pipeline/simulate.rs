@@ -49,10 +49,8 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
             "--stations and --positions must be at least 1".into(),
         ));
     }
-    if !(args.subject_scale.is_finite() && args.subject_scale > 0.0)
-        || !(args.distance > 0.0)
-        || !(args.noise >= 0.0)
-    {
+    let positive = |x: f64| x.is_finite() && x > 0.0;
+    if !(positive(args.subject_scale) && args.distance > 0.0 && args.noise >= 0.0) {
         return Err(Error::Param(
             "--subject-scale and --distance must be positive, --noise ≥ 0".into(),
         ));

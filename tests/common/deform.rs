@@ -142,17 +142,19 @@ pub fn check_pose(a: &std::path::Path, name: &str) -> PoseChecks {
     if !near.is_empty() {
         eprintln!("inverted faces by nearest joint (group): {near:?}");
     }
-    let inside = |x: &[[f64; 3]], bones: &[rangebody::anatomy::Part]| -> usize {
+    // skin nodes inside a bone
+    out.inside = {
         use rayon::prelude::*;
-        x.par_iter()
+        last.nodes
+            .par_iter()
             .filter(|&&q| {
-                bones
+                posed
+                    .bones
                     .iter()
                     .any(|b| b.sweep.coarse_distance(q) < 5.0 && b.sweep.contains(q))
             })
             .count()
     };
-    out.inside = inside(&last.nodes, &posed.bones);
     eprintln!("{out:?}");
     out
 }
