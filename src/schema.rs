@@ -161,6 +161,15 @@ impl Schema {
         })
     }
 
+    /// The schema's dataset `name` of the group at the concrete path `group` (the first
+    /// group whose path pattern matches and that has such a dataset).
+    pub fn dataset_at(&self, group: &str, name: &str) -> Option<&DatasetSpec> {
+        self.groups
+            .iter()
+            .filter(|g| match_path(&g.path, group).is_some())
+            .find_map(|g| g.datasets.iter().find(|d| d.name == name))
+    }
+
     pub fn group(&self, kind: &str) -> &GroupSpec {
         self.groups
             .iter()

@@ -1,6 +1,6 @@
 //! `validate`: checks a whole archive against the schema.
 
-use super::io::{attr_string, check_dataset};
+use super::codec::{attr_string, check_dataset};
 use super::Archive;
 use crate::schema::{fill, match_path, AttrSpec, Schema};
 use std::collections::BTreeMap;

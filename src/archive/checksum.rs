@@ -11,7 +11,7 @@
 //! foreign filter, big-endian, chunks across the other axes, contiguous) is read through
 //! HDF5 as before.
 
-use super::io::dtype_name;
+use super::codec::dtype_name;
 use super::Archive;
 use crate::error::Result;
 use hdf5_metno as hdf5;
@@ -299,7 +299,7 @@ impl Archive {
 #[cfg(test)]
 mod tests {
     use super::unshuffle;
-    use crate::archive::io::shuffled;
+    use crate::archive::codec::shuffled;
 
     /// Undoing the shuffle gives back the elements, for every element size we store.
     #[test]

@@ -5,10 +5,11 @@
 //! Writes are atomic ([`Archive::modify`]): the stage writes into a copy beside the
 //! archive, which replaces the original by a rename only when everything succeeded.
 
+mod artifact;
 mod checks;
 mod checksum;
+mod codec;
 mod guard;
-mod io;
 pub mod lock;
 mod pack;
 mod provenance;

@@ -3,7 +3,7 @@
 //! root file and sidecars) and `copy` (a second subject beside the first, its sidecars
 //! hard-linked).
 
-use super::io::attr_string;
+use super::codec::attr_string;
 use super::sidecar::{self, external_links, Manifest};
 use super::{commit, h5, lock, temp_path, Archive};
 use crate::error::{Error, Result};

@@ -1,7 +1,7 @@
 //! Provenance: what each stage recorded of its parameters, inputs and outputs, and what
 //! follows from it: verification against the stored bytes, staleness, re-running.
 
-use super::io::{dtype_name, join, list_or_none};
+use super::codec::{dtype_name, join, list_or_none};
 use super::Archive;
 use crate::error::{Error, Result};
 use sha2::{Digest, Sha256};

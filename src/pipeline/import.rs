@@ -356,7 +356,6 @@ pub fn import_range(
     q: bool,
 ) -> Result<String> {
     let (scale, given) = place.checked()?;
-    let (station, position) = (place.station, place.position);
     let name = file
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -388,7 +387,8 @@ pub fn import_range(
         normals: None,
         axes_used: vec![],
     };
-    let position = position.map(str::to_string).unwrap_or_else(|| {
+    let station = place.station;
+    let position = place.position.map(str::to_string).unwrap_or_else(|| {
         file.file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default()

@@ -332,13 +332,14 @@ pub fn run(path: &Path, inv: &Invocation, ro: RunOptions) -> Result<Vec<String>>
 pub fn run_stage<S: Stage>(path: &Path, inv: &Invocation, ro: RunOptions) -> Result<Vec<String>> {
     let o: S::Options = serde_json::from_value(Value::Object(inv.options.clone()))
         .map_err(|e| Error::Param(format!("{} options: {e}", S::NAME)))?;
-    let limit = ro.max_memory.unwrap_or_else(memory::available);
     let one =
         |a: &Archive, job: &Job, bar: &indicatif::ProgressBar| -> Result<(S::Params, S::Work)> {
             a.check_fresh(S::NAME, &job.inputs, ro.force)?;
             let p = S::params(a, job, &inv.params)?;
             let input = S::read(a, job, &o, &p)?;
             if let Some((bytes, what)) = S::estimate(&input, &p) {
+                // what is available now, with the input read
+                let limit = ro.max_memory.unwrap_or_else(memory::available);
                 memory::check(S::NAME, bytes, &what, limit, ro.max_memory.is_some())?;
             }
             let cx = Ctx {
