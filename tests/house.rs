@@ -195,15 +195,9 @@ fn records_replay_as_invocations_and_old_command_lines_still_rerun() {
     let d = tempfile::tempdir().unwrap();
     let a = d.path().join("p.h5");
     analytic_ranges(&a, 2);
-    ok(&[
-        &"run",
-        &"fuse",
-        &a,
-        &"--voxel",
-        &"2",
-        &"--param",
-        &"smooth_iterations=2",
-    ]);
+    // the parameter before the flag: the record orders them its own way
+    let args = ["--param", "smooth_iterations=2", "--voxel", "2"];
+    ok(&[&"run", &"fuse", &a, &args[0], &args[1], &args[2], &args[3]]);
     let rec = |a: &Path| {
         rangebody::archive::Archive::open(a)
             .unwrap()

@@ -147,7 +147,7 @@ pub fn run(cmd: ImportCmd, q: bool) -> Result<()> {
                 conf,
                 place,
                 ..
-            } => import::import_range(archive, file, conf.as_deref(), &place.placement(), q)?,
+            } => import::import_range(archive, file, &place.placement(), conf.as_deref(), q)?,
             ImportCmd::Mesh {
                 archive,
                 file,

@@ -50,6 +50,10 @@ const TERMS: &[(&str, &str)] = &[
 
 impl Stage for Calibrate {
     const NAME: &'static str = "calibrate";
+    type Options = Options;
+    type Params = CalibrateParams;
+    type Input = Input;
+    type Work = StationCalibration;
     const SPEC: Spec = &[
         Key::new(
             "camera_distortion",
@@ -82,10 +86,6 @@ impl Stage for Calibrate {
         )
         .at("corners.sigma"),
     ];
-    type Options = Options;
-    type Params = CalibrateParams;
-    type Input = Input;
-    type Work = StationCalibration;
 
     fn jobs(a: &Archive, inv: &Invocation, o: &Options) -> Result<Vec<Job>> {
         // a bad reference is refused before anything is read

@@ -164,8 +164,7 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
 /// the import's record.
 fn write_foreign_range(
     archive: &Path,
-    station: &str,
-    position: &str,
+    (station, position): (&str, &str),
     range: &RangeImage,
     file: &Path,
     stage: &str,
@@ -296,8 +295,7 @@ pub fn import_mesh(
             let position = position.map(str::to_string).unwrap_or(stem);
             write_foreign_range(
                 archive,
-                station,
-                &position,
+                (station, &position),
                 &range,
                 file,
                 "import_mesh",
@@ -348,18 +346,19 @@ pub fn import_mesh(
     })
 }
 
+/// `conf`: a Stanford .conf naming the file's pose, instead of the placement's.
 pub fn import_range(
     archive: &Path,
     file: &Path,
-    conf: Option<&Path>,
     place: &Placement,
+    conf: Option<&Path>,
     q: bool,
 ) -> Result<String> {
-    let (scale, given) = place.checked()?;
     let name = file
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
+    let (scale, given) = place.checked()?;
     let pose = match (conf, place.pose) {
         (Some(c), None) => import::stanford_conf_pose(c, &name)?,
         (None, _) => given,
@@ -396,8 +395,7 @@ pub fn import_range(
     let sha = file_sha256(file)?;
     write_foreign_range(
         archive,
-        station,
-        &position,
+        (station, &position),
         &range,
         file,
         "import_range",
