@@ -209,6 +209,7 @@ fn demo_phantom(
                     subject_scale: 1.0,
                     up: "z".into(),
                     keep_position: false,
+                    crop: None,
                     stations: 4,
                     positions: 2,
                     distance: 800.0,

@@ -29,6 +29,10 @@ pub struct SimulateArgs {
     /// Keep the mesh where it is instead of standing it on the floor at the origin.
     #[arg(long)]
     pub keep_position: bool,
+    /// Cut the subject flat this far above its lowest point (mm) and close it by a cap, as a
+    /// foot scanner delivers a scan (e.g. 100); the truth's bones and joints stay whole.
+    #[arg(long, value_name = "MM")]
+    pub crop: Option<f64>,
     /// Stations around the subject.
     #[arg(long, default_value_t = 4)]
     pub stations: usize,
@@ -76,6 +80,7 @@ impl SimulateArgs {
             subject_scale: self.subject_scale,
             up: self.up.clone(),
             keep_position: self.keep_position,
+            crop: self.crop,
             stations: self.stations,
             positions: self.positions,
             distance: self.distance,

@@ -3,6 +3,7 @@
 //! and generalized cylinders in [`cylinder`] (elliptic sections, the phantom's) and
 //! [`sweep`] (discrete sections of any star-shaped contour, the anatomy's).
 
+pub mod crop;
 pub mod cylinder;
 pub mod sweep;
 pub mod vec3;

@@ -327,9 +327,13 @@ pub fn import_mesh(
                 a.record_provenance("import_mesh", "skin/net", record, &[], None)
             })?;
             let (two, other) = crate::geometry::edge_sharing(&net.faces);
+            let cov = crate::geometry::crop::coverage(&crate::geometry::crop::Mesh {
+                vertices: net.nodes.clone(),
+                triangles: net.faces.clone(),
+            });
             bar.finish_and_clear();
             format!(
-                    "imported {} as /skin/net ({:?}): {} nodes{}, {} springs, {} faces ({:.2}% of edges shared by two faces), median edge {:.3} mm",
+                    "imported {} as /skin/net ({:?}): {} nodes{}, {} springs, {} faces ({:.2}% of edges shared by two faces), median edge {:.3} mm; it covers z {:.1} to {:.1} mm and ends {}",
                     file.display(),
                     model,
                     net.nodes.len(),
@@ -340,7 +344,14 @@ pub fn import_mesh(
                     net.springs.len(),
                     net.faces.len(),
                     100.0 * two as f64 / (two + other).max(1) as f64,
-                    net.spacing
+                    net.spacing,
+                    cov.bottom,
+                    cov.top,
+                    match cov.ends {
+                        crate::geometry::crop::Top::Cap => "in a flat cap (cut there)",
+                        crate::geometry::crop::Top::OpenRim => "in an open rim (cut there)",
+                        crate::geometry::crop::Top::Closed => "where its surface closes",
+                    }
                 )
         }
     })

@@ -24,6 +24,9 @@ pub struct Request {
     pub up: String,
     /// Keep the mesh where it is instead of standing it on the floor at the origin.
     pub keep_position: bool,
+    /// Cut the subject flat this far above its lowest point and close it by a cap, as a
+    /// foot scanner delivers a scan (mm); the truth's anatomy stays whole.
+    pub crop: Option<f64>,
     pub stations: usize,
     pub positions: usize,
     /// Camera distance from the subject's axis (mm).
@@ -149,6 +152,27 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
             hi[k] += shift[k];
         }
     }
+    if let Some(c) = args.crop {
+        if !(c > 0.0 && c.is_finite()) {
+            return Err(Error::Param(format!(
+                "--crop {c}: expected a height above the subject's lowest point, > 0 mm"
+            )));
+        }
+        let whole = crate::geometry::crop::Mesh {
+            vertices: mesh
+                .points
+                .positions
+                .iter()
+                .map(|p| p.map(f64::from))
+                .collect(),
+            triangles: mesh.triangles.clone(),
+        };
+        let cut = crate::geometry::crop::crop_above(&whole, lo[2] as f64 + c, true);
+        mesh.points.positions = cut.vertices.iter().map(|p| p.map(|x| x as f32)).collect();
+        mesh.points.normals = None;
+        mesh.triangles = cut.triangles;
+        hi[2] = hi[2].min(lo[2] + c as f32);
+    }
     let floor = (!args.no_floor).then_some(lo[2] as f64 - 1e-3);
     let scene =
         Scene::from_mesh(&mesh.points.positions, &mesh.triangles, floor).map_err(Error::Param)?;
@@ -235,7 +259,7 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
                 a.record_provenance(
                     "simulate",
                     &format!("captures/{}/{pos}", st.name),
-                    serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "rig": design, "render": params, "floor": floor}),
+                    serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "crop": args.crop, "rig": design, "render": params, "floor": floor}),
                     &[],
                     None,
                 )?;
@@ -276,7 +300,7 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
             }
         }
         // the truth and the designed rig are the simulator's outputs too
-        let what = serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "rig": design, "floor": floor});
+        let what = serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "crop": args.crop, "rig": design, "floor": floor});
         a.record_provenance("simulate", "truth", what.clone(), &[], None)?;
         for st in &stations {
             a.record_provenance(

@@ -1,0 +1,67 @@
+//! Scans cut as scanners cut them (issue 29's truth family, first part): `simulate --crop`
+//! stands the subject on the floor and cuts it flat above, closed by a cap, and the skin
+//! imported from it says where it ends.
+
+mod common;
+use common::*;
+
+#[test]
+fn a_cropped_subject_is_cut_flat_and_its_skin_says_where_it_ends() {
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("c.h5");
+    ok(&[
+        &"simulate",
+        &a,
+        &"--phantom",
+        &"analytic",
+        &"--crop",
+        &"120",
+        &"--stations",
+        &"3",
+        &"--positions",
+        &"1",
+        &"--camera",
+        &"320x256",
+    ]);
+    let skin = rangebody::archive::Archive::open(&a)
+        .unwrap()
+        .read_truth_mesh("skin")
+        .unwrap();
+    let zs: Vec<f32> = skin.points.positions.iter().map(|p| p[2]).collect();
+    let (lo, hi) = zs
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(l, h), &z| (l.min(z), h.max(z)));
+    assert!(lo.abs() < 1e-3 && (hi - 120.0).abs() < 1e-3, "{lo} {hi}");
+    assert!(rangebody::geometry::is_closed_manifold(&skin.triangles));
+    // the cut skin as a scanner's STL, imported as the skin
+    let stl = d.path().join("cut.stl");
+    ok(&[&"export", &a, &"truth/skin", &stl]);
+    let b = d.path().join("b.h5");
+    ok(&[&"new", &b, &"--subject", &"cut"]);
+    let o = ok(&[&"import", &"mesh", &b, &stl, &"--as", &"skin"]);
+    let line = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(line.is_empty(), "quiet: {line}");
+    let o = std::process::Command::new(bin())
+        .args(["import", "mesh"])
+        .arg(&b)
+        .arg(&stl)
+        .args(["--as", "skin"])
+        .output()
+        .unwrap();
+    let line = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        line.contains("covers z 0.0 to 120.0 mm and ends in a flat cap"),
+        "{line}"
+    );
+    // a crop must be a height
+    fails(
+        &[
+            &"simulate",
+            &d.path().join("x.h5"),
+            &"--phantom",
+            &"analytic",
+            &"--crop=-5",
+        ],
+        &["--crop -5", "> 0 mm"],
+    );
+}
