@@ -9,83 +9,11 @@ use rangebody::decode::{decode, DecodeParams};
 use rangebody::range::{triangulate, TriangulateParams};
 use rangebody::rig::{Station, StationDesign};
 
-/// An icosphere of radius `r` centred at `c`, `n` subdivisions.
+/// An icosphere of radius `r` centred at `c`, `n` subdivisions (the library's, in f32).
 fn icosphere(c: [f32; 3], r: f32, n: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
-    let t = (1.0 + 5f32.sqrt()) / 2.0;
-    let mut v: Vec<[f32; 3]> = vec![
-        [-1., t, 0.],
-        [1., t, 0.],
-        [-1., -t, 0.],
-        [1., -t, 0.],
-        [0., -1., t],
-        [0., 1., t],
-        [0., -1., -t],
-        [0., 1., -t],
-        [t, 0., -1.],
-        [t, 0., 1.],
-        [-t, 0., -1.],
-        [-t, 0., 1.],
-    ];
-    let mut f: Vec<[u32; 3]> = vec![
-        [0, 11, 5],
-        [0, 5, 1],
-        [0, 1, 7],
-        [0, 7, 10],
-        [0, 10, 11],
-        [1, 5, 9],
-        [5, 11, 4],
-        [11, 10, 2],
-        [10, 7, 6],
-        [7, 1, 8],
-        [3, 9, 4],
-        [3, 4, 2],
-        [3, 2, 6],
-        [3, 6, 8],
-        [3, 8, 9],
-        [4, 9, 5],
-        [2, 4, 11],
-        [6, 2, 10],
-        [8, 6, 7],
-        [9, 8, 1],
-    ];
-    for _ in 0..n {
-        let mut mid = std::collections::HashMap::new();
-        let mut nf = Vec::new();
-        for tri in &f {
-            let mut m = [0u32; 3];
-            for k in 0..3 {
-                let (a, b) = (tri[k].min(tri[(k + 1) % 3]), tri[k].max(tri[(k + 1) % 3]));
-                m[k] = *mid.entry((a, b)).or_insert_with(|| {
-                    let (p, q) = (v[a as usize], v[b as usize]);
-                    v.push([
-                        (p[0] + q[0]) / 2.0,
-                        (p[1] + q[1]) / 2.0,
-                        (p[2] + q[2]) / 2.0,
-                    ]);
-                    (v.len() - 1) as u32
-                });
-            }
-            nf.extend([
-                [tri[0], m[0], m[2]],
-                [tri[1], m[1], m[0]],
-                [tri[2], m[2], m[1]],
-                [m[0], m[1], m[2]],
-            ]);
-        }
-        f = nf;
-    }
-    let v = v
-        .into_iter()
-        .map(|p| {
-            let l = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-            [
-                c[0] + r * p[0] / l,
-                c[1] + r * p[1] / l,
-                c[2] + r * p[2] / l,
-            ]
-        })
-        .collect();
-    (v, f)
+    let m = rangebody::geometry::crop::Mesh::icosphere(c.map(f64::from), r as f64, n);
+    let v = m.vertices.iter().map(|p| p.map(|x| x as f32)).collect();
+    (v, m.triangles)
 }
 
 use common::percentile;

@@ -17,6 +17,78 @@ pub struct Mesh {
     pub triangles: Vec<[u32; 3]>,
 }
 
+impl Mesh {
+    /// An icosphere of radius `r` about `centre`: the icosahedron subdivided `n` times
+    /// (20·4ⁿ triangles), its vertices pushed out to the sphere.
+    pub fn icosphere(centre: [f64; 3], r: f64, n: usize) -> Mesh {
+        let p = (1.0 + 5f64.sqrt()) / 2.0;
+        let mut v: Vec<[f64; 3]> = vec![
+            [-1.0, p, 0.0],
+            [1.0, p, 0.0],
+            [-1.0, -p, 0.0],
+            [1.0, -p, 0.0],
+            [0.0, -1.0, p],
+            [0.0, 1.0, p],
+            [0.0, -1.0, -p],
+            [0.0, 1.0, -p],
+            [p, 0.0, -1.0],
+            [p, 0.0, 1.0],
+            [-p, 0.0, -1.0],
+            [-p, 0.0, 1.0],
+        ];
+        let mut t: Vec<[u32; 3]> = vec![
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
+        ];
+        for _ in 0..n {
+            let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
+            let mut m = |a: u32, b: u32, v: &mut Vec<[f64; 3]>| -> u32 {
+                *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
+                    let (x, y) = (v[a as usize], v[b as usize]);
+                    v.push([0, 1, 2].map(|k| (x[k] + y[k]) / 2.0));
+                    (v.len() - 1) as u32
+                })
+            };
+            t = t
+                .iter()
+                .flat_map(|&[a, b, c]| {
+                    let (ab, bc, ca) = (m(a, b, &mut v), m(b, c, &mut v), m(c, a, &mut v));
+                    [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
+                })
+                .collect();
+        }
+        let vertices = v
+            .iter()
+            .map(|q| {
+                let l = norm(*q);
+                [0, 1, 2].map(|k| centre[k] + r * q[k] / l)
+            })
+            .collect();
+        Mesh {
+            vertices,
+            triangles: t,
+        }
+    }
+}
+
 /// `mesh` with everything above `z = h` cut away: each triangle clipped by the plane (the
 /// new vertices on the cut edges shared by both triangles of an edge), the cut left open,
 /// or closed by a flat cap (`cap`: each loop of the cut fanned from its centroid, facing
@@ -214,75 +286,6 @@ pub fn coverage(mesh: &Mesh) -> Coverage {
 mod tests {
     use super::*;
 
-    /// An icosphere of radius `r` (four subdivisions: 5 120 triangles).
-    fn sphere(r: f64) -> Mesh {
-        let p = (1.0 + 5f64.sqrt()) / 2.0;
-        let mut v: Vec<[f64; 3]> = vec![
-            [-1.0, p, 0.0],
-            [1.0, p, 0.0],
-            [-1.0, -p, 0.0],
-            [1.0, -p, 0.0],
-            [0.0, -1.0, p],
-            [0.0, 1.0, p],
-            [0.0, -1.0, -p],
-            [0.0, 1.0, -p],
-            [p, 0.0, -1.0],
-            [p, 0.0, 1.0],
-            [-p, 0.0, -1.0],
-            [-p, 0.0, 1.0],
-        ];
-        let mut t: Vec<[u32; 3]> = vec![
-            [0, 11, 5],
-            [0, 5, 1],
-            [0, 1, 7],
-            [0, 7, 10],
-            [0, 10, 11],
-            [1, 5, 9],
-            [5, 11, 4],
-            [11, 10, 2],
-            [10, 7, 6],
-            [7, 1, 8],
-            [3, 9, 4],
-            [3, 4, 2],
-            [3, 2, 6],
-            [3, 6, 8],
-            [3, 8, 9],
-            [4, 9, 5],
-            [2, 4, 11],
-            [6, 2, 10],
-            [8, 6, 7],
-            [9, 8, 1],
-        ];
-        for _ in 0..4 {
-            let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
-            let mut m = |a: u32, b: u32, v: &mut Vec<[f64; 3]>| -> u32 {
-                *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
-                    let (x, y) = (v[a as usize], v[b as usize]);
-                    v.push([0, 1, 2].map(|k| (x[k] + y[k]) / 2.0));
-                    (v.len() - 1) as u32
-                })
-            };
-            t = t
-                .iter()
-                .flat_map(|&[a, b, c]| {
-                    let (ab, bc, ca) = (m(a, b, &mut v), m(b, c, &mut v), m(c, a, &mut v));
-                    [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
-                })
-                .collect();
-        }
-        let v = v
-            .iter()
-            .map(|p| {
-                let l = norm(*p);
-                p.map(|c| c * r / l)
-            })
-            .collect();
-        Mesh {
-            vertices: v,
-            triangles: t,
-        }
-    }
-
     fn volume(m: &Mesh) -> f64 {
         m.triangles
             .iter()
@@ -296,7 +299,7 @@ mod tests {
     #[test]
     fn a_capped_cut_stays_closed_and_keeps_the_volume_below() {
         let r = 50.0;
-        let s = sphere(r);
+        let s = Mesh::icosphere([0.0; 3], r, 4);
         assert!(crate::geometry::is_closed_manifold(&s.triangles));
         let full = volume(&s);
         for h in [-20.0, 0.0, 15.0, 35.0] {
