@@ -13,12 +13,20 @@
 //! centroid), the axis a natural spline through the centroids. It also holds the joints
 //! (knee, ankle, mtp1…5) and a sample of the phantom's skin.
 //!
-//! **The fit** ([`fit`]) sees only the measured skin: an affine ICP (trimmed, point to
-//! surface) carries the template's skin onto it, and the same map carries the bones and
-//! joints; each section is then shrunk where the bone comes nearer the skin than
-//! `min_fat`. The calf muscle is built on the fitted tibia (see [`calf_muscle`]); fat is a
+//! **The fit** ([`fit`]) sees only the measured skin, which may be partial (a foot scanner
+//! stops about 100 mm above the floor) and shaped unlike the template. It finds where the
+//! skin ends ([`crate::geometry::crop::coverage`]) and registers only the template parts
+//! the scan covers ([`register`]: landmarks, a similarity, an affine ICP, then a
+//! thin-plate spline defined in the whole volume). Joints go through the spline; each
+//! bone moves as one similarity fitted to its warped surface, is cut where the scan ends,
+//! and is kept inside the skin by its region's minimum tissue ([`tissue`]). Joints and
+//! parts the scan does not cover are `missing`, with the reason. The calf muscle is built
+//! on the fitted tibia when the scan reaches the knee (see [`calf_muscle`]); fat is a
 //! spring from every skin node to its nearest point on a bone, the muscle or the groove
 //! between tibia and muscle ([`fat_springs`]).
+
+pub mod register;
+pub mod tissue;
 
 use crate::geometry::vec3::{axpy, dot, norm, sub, unit};
 use crate::geometry::{Profile, Sweep, SweepSection, SweepSpec};
@@ -78,6 +86,11 @@ pub struct FitParams {
     /// medio-lateral and antero-posterior axes; [`crate::deform::CalfMap`]). Empirical, as
     /// the paper says of its own.
     pub calf_gain: [f64; 2],
+    /// Keep the bones above the sole by the literature's plantar minima ([`tissue`]); off:
+    /// `min_fat` everywhere. Off by default: the VHF phantom's own plantar tissue is far
+    /// thinner than the literature's under the metatarsal heads (docs/pipeline.md).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub tissue_priors: bool,
 }
 
 impl Default for FitParams {
@@ -86,6 +99,7 @@ impl Default for FitParams {
             min_fat: 2.0,
             iterations: 40,
             calf_gain: [0.25, 0.15],
+            tissue_priors: false,
         }
     }
 }
@@ -453,6 +467,19 @@ impl SkinQuery {
         Ok(SkinQuery { mesh })
     }
 
+    /// The mesh queried.
+    pub fn mesh(&self) -> crate::geometry::crop::Mesh {
+        crate::geometry::crop::Mesh {
+            vertices: self
+                .mesh
+                .vertices()
+                .iter()
+                .map(|v| [v.x as f64, v.y as f64, v.z as f64])
+                .collect(),
+            triangles: self.mesh.indices().to_vec(),
+        }
+    }
+
     /// The nearest skin point and whether `p` is inside.
     pub fn project(&self, p: [f64; 3]) -> ([f64; 3], bool) {
         let q = parry3d::math::Vector::new(p[0] as f32, p[1] as f32, p[2] as f32);
@@ -486,76 +513,9 @@ impl SkinQuery {
     }
 }
 
-/// Least-squares affine map of `p` onto `q`: rows of [A | t].
-fn affine(p: &[[f64; 3]], q: &[[f64; 3]]) -> Option<[[f64; 4]; 3]> {
-    let mut m = nalgebra::Matrix4::<f64>::zeros();
-    let mut r = nalgebra::Matrix4x3::<f64>::zeros();
-    for (a, b) in p.iter().zip(q) {
-        let h = nalgebra::Vector4::new(a[0], a[1], a[2], 1.0);
-        m += h * h.transpose();
-        for c in 0..3 {
-            for k in 0..4 {
-                r[(k, c)] += h[k] * b[c];
-            }
-        }
-    }
-    let x = m.try_inverse()? * r;
-    Some([0, 1, 2].map(|c| [x[(0, c)], x[(1, c)], x[(2, c)], x[(3, c)]]))
-}
-
-fn apply(t: &[[f64; 4]; 3], p: [f64; 3]) -> [f64; 3] {
-    [0, 1, 2].map(|r| t[r][0] * p[0] + t[r][1] * p[1] + t[r][2] * p[2] + t[r][3])
-}
+use register::apply;
 fn apply_dir(t: &[[f64; 4]; 3], d: [f64; 3]) -> [f64; 3] {
     unit([0, 1, 2].map(|r| t[r][0] * d[0] + t[r][1] * d[1] + t[r][2] * d[2]))
-}
-
-/// Trimmed affine ICP of the template skin onto the measured skin.
-pub fn register(
-    template: &[[f64; 3]],
-    skin: &SkinQuery,
-    nodes: &[[f64; 3]],
-    iterations: usize,
-) -> [[f64; 4]; 3] {
-    let (ct, cs) = (centroid(template), centroid(nodes));
-    let mut t = [
-        [1.0, 0.0, 0.0, cs[0] - ct[0]],
-        [0.0, 1.0, 0.0, cs[1] - ct[1]],
-        [0.0, 0.0, 1.0, cs[2] - ct[2]],
-    ];
-    for _ in 0..iterations {
-        let moved: Vec<[f64; 3]> = template.iter().map(|p| apply(&t, *p)).collect();
-        let near: Vec<([f64; 3], f64)> = moved
-            .par_iter()
-            .map(|p| {
-                let (q, _) = skin.project(*p);
-                (q, norm(sub(q, *p)))
-            })
-            .collect();
-        let mut d: Vec<f64> = near.iter().map(|x| x.1).collect();
-        d.sort_by(f64::total_cmp);
-        let cut = (3.0 * d[d.len() / 2]).max(2.0);
-        let (mut a, mut b) = (Vec::new(), Vec::new());
-        for (p, (q, dist)) in template.iter().zip(&near) {
-            if *dist <= cut {
-                a.push(*p);
-                b.push(*q);
-            }
-        }
-        let Some(next) = affine(&a, &b) else { break };
-        let change = (0..3)
-            .map(|r| {
-                (0..4)
-                    .map(|c| (next[r][c] - t[r][c]).abs())
-                    .fold(0.0, f64::max)
-            })
-            .fold(0.0, f64::max);
-        t = next;
-        if change < 1e-6 {
-            break;
-        }
-    }
-    t
 }
 
 /// The calf muscle on the fitted tibia: stations from the ankle's level (0) to the knee's
@@ -729,6 +689,14 @@ pub fn map_sweep(
 /// at every section and at three places between neighbours, at twice the sweep's angles;
 /// a shortfall between two sections shrinks both at the nearest angles. Up to eight passes.
 fn keep_inside(s: &Sweep, skin: &SkinQuery, min_fat: f64) -> Result<Sweep, String> {
+    keep_inside_by(s, skin, &|_, _| min_fat)
+}
+
+/// The minimum tissue between a bone's surface point and its nearest skin point.
+type Minimum<'a> = &'a (dyn Fn([f64; 3], [f64; 3]) -> f64 + Sync);
+
+/// [`keep_inside`] with a minimum that varies over the skin ([`tissue::Regions`]).
+fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep, String> {
     let mut sections = s.sections.clone();
     let m = s.angles();
     for _ in 0..8 {
@@ -750,7 +718,14 @@ fn keep_inside(s: &Sweep, skin: &SkinQuery, min_fat: f64) -> Result<Sweep, Strin
                 };
                 for j2 in 0..2 * m {
                     let phi = std::f64::consts::PI * j2 as f64 / m as f64;
-                    let depth = skin.depth(cur.surface_point(sv, phi));
+                    let b = cur.surface_point(sv, phi);
+                    let (q, inside) = skin.project(b);
+                    let depth = if inside {
+                        norm(sub(b, q))
+                    } else {
+                        -norm(sub(b, q))
+                    };
+                    let min_fat = min_fat(b, q);
                     if depth >= min_fat {
                         continue;
                     }
@@ -782,32 +757,40 @@ fn keep_inside(s: &Sweep, skin: &SkinQuery, min_fat: f64) -> Result<Sweep, Strin
     Sweep::new(s.control.clone(), sections, s.up).map_err(|e| e.to_string())
 }
 
-/// Shrinks the sections until every skin node is at least `min_fat` outside: the skin
+/// Shrinks the sections until every skin node is at least `min_fat` (at most `most`)
+/// outside: the skin
 /// net's nodes can lie inside the finer envelope (a coarse net cuts across a toe's tip),
 /// and a node inside a bone has no fat. A node too near shrinks the two sections either
 /// side of its arc length at the two angles either side of its direction. Up to eight
 /// passes.
-fn keep_clear(s: &Sweep, nodes: &[[f64; 3]], min_fat: f64) -> Result<Sweep, String> {
+fn keep_clear(s: &Sweep, nodes: &[[f64; 3]], min_fat: Minimum, most: f64) -> Result<Sweep, String> {
     let mut sections = s.sections.clone();
     let m = s.angles();
     let mut cur = s.clone();
+    // nodes `most` (the largest minimum) or more from the bone's box are never near it,
+    // and the bone only shrinks
+    let nodes: Vec<[f64; 3]> = nodes
+        .iter()
+        .filter(|q| s.box_distance(**q) < most)
+        .copied()
+        .collect();
     for _ in 0..8 {
         let near: Vec<(f64, f64, f64)> = nodes
             .par_iter()
             .filter_map(|&q| {
-                let d = cur.coarse_distance(q);
-                if d >= min_fat && !cur.contains(q) {
-                    return None;
-                }
-                let need = if cur.contains(q) {
-                    min_fat + d
-                } else {
-                    min_fat - d
-                };
-                if need <= 0.0 {
+                let (d, inside) = cur.probe(q);
+                if d >= most && !inside {
                     return None;
                 }
                 let (sv, _) = cur.axis.nearest(q);
+                let min_fat = min_fat(cur.axis.point(sv), q);
+                if d >= min_fat && !inside {
+                    return None;
+                }
+                let need = if inside { min_fat + d } else { min_fat - d };
+                if need <= 0.0 {
+                    return None;
+                }
                 let (o, _, n, b) = cur.frame(sv);
                 let r = sub(q, o);
                 Some((sv, dot(r, b).atan2(dot(r, n)), need + 0.05))
@@ -841,29 +824,146 @@ fn keep_clear(s: &Sweep, nodes: &[[f64; 3]], min_fat: f64) -> Result<Sweep, Stri
     Ok(cur)
 }
 
+/// A joint is fitted only with at least this much measured skin above its centre (mm).
+pub const JOINT_MARGIN: f64 = 10.0;
+
+/// Landmarks a user gives the fit (world mm): `heel` (the heel's rearmost point) and `toe`
+/// (the tip of the longest toe) replace the ones found on the skin.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Landmarks {
+    pub heel: Option<[f64; 3]>,
+    pub toe: Option<[f64; 3]>,
+}
+
+impl Landmarks {
+    /// `NAME:x,y,z` items (heel, toe).
+    pub fn parse(items: &[String]) -> Result<Landmarks, String> {
+        let mut l = Landmarks::default();
+        for it in items {
+            let (name, xyz) = it
+                .split_once(':')
+                .ok_or_else(|| format!("--landmark {it}: expected NAME:x,y,z (heel or toe)"))?;
+            let v: Vec<f64> = xyz
+                .split(',')
+                .map(|c| c.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| format!("--landmark {it}: expected three numbers x,y,z (mm)"))?;
+            let p: [f64; 3] = v
+                .try_into()
+                .ok()
+                .filter(|p: &[f64; 3]| p.iter().all(|c| c.is_finite()))
+                .ok_or_else(|| {
+                    format!("--landmark {it}: expected three finite numbers x,y,z (mm)")
+                })?;
+            match name.trim() {
+                "heel" => l.heel = Some(p),
+                "toe" => l.toe = Some(p),
+                other => {
+                    return Err(format!(
+                        "--landmark {it}: unknown landmark {other} (known: heel, toe)"
+                    ))
+                }
+            }
+        }
+        Ok(l)
+    }
+}
+
 /// Fits the template to a measured skin (nodes and closed faces): see the module docs.
 ///
 /// `envelope` is the finest closed surface of the subject at hand (the fused surface
-/// mesh): the registration, the fat-thickness check and the calf's rays use it; the skin
-/// net's `nodes` get the fat springs.
+/// mesh, or the imported skin): the registration, the coverage, the tissue checks and the
+/// calf's rays use it; the skin net's `nodes` get the fat springs.
 pub fn fit(
     nodes: &[[f64; 3]],
     envelope: &SkinQuery,
     template: &Template,
     p: &FitParams,
 ) -> Result<Anatomy, String> {
+    fit_with(nodes, envelope, template, p, &Landmarks::default())
+}
+
+/// [`fit`] with a user's landmarks.
+pub fn fit_with(
+    nodes: &[[f64; 3]],
+    envelope: &SkinQuery,
+    template: &Template,
+    p: &FitParams,
+    landmarks: &Landmarks,
+) -> Result<Anatomy, String> {
+    use crate::geometry::crop::{coverage, Top};
+    use register::{Covered, FootLandmarks};
     let skin = envelope;
-    let t = register(&template.skin, skin, nodes, p.iterations);
-    let joints: Vec<Joint> = template
-        .joints
-        .iter()
-        .map(|j| Joint {
+    let mesh = skin.mesh();
+    let cov = coverage(&mesh);
+    let top = match cov.ends {
+        Top::Closed => f64::INFINITY,
+        _ => cov.top,
+    };
+    let reach = if top.is_finite() {
+        top
+    } else {
+        mesh.vertices.iter().map(|v| v[2]).fold(f64::MIN, f64::max)
+    };
+    let measured = register::thin(&mesh.vertices, 4.0, 20_000);
+    let lm = FootLandmarks::find(&measured, reach)?.with(landmarks.heel, landmarks.toe);
+    let t_top = template.skin.iter().map(|v| v[2]).fold(f64::MIN, f64::max);
+    let lt = FootLandmarks::find(&template.skin, t_top)?;
+    let covered = Covered { top };
+    let t0 = register::similarity(&lt, &lm);
+    let t = register::affine_icp(&template.skin, skin, &covered, t0, p.iterations);
+    let field = register::thin_plate(&template.skin, &measured, skin, &covered, t);
+    let mut missing = template.missing.clone();
+    let ends = |what: &str, z: f64| {
+        format!(
+            "{what}: the scan ends at z = {top:.0} mm ({}), below where it would be (z = {z:.0} mm)",
+            match cov.ends {
+                Top::Cap => "a flat cap",
+                Top::OpenRim => "an open rim",
+                Top::Closed => "closed",
+            }
+        )
+    };
+    let mut joints = Vec::new();
+    for j in &template.joints {
+        let centre = field.apply(j.centre);
+        if centre[2] > top - JOINT_MARGIN {
+            missing.push(ends(&format!("joint {}", j.name), centre[2]));
+            continue;
+        }
+        joints.push(Joint {
             name: j.name.clone(),
-            centre: apply(&t, j.centre),
-            axis: apply_dir(&t, j.axis),
-        })
-        .collect();
-    let bones: Vec<Part> = template
+            centre,
+            axis: field.apply_dir(j.centre, j.axis),
+        });
+    }
+    let mtp = |k: usize| {
+        joints
+            .iter()
+            .find(|j| j.name == format!("mtp{}", k + 1))
+            .map(|j| j.centre)
+    };
+    let regions = tissue::Regions {
+        priors: tissue::Priors::default(),
+        floor: lm.floor,
+        fwd: lm.fwd,
+        heel: dot(lm.heel, lm.fwd),
+        toe: dot(lm.toe, lm.fwd),
+        mtp: [0, 1, 2, 3, 4].map(mtp),
+    };
+    let minimum = |b: [f64; 3], q: [f64; 3]| {
+        if p.tissue_priors {
+            regions.minimum(b, q, p.min_fat)
+        } else {
+            p.min_fat
+        }
+    };
+    let most = if p.tissue_priors {
+        regions.most(p.min_fat)
+    } else {
+        p.min_fat
+    };
+    let fitted: Vec<Result<Part, String>> = template
         .bones
         .par_iter()
         .map(|b| -> Result<Part, String> {
@@ -871,16 +971,44 @@ pub fn fit(
                 .sweep
                 .build()
                 .map_err(|e| format!("template bone {}: {e}", b.name))?;
-            let s = transform_sweep(&s, &t)?;
-            let s = keep_inside(&s, skin, p.min_fat)?;
-            let s = keep_clear(&s, nodes, p.min_fat)?;
+            // one similarity per bone, fitted to its surface carried by the field
+            let x: Vec<[f64; 3]> = s.rings().into_iter().flatten().collect();
+            let y: Vec<[f64; 3]> = x.iter().map(|q| field.apply(*q)).collect();
+            let sim = register::similarity_fit(&x, &y)
+                .ok_or_else(|| format!("bone {}: no similarity fits its warped surface", b.name))?;
+            let s = transform_sweep(&s, &sim)?;
+            let s = cut_below(&s, top - p.min_fat).ok_or_else(|| {
+                ends(
+                    &b.name,
+                    s.axis.point(0.0)[2].min(s.axis.point(s.length())[2]),
+                )
+            })?;
+            let s = keep_inside_by(&s, skin, &minimum)?;
+            let s = keep_clear(&s, nodes, &minimum, most)?;
             Ok(Part {
                 name: b.name.clone(),
                 joint: b.joint.clone(),
                 sweep: s,
             })
         })
-        .collect::<Result<_, _>>()?;
+        .collect();
+    let mut bones = Vec::new();
+    for (b, r) in template.bones.iter().zip(fitted) {
+        match r {
+            Ok(part) => {
+                let full = b.sweep.build().map_err(|e| e.to_string())?;
+                if part.sweep.sections.len() < full.sections.len() && top.is_finite() {
+                    missing.push(format!(
+                        "{} above z = {:.0} mm: the scan ends there; the bone is cut",
+                        b.name, top
+                    ));
+                }
+                bones.push(part)
+            }
+            Err(why) if why.contains("the scan ends") => missing.push(why),
+            Err(e) => return Err(e),
+        }
+    }
     let get = |n: &str| joints.iter().find(|j| j.name == n);
     let tibia = bones.iter().find(|b| b.name == "tibia");
     let muscle = match (tibia, get("ankle"), get("knee")) {
@@ -894,7 +1022,12 @@ pub fn fit(
             let forward = unit([f[0], f[1], 0.0]);
             Some(calf_muscle(&tb.sweep, a, k, forward, skin, p)?)
         }
-        _ => None,
+        _ => {
+            missing.push(format!(
+                "calf muscle: built between the ankle and the knee; the scan ends at z = {top:.0} mm, below the knee"
+            ));
+            None
+        }
     };
     let mut an = Anatomy {
         template: template.name.clone(),
@@ -902,12 +1035,30 @@ pub fn fit(
         joints,
         muscle,
         fat: Fat::default(),
-        missing: template.missing.clone(),
+        missing,
         transform: t,
         params: *p,
     };
     an.fat = fat_springs(&an, nodes);
     Ok(an)
+}
+
+/// The sweep without its rings that reach above `z` (`None` when fewer than two are
+/// left); the sweep itself when none do.
+fn cut_below(s: &Sweep, z: f64) -> Option<Sweep> {
+    let rings = s.rings();
+    let keep: Vec<Vec<[f64; 3]>> = rings
+        .iter()
+        .filter(|r| r.iter().all(|p| p[2] < z))
+        .cloned()
+        .collect();
+    if keep.len() == rings.len() {
+        return Some(s.clone());
+    }
+    if keep.len() < 2 {
+        return None;
+    }
+    Sweep::from_rings(&keep, s.up, s.angles()).ok()
 }
 
 /// Fat: for every skin node, the nearest point on a bone, the muscle or the groove that
@@ -917,13 +1068,34 @@ pub fn fat_springs(an: &Anatomy, nodes: &[[f64; 3]]) -> Fat {
     let found: Vec<(u16, [f64; 3], f64)> = nodes
         .par_iter()
         .map(|&q| {
-            let coarse: Vec<f64> = surf.iter().map(|(_, s)| s.coarse_distance(q)).collect();
-            let lo = coarse.iter().copied().fold(f64::INFINITY, f64::min);
-            let mut best = (u16::MAX, q, f64::INFINITY);
-            for (i, (_, s)) in surf.iter().enumerate() {
-                if coarse[i] > lo + 1.0 {
-                    continue;
+            // the surfaces by their boxes' distance (a lower bound of their distance):
+            // those whose box is farther than the nearest surface + 1 mm are never
+            // candidates, so their distance is not needed
+            let mut order: Vec<(f64, usize)> = surf
+                .iter()
+                .enumerate()
+                .map(|(i, (_, s))| (s.box_distance(q), i))
+                .collect();
+            order.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let mut coarse = vec![f64::INFINITY; surf.len()];
+            let mut lo = f64::INFINITY;
+            for &(b, i) in &order {
+                if b > lo + 1.0 {
+                    break;
                 }
+                coarse[i] = surf[i].1.coarse_distance(q);
+                lo = lo.min(coarse[i]);
+            }
+            let mut best = (u16::MAX, q, f64::INFINITY);
+            // candidates nearest first: one whose coarse distance (within µm of its
+            // distance) exceeds the best found cannot beat it
+            let mut cand: Vec<usize> = (0..surf.len()).filter(|&i| coarse[i] <= lo + 1.0).collect();
+            cand.sort_by(|a, b| coarse[*a].total_cmp(&coarse[*b]).then(a.cmp(b)));
+            for i in cand {
+                if coarse[i] > best.2 + 0.01 {
+                    break;
+                }
+                let s = surf[i].1;
                 let (a, d) = s.nearest(q);
                 if d >= best.2 {
                     continue;
@@ -931,7 +1103,10 @@ pub fn fat_springs(an: &Anatomy, nodes: &[[f64; 3]]) -> Fat {
                 // buried: a little beyond the anchor is inside another solid
                 let beyond = axpy(a, 0.1 / d.max(1e-9), sub(a, q));
                 let buried = surf.iter().enumerate().any(|(k, (_, o))| {
-                    k != i && o.coarse_distance(beyond) < 3.0 && o.contains(beyond) && o.contains(a)
+                    k != i && o.box_distance(beyond) < 3.0 && {
+                        let (db, inside) = o.probe(beyond);
+                        db < 3.0 && inside && o.contains(a)
+                    }
                 });
                 if !buried {
                     best = (i as u16, a, d);

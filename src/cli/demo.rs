@@ -210,6 +210,7 @@ fn demo_phantom(
                     up: "z".into(),
                     keep_position: false,
                     crop: None,
+                    warp: None,
                     stations: 4,
                     positions: 2,
                     distance: 800.0,

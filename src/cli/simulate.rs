@@ -33,6 +33,10 @@ pub struct SimulateArgs {
     /// foot scanner delivers a scan (e.g. 100); the truth's bones and joints stay whole.
     #[arg(long, value_name = "MM")]
     pub crop: Option<f64>,
+    /// Reshape the phantom (skin, bones, joints alike) by a smooth non-affine map:
+    /// `length=F,width=F,arch=MM,splay=DEG,hallux=DEG` (any subset; see `phantom::warp`).
+    #[arg(long, value_name = "SPEC", value_parser = parse_warp)]
+    pub warp: Option<rangebody::phantom::warp::Warp>,
     /// Stations around the subject.
     #[arg(long, default_value_t = 4)]
     pub stations: usize,
@@ -81,6 +85,7 @@ impl SimulateArgs {
             up: self.up.clone(),
             keep_position: self.keep_position,
             crop: self.crop,
+            warp: self.warp,
             stations: self.stations,
             positions: self.positions,
             distance: self.distance,
@@ -104,6 +109,10 @@ fn parse_camera(s: &str) -> std::result::Result<(u32, u32), String> {
         ));
     }
     Ok((w, h))
+}
+
+fn parse_warp(s: &str) -> std::result::Result<rangebody::phantom::warp::Warp, String> {
+    s.parse()
 }
 
 /// `rangebody simulate`.

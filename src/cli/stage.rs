@@ -79,6 +79,10 @@ pub struct FitArgs {
     /// The template: vhf (shipped, fitted to the Visible Human bones) or a template JSON.
     #[arg(long, default_value = "vhf")]
     pub template: String,
+    /// A landmark replacing the one found on the skin, NAME:x,y,z in mm: heel (the heel's
+    /// rearmost point) or toe (the longest toe's tip); repeatable.
+    #[arg(long = "landmark", value_name = "NAME:X,Y,Z")]
+    pub landmarks: Vec<String>,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -146,7 +150,12 @@ impl RunCmd {
                 flags.push(("spacing", a.spacing.to_string()));
                 flags.push(("model", a.model.clone()));
             }
-            RunCmd::Fit(a) => opt("template", a.template.clone().into()),
+            RunCmd::Fit(a) => {
+                opt("template", a.template.clone().into());
+                if !a.landmarks.is_empty() {
+                    opt("landmarks", a.landmarks.clone().into());
+                }
+            }
             RunCmd::Deform(a) => {
                 flags.push(("steps", a.steps.to_string()));
                 opt("pose", a.pose.clone().into());

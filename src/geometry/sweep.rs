@@ -283,6 +283,17 @@ impl Sweep {
         self.bvh.project_local_point(qp, false).is_inside
     }
 
+    /// [`Sweep::coarse_distance`] and [`Sweep::contains`] from one projection.
+    pub fn probe(&self, q: [f64; 3]) -> (f64, bool) {
+        let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
+        let pr = self.bvh.project_local_point(qp, false);
+        let p = pr.point;
+        (
+            norm(sub(q, [p.x as f64, p.y as f64, p.z as f64])),
+            pr.is_inside,
+        )
+    }
+
     /// A closed, outward-oriented mesh: `rings` rings of `around` vertices, capped.
     pub fn mesh(&self, rings: usize, around: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
         let (v, t, _) = self.mesh_with_params(rings, around);
@@ -326,6 +337,22 @@ impl Sweep {
             t.push([c1, id(rings - 1, j), id(rings - 1, j + 1)]);
         }
         (v, t, params)
+    }
+
+    /// The distance from `q` to the query mesh's bounding box: a lower bound of
+    /// [`Sweep::coarse_distance`] (0 inside the box).
+    pub fn box_distance(&self, q: [f64; 3]) -> f64 {
+        let b = self.bvh.local_aabb();
+        let (lo, hi) = (
+            [b.mins.x, b.mins.y, b.mins.z],
+            [b.maxs.x, b.maxs.y, b.maxs.z],
+        );
+        let mut d2 = 0.0;
+        for k in 0..3 {
+            let e = (lo[k] as f64 - q[k]).max(q[k] - hi[k] as f64).max(0.0);
+            d2 += e * e;
+        }
+        d2.sqrt()
     }
 
     /// The distance from `q` to the dense query mesh: within a few µm of the surface's.

@@ -10,6 +10,7 @@
 //! marching tetrahedra, so the skin is closed, manifold and free of self-intersections.
 
 pub mod rays;
+pub mod warp;
 
 use crate::error::{Error, Result};
 use crate::geometry::{

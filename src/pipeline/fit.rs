@@ -17,12 +17,16 @@ pub struct Fit;
 pub struct Options {
     /// `vhf` (shipped, fitted to the Visible Human bones) or a template JSON file.
     pub template: String,
+    /// `NAME:x,y,z` landmarks replacing the found ones (`anatomy::Landmarks`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub landmarks: Vec<String>,
 }
 
 impl Default for Options {
     fn default() -> Self {
         Options {
             template: "vhf".into(),
+            landmarks: Vec::new(),
         }
     }
 }
@@ -34,6 +38,8 @@ pub struct Params {
     pub iterations: usize,
     pub calf_gain_ml: f64,
     pub calf_gain_ap: f64,
+    #[serde(default)]
+    pub tissue_priors: bool,
 }
 
 impl Default for Params {
@@ -44,6 +50,7 @@ impl Default for Params {
             iterations: f.iterations,
             calf_gain_ml: f.calf_gain[0],
             calf_gain_ap: f.calf_gain[1],
+            tissue_priors: f.tissue_priors,
         }
     }
 }
@@ -54,6 +61,7 @@ impl Params {
             min_fat: self.min_fat,
             iterations: self.iterations,
             calf_gain: [self.calf_gain_ml, self.calf_gain_ap],
+            tissue_priors: self.tissue_priors,
         }
     }
 }
@@ -62,6 +70,7 @@ pub struct Input {
     net: SkinNet,
     fused: Option<Fused>,
     template: Template,
+    landmarks: crate::anatomy::Landmarks,
 }
 
 impl Stage for Fit {
@@ -93,6 +102,11 @@ impl Stage for Fit {
             Kind::Real,
             "the calf's antero-posterior swelling per radian of plantar flexion",
         ),
+        Key::new(
+            "tissue_priors",
+            Kind::Bool,
+            "keep the bones above the sole by the literature's plantar tissue minima (anatomy::tissue; off: min_fat everywhere)",
+        ),
     ];
     type Options = Options;
     type Params = Params;
@@ -111,6 +125,7 @@ impl Stage for Fit {
 
     fn read(a: &Archive, _: &Job, o: &Options, _: &Params) -> Result<Input> {
         let template = Template::load(&o.template).map_err(Error::Param)?;
+        let landmarks = crate::anatomy::Landmarks::parse(&o.landmarks).map_err(Error::Param)?;
         let (net, _) = a.read_skin()?;
         // the envelope the bones must stay inside: the fused surface, or, for a skin
         // imported without a fusion (`import mesh --as skin`), the skin's own faces
@@ -123,6 +138,7 @@ impl Stage for Fit {
             net,
             fused,
             template,
+            landmarks,
         })
     }
 
@@ -136,8 +152,9 @@ impl Stage for Fit {
             None => (SkinQuery::new(&i.net.nodes, &i.net.faces), "/skin/net"),
         };
         let envelope = envelope.map_err(cx.fail())?;
-        let an = crate::anatomy::fit(&i.net.nodes, &envelope, &i.template, &p.fit())
-            .map_err(cx.fail())?;
+        let an =
+            crate::anatomy::fit_with(&i.net.nodes, &envelope, &i.template, &p.fit(), &i.landmarks)
+                .map_err(cx.fail())?;
         cx.bar.inc(1);
         Ok((an, source))
     }

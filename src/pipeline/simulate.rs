@@ -27,6 +27,8 @@ pub struct Request {
     /// Cut the subject flat this far above its lowest point and close it by a cap, as a
     /// foot scanner delivers a scan (mm); the truth's anatomy stays whole.
     pub crop: Option<f64>,
+    /// Reshape the phantom and its truth by one smooth map.
+    pub warp: Option<crate::phantom::warp::Warp>,
     pub stations: usize,
     pub positions: usize,
     /// Camera distance from the subject's axis (mm).
@@ -105,6 +107,15 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
         return Err(Error::Param(
             "--subject-scale, --up and --keep-position apply to --subject-mesh only".into(),
         ));
+    }
+    if let Some(w) = &args.warp {
+        let ph = phantom.as_mut().ok_or_else(|| {
+            Error::Param(
+                "--warp reshapes a phantom (its truth moves with it), not --subject-mesh".into(),
+            )
+        })?;
+        crate::phantom::warp::warp_phantom(ph, w).map_err(Error::Param)?;
+        mesh = ph.skin.clone();
     }
     let s = args.subject_scale as f32;
     // right-handed turns taking the given up axis to z
@@ -259,7 +270,7 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
                 a.record_provenance(
                     "simulate",
                     &format!("captures/{}/{pos}", st.name),
-                    serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "crop": args.crop, "rig": design, "render": params, "floor": floor}),
+                    serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "crop": args.crop, "warp": args.warp.map(|w| w.to_string()), "rig": design, "render": params, "floor": floor}),
                     &[],
                     None,
                 )?;
@@ -300,7 +311,7 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
             }
         }
         // the truth and the designed rig are the simulator's outputs too
-        let what = serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "crop": args.crop, "rig": design, "floor": floor});
+        let what = serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "crop": args.crop, "warp": args.warp.map(|w| w.to_string()), "rig": design, "floor": floor});
         a.record_provenance("simulate", "truth", what.clone(), &[], None)?;
         for st in &stations {
             a.record_provenance(

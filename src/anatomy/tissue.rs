@@ -1,0 +1,168 @@
+//! Soft-tissue thickness priors: how far inside the skin each region keeps its bones.
+//!
+//! Typical unloaded thicknesses between bone and skin, as the plantar-tissue literature
+//! reports them (heel pad under the calcaneus on lateral radiographs and ultrasound; the
+//! pads under the metatarsal heads by ultrasound): heel pad 14–26 mm; under the 1st
+//! metatarsal head about 8.5 mm, under the 2nd about 15 mm, under the 5th about 5.5 mm;
+//! the dorsum and the malleoli 2–5 mm. See docs/anatomy.md for the sources and for the
+//! Visible Human phantom's own values at these places.
+//!
+//! The fit's minimum for a region ([`Priors`]) is the low end of a range where the
+//! literature gives a range (heel 14, dorsum and malleoli 2), and 70 % of the typical
+//! value where it gives one value (MTH1 6.0, MTH2 10.5, MTH5 3.9; MTH3 and MTH4 between
+//! MTH2 and MTH5): thickness varies by about that much between healthy adults.
+
+use crate::geometry::vec3::{dot, sub};
+
+/// The minimum tissue per region (mm).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Priors {
+    pub heel: f64,
+    /// Under the metatarsal heads, 1st to 5th.
+    pub mth: [f64; 5],
+    pub dorsum: f64,
+}
+
+impl Default for Priors {
+    fn default() -> Self {
+        Priors {
+            heel: 14.0,
+            mth: [6.0, 10.5, 8.3, 6.1, 3.9],
+            dorsum: 2.0,
+        }
+    }
+}
+
+/// Where the regions are on a fitted foot: the floor, the foot's axis, the heel's
+/// position along it, the MTP joints.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Regions {
+    pub priors: Priors,
+    pub floor: f64,
+    pub fwd: [f64; 3],
+    /// Heel and toe tip along `fwd` (mm).
+    pub heel: f64,
+    pub toe: f64,
+    /// MTP1…MTP5 centres, where fitted.
+    pub mtp: [Option<[f64; 3]>; 5],
+}
+
+/// A skin point counts as sole within this height of the floor (mm).
+const SOLE_BAND: f64 = 15.0;
+/// A sole point is under a metatarsal head within this horizontal distance of its MTP
+/// joint's centre (mm).
+const HEAD_REACH: f64 = 12.0;
+
+impl Regions {
+    /// The largest minimum anywhere.
+    pub fn most(&self, base: f64) -> f64 {
+        let p = &self.priors;
+        p.mth
+            .iter()
+            .fold(base.max(p.heel).max(p.dorsum), |a, b| a.max(*b))
+    }
+
+    /// The minimum tissue between a bone's surface point `b` and its nearest skin point
+    /// `q`; `base` (the fit's `min_fat`) where no prior is larger.
+    pub fn minimum(&self, b: [f64; 3], q: [f64; 3], base: f64) -> f64 {
+        let d = sub(q, b);
+        let len = dot(d, d).sqrt().max(1e-9);
+        let under = q[2] < self.floor + SOLE_BAND && d[2] < -0.6 * len;
+        if !under {
+            return base.max(self.priors.dorsum);
+        }
+        let x = dot(q, self.fwd) - self.heel;
+        if x < 0.3 * (self.toe - self.heel) {
+            return base.max(self.priors.heel);
+        }
+        let mut best = (HEAD_REACH, base);
+        for (k, m) in self.mtp.iter().enumerate() {
+            if let Some(m) = m {
+                let h = ((q[0] - m[0]).powi(2) + (q[1] - m[1]).powi(2)).sqrt();
+                if h < best.0 {
+                    best = (h, base.max(self.priors.mth[k]));
+                }
+            }
+        }
+        best.1
+    }
+}
+
+/// Tissue thickness at the priors' places (mm), for a report beside the ranges: the heel
+/// pad (straight down from the lowest bone point in the rear 30 % of the foot), under each
+/// metatarsal head (straight down from the lowest bone point within 12 mm, horizontally,
+/// of its MTP joint's centre), the dorsum (straight up from the highest bone point within
+/// 10 mm of the foot's axis halfway from heel to toe) and the two malleoli (sideways from
+/// the bone points farthest either side of the ankle, within 15 mm of its height).
+///
+/// `bones`: bone surface points; `mtp`: MTP1…MTP5; `ankle`; `fwd`, `heel`, `toe` as in
+/// [`Regions`]. Places with no bone points are left out.
+pub fn at_landmarks(
+    skin: &super::SkinQuery,
+    bones: &[[f64; 3]],
+    ankle: Option<[f64; 3]>,
+    mtp: &[Option<[f64; 3]>; 5],
+    fwd: [f64; 3],
+    heel: f64,
+    toe: f64,
+) -> Vec<(String, f64)> {
+    let mut out = Vec::new();
+    let ray = |o: [f64; 3], d: [f64; 3]| skin.ray(o, d, 200.0);
+    let lowest = |f: &dyn Fn(&[f64; 3]) -> bool| {
+        bones
+            .iter()
+            .filter(|p| f(p))
+            .min_by(|a, b| a[2].total_cmp(&b[2]))
+            .copied()
+    };
+    let along = |p: &[f64; 3]| dot(*p, fwd) - heel;
+    let len = toe - heel;
+    if let Some(b) = lowest(&|p| along(p) < 0.3 * len) {
+        if let Some(t) = ray(b, [0.0, 0.0, -1.0]) {
+            out.push(("heel pad".to_string(), t));
+        }
+    }
+    for (k, m) in mtp.iter().enumerate() {
+        let Some(m) = m else { continue };
+        let near = |p: &[f64; 3]| ((p[0] - m[0]).powi(2) + (p[1] - m[1]).powi(2)).sqrt() < 12.0;
+        if let Some(b) = lowest(&near) {
+            if let Some(t) = ray(b, [0.0, 0.0, -1.0]) {
+                out.push((format!("MTH{}", k + 1), t));
+            }
+        }
+    }
+    // the foot's axis line through the MTP joints' mean
+    let have: Vec<[f64; 3]> = mtp.iter().flatten().copied().collect();
+    if !have.is_empty() {
+        let c = [0, 1, 2].map(|k| have.iter().map(|p| p[k]).sum::<f64>() / have.len() as f64);
+        let side = [-fwd[1], fwd[0], 0.0];
+        let off = |p: &[f64; 3]| dot(sub(*p, c), side).abs();
+        if let Some(b) = bones
+            .iter()
+            .filter(|p| (along(p) - 0.5 * len).abs() < 10.0 && off(p) < 10.0)
+            .max_by(|a, b| a[2].total_cmp(&b[2]))
+        {
+            if let Some(t) = ray(*b, [0.0, 0.0, 1.0]) {
+                out.push(("dorsum".to_string(), t));
+            }
+        }
+        if let Some(a) = ankle {
+            for (name, s) in [
+                ("malleolus (one side)", 1.0),
+                ("malleolus (other side)", -1.0),
+            ] {
+                let dir = side.map(|v| v * s);
+                if let Some(b) = bones
+                    .iter()
+                    .filter(|p| (p[2] - a[2]).abs() < 15.0 && (along(p) - along(&a)).abs() < 15.0)
+                    .max_by(|x, y| dot(**x, dir).total_cmp(&dot(**y, dir)))
+                {
+                    if let Some(t) = ray(*b, dir) {
+                        out.push((name.to_string(), t));
+                    }
+                }
+            }
+        }
+    }
+    out
+}
