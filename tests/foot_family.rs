@@ -225,6 +225,19 @@ fn family_through_the_command_line() {
                     "{label}: a bone {short:.2} mm short of its region's minimum tissue"
                 ));
             }
+            if c.is_none() {
+                // the whole leg: its bend is the VHF pipeline's test (tests/simulate.rs, on
+                // the 3.5 mm net); bending this 72 k-node skin would add 5 minutes a case
+                let row = format!(
+                    "{label:<60} {} nodes, fit {fit_s:.1} s; {}; tissue shortfall {short:.2} mm; {} missing",
+                    net.nodes.len(),
+                    errs.join(" "),
+                    an.missing.len()
+                );
+                eprintln!("{row}");
+                rows.push(row);
+                continue;
+            }
             let clock = std::time::Instant::now();
             ok(&[
                 &"run",
