@@ -37,16 +37,7 @@ fn vhf() -> Phantom {
 fn case(base: &Phantom, warp: &str, crop: Option<f64>) -> (Mesh, Phantom) {
     let mut ph = base.clone();
     warp_phantom(&mut ph, &warp.parse::<Warp>().unwrap()).unwrap();
-    let whole = Mesh {
-        vertices: ph
-            .skin
-            .points
-            .positions
-            .iter()
-            .map(|p| p.map(f64::from))
-            .collect(),
-        triangles: ph.skin.triangles.clone(),
-    };
+    let whole = Mesh::from(&ph.skin);
     let skin = match crop {
         Some(h) => crop_above(&whole, h, true),
         None => whole,

@@ -17,6 +17,21 @@ pub struct Mesh {
     pub triangles: Vec<[u32; 3]>,
 }
 
+impl From<&converters::TriMesh> for Mesh {
+    /// A mesh file's triangles, its positions in f64.
+    fn from(m: &converters::TriMesh) -> Mesh {
+        Mesh {
+            vertices: m
+                .points
+                .positions
+                .iter()
+                .map(|p| p.map(f64::from))
+                .collect(),
+            triangles: m.triangles.clone(),
+        }
+    }
+}
+
 impl Mesh {
     /// An icosphere of radius `r` about `centre`: the icosahedron subdivided `n` times
     /// (20·4ⁿ triangles), its vertices pushed out to the sphere.
@@ -340,16 +355,7 @@ mod tests {
     #[test]
     fn the_phantom_cut_as_scanners_cut_it() {
         let ph = crate::phantom::analytic(10.0);
-        let leg = Mesh {
-            vertices: ph
-                .skin
-                .points
-                .positions
-                .iter()
-                .map(|p| p.map(f64::from))
-                .collect(),
-            triangles: ph.skin.triangles.clone(),
-        };
+        let leg = Mesh::from(&ph.skin);
         let whole = coverage(&leg);
         for h in [100.0, 150.0, 250.0] {
             let c = crop_above(&leg, whole.bottom + h, true);

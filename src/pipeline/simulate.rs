@@ -169,15 +169,7 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
                 "--crop {c}: expected a height above the subject's lowest point, > 0 mm"
             )));
         }
-        let whole = crate::geometry::crop::Mesh {
-            vertices: mesh
-                .points
-                .positions
-                .iter()
-                .map(|p| p.map(f64::from))
-                .collect(),
-            triangles: mesh.triangles.clone(),
-        };
+        let whole = crate::geometry::crop::Mesh::from(&mesh);
         let cut = crate::geometry::crop::crop_above(&whole, lo[2] as f64 + c, true);
         mesh.points.positions = cut.vertices.iter().map(|p| p.map(|x| x as f32)).collect();
         mesh.points.normals = None;
