@@ -28,7 +28,7 @@
 pub mod register;
 pub mod tissue;
 
-use crate::geometry::vec3::{axpy, dot, norm, sub, unit};
+use crate::geometry::vec3::{add, axpy, dot, norm, scale, sub, unit};
 use crate::geometry::{Profile, Sweep, SweepSection, SweepSpec};
 use crate::phantom::{Joint, Phantom};
 use parry3d::query::{PointQuery, Ray, RayCast};
@@ -754,7 +754,73 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
             break;
         }
     }
-    Sweep::new(s.control.clone(), sections, s.up).map_err(|e| e.to_string())
+    let mut out = Sweep::new(s.control.clone(), sections, s.up).map_err(|e| e.to_string())?;
+    // the tips: a bone's end caps meet at its axis' ends, which no radius moves (a toe's
+    // phalanges, carried by the similarity, reach into the toe's tip)
+    let full = out.length();
+    let mut pulled = [0.0f64; 2];
+    for _ in 0..4 {
+        let mut moved = false;
+        for (e, at_end) in [(0, false), (1, true)] {
+            let tip = out.axis.point(if at_end { out.length() } else { 0.0 });
+            let (q, inside) = skin.project(tip);
+            let depth = if inside {
+                norm(sub(tip, q))
+            } else {
+                -norm(sub(tip, q))
+            };
+            let need = min_fat(tip, q) - depth;
+            if need > 0.0 && pulled[e] + need <= MAX_PULL_BACK * full {
+                if let Some(t) = pull_back(&out, at_end, need + 0.05) {
+                    out = t;
+                    pulled[e] += need + 0.05;
+                    moved = true;
+                }
+            }
+        }
+        if !moved {
+            break;
+        }
+    }
+    Ok(out)
+}
+
+/// The most of a bone's length [`keep_inside_by`] takes off its tips (per end).
+const MAX_PULL_BACK: f64 = 0.3;
+
+/// The sweep with one end (`at_end`: the end of the axis, else its start) pulled back
+/// along the axis by `by` mm: the end ring moved towards its neighbour, rings dropped when
+/// it would reach them (`None` when fewer than two would be left).
+fn pull_back(s: &Sweep, at_end: bool, by: f64) -> Option<Sweep> {
+    let mut rings = s.rings();
+    if !at_end {
+        rings.reverse();
+    }
+    let mut left = by;
+    loop {
+        let n = rings.len();
+        if n < 2 {
+            return None;
+        }
+        let (a, b) = (centroid(&rings[n - 2]), centroid(&rings[n - 1]));
+        let seg = norm(sub(b, a));
+        if left < 0.8 * seg {
+            let d = scale(sub(a, b), left / seg);
+            for p in &mut rings[n - 1] {
+                *p = add(*p, d);
+            }
+            break;
+        }
+        left -= seg;
+        rings.pop();
+    }
+    if rings.len() < 2 {
+        return None;
+    }
+    if !at_end {
+        rings.reverse();
+    }
+    Sweep::from_rings(&rings, s.up, s.angles()).ok()
 }
 
 /// Shrinks the sections until every skin node is at least `min_fat` (at most `most`)
@@ -963,10 +1029,11 @@ pub fn fit_with(
     } else {
         p.min_fat
     };
-    let fitted: Vec<Result<Part, String>> = template
+    // each bone fitted, and whether the scan's top cut it
+    let fitted: Vec<Result<(Part, bool), String>> = template
         .bones
         .par_iter()
-        .map(|b| -> Result<Part, String> {
+        .map(|b| -> Result<(Part, bool), String> {
             let s = b
                 .sweep
                 .build()
@@ -977,27 +1044,29 @@ pub fn fit_with(
             let sim = register::similarity_fit(&x, &y)
                 .ok_or_else(|| format!("bone {}: no similarity fits its warped surface", b.name))?;
             let s = transform_sweep(&s, &sim)?;
+            let rings = s.sections.len();
             let s = cut_below(&s, top - p.min_fat).ok_or_else(|| {
                 ends(
                     &b.name,
                     s.axis.point(0.0)[2].min(s.axis.point(s.length())[2]),
                 )
             })?;
+            let cut = s.sections.len() < rings;
             let s = keep_inside_by(&s, skin, &minimum)?;
             let s = keep_clear(&s, nodes, &minimum, most)?;
-            Ok(Part {
+            let part = Part {
                 name: b.name.clone(),
                 joint: b.joint.clone(),
                 sweep: s,
-            })
+            };
+            Ok((part, cut))
         })
         .collect();
     let mut bones = Vec::new();
     for (b, r) in template.bones.iter().zip(fitted) {
         match r {
-            Ok(part) => {
-                let full = b.sweep.build().map_err(|e| e.to_string())?;
-                if part.sweep.sections.len() < full.sections.len() && top.is_finite() {
+            Ok((part, cut)) => {
+                if cut {
                     missing.push(format!(
                         "{} above z = {:.0} mm: the scan ends there; the bone is cut",
                         b.name, top
@@ -1008,6 +1077,17 @@ pub fn fit_with(
             Err(why) if why.contains("the scan ends") => missing.push(why),
             Err(e) => return Err(e),
         }
+    }
+    // each joint inside its bones: the field carries the centre, the bones' similarities
+    // and their shrinking inside the skin may leave it just outside (up to 1 mm at the
+    // thin fifth ray)
+    for j in &mut joints {
+        let homes: Vec<&Sweep> = bones
+            .iter()
+            .filter(|b| is_home(&j.name, &b.name))
+            .map(|b| &b.sweep)
+            .collect();
+        j.centre = into_bones(j.centre, &homes);
     }
     let get = |n: &str| joints.iter().find(|j| j.name == n);
     let tibia = bones.iter().find(|b| b.name == "tibia");
@@ -1041,6 +1121,49 @@ pub fn fit_with(
     };
     an.fat = fat_springs(&an, nodes);
     Ok(an)
+}
+
+/// How deep inside its bone a joint moved into one is put (mm).
+pub const JOINT_DEPTH: f64 = 0.5;
+
+/// Whether joint `joint` lies in bone `bone`: the ankle in the tarsal block or the tibia,
+/// MTP *k* in its ray's two bones (`toek_rear`, `toek_front`), the knee in the femur's
+/// condyles (which the VHF template does not have: its knee sits above the tibial plateau,
+/// in no bone of the template).
+pub fn is_home(joint: &str, bone: &str) -> bool {
+    match joint {
+        "ankle" => bone == "foot" || bone == "tibia",
+        "knee" => bone == "femur",
+        m => m
+            .strip_prefix("mtp")
+            .is_some_and(|k| bone.starts_with(&format!("toe{k}_"))),
+    }
+}
+
+/// A joint centre `c` inside one of its bones `homes` as it is; else moved along the
+/// straight line to the nearest bone's axis (at least 2 mm in from its ends), to the first
+/// point [`JOINT_DEPTH`] inside it (in 1/40 steps; the axis point itself when none is).
+fn into_bones(c: [f64; 3], homes: &[&Sweep]) -> [f64; 3] {
+    let Some(s) = homes
+        .iter()
+        .min_by(|a, b| a.coarse_distance(c).total_cmp(&b.coarse_distance(c)))
+    else {
+        return c;
+    };
+    if homes.iter().any(|h| h.contains(c)) {
+        return c;
+    }
+    // the axis' ends lie on the end caps: a point 2 mm in from them is inside
+    let (sv, _) = s.axis.nearest(c);
+    let d = (0.25 * s.length()).min(2.0);
+    let a = s.axis.point(sv.clamp(d, s.length() - d));
+    (1..=40)
+        .map(|i| add(c, scale(sub(a, c), i as f64 / 40.0)))
+        .find(|&p| {
+            let (d, inside) = s.probe(p);
+            inside && d >= JOINT_DEPTH
+        })
+        .unwrap_or(a)
 }
 
 /// The sweep without its rings that reach above `z` (`None` when fewer than two are

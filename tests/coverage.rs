@@ -53,6 +53,36 @@ fn a_cropped_subject_is_cut_flat_and_its_skin_says_where_it_ends() {
         line.contains("covers z 0.0 to 120.0 mm and ends in a flat cap"),
         "{line}"
     );
+    // imported at the default spacing: remeshed, its triangles near-equilateral (the cut
+    // iso-surface's slivers gone) and on the same surface
+    assert!(line.contains("remeshed to 2 mm"), "{line}");
+    let (net, _) = rangebody::archive::Archive::open(&b)
+        .unwrap()
+        .read_skin()
+        .unwrap();
+    let sliver = |m: &rangebody::geometry::crop::Mesh| {
+        let a = rangebody::geometry::remesh::min_angles(m);
+        a.iter().filter(|&&d| d < 20.0).count() as f64 / a.len() as f64
+    };
+    let remeshed = rangebody::geometry::crop::Mesh {
+        vertices: net.nodes.clone(),
+        triangles: net.faces.clone(),
+    };
+    let read = rangebody::geometry::crop::Mesh::from(&skin);
+    assert!(sliver(&remeshed) < 0.01, "{}", sliver(&remeshed));
+    assert!(
+        sliver(&read) > sliver(&remeshed),
+        "the input had more slivers"
+    );
+    let q =
+        rangebody::anatomy::SkinQuery::from_f32(&skin.points.positions, &skin.triangles).unwrap();
+    let off = net
+        .nodes
+        .iter()
+        .map(|&p| rangebody::geometry::dist(q.project(p).0, p))
+        .fold(0.0, f64::max);
+    assert!(off < 1e-3, "a node {off} mm off the cut skin");
+    assert!(rangebody::geometry::is_closed_manifold(&net.faces));
     // a crop must be a height
     fails(
         &[

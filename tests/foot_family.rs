@@ -57,8 +57,12 @@ fn out_dir() -> std::path::PathBuf {
 }
 
 /// The largest shortfall of a bone's surface below its region's minimum tissue (mm; ≤ 0
-/// when every sampled point has its minimum), measured on the skin `env`.
-fn tissue_shortfall(an: &rangebody::anatomy::Anatomy, env: &SkinQuery, skin: &[[f64; 3]]) -> f64 {
+/// when every sampled point has its minimum), measured on the skin `env`, and where.
+fn tissue_shortfall(
+    an: &rangebody::anatomy::Anatomy,
+    env: &SkinQuery,
+    skin: &[[f64; 3]],
+) -> (f64, String) {
     use rangebody::anatomy::register::FootLandmarks;
     use rangebody::anatomy::tissue::{Priors, Regions};
     let top = skin.iter().map(|p| p[2]).fold(f64::MIN, f64::max);
@@ -73,6 +77,7 @@ fn tissue_shortfall(an: &rangebody::anatomy::Anatomy, env: &SkinQuery, skin: &[[
         mtp: [1, 2, 3, 4, 5].map(|k| an.joint(&format!("mtp{k}")).map(|j| j.centre)),
     };
     let mut worst = f64::NEG_INFINITY;
+    let mut at = String::new();
     for b in &an.bones {
         let (v, _) = b.sweep.mesh(40, 64);
         for p in v {
@@ -84,194 +89,273 @@ fn tissue_shortfall(an: &rangebody::anatomy::Anatomy, env: &SkinQuery, skin: &[[
             } else {
                 an.params.min_fat
             };
-            worst = worst.max(min - d);
+            if min - d > worst {
+                worst = min - d;
+                at = format!("{} at ({:.0}, {:.0}, {:.0})", b.name, p[0], p[1], p[2]);
+            }
         }
     }
-    worst
+    (worst, at)
+}
+
+/// The cases `RB_FAMILY` picks (ids "warp index, crop index", e.g. `00,40`; all without it),
+/// of `crops` (indices into [`CROPS`]).
+fn cases(crops: &[usize]) -> Vec<(String, &'static str, Option<f64>)> {
+    let only = std::env::var("RB_FAMILY").ok();
+    let mut out = Vec::new();
+    for (i, w) in WARPS.iter().enumerate() {
+        for &k in crops {
+            let id = format!("{i}{k}");
+            if only.as_ref().is_none_or(|o| o.split(',').any(|x| x == id)) {
+                out.push((id, *w, CROPS[k]));
+            }
+        }
+    }
+    out
+}
+
+/// A case's archive: kept beside its picture with `RB_FAMILY_KEEP=1`, else in `tmp`.
+fn archive(tmp: &std::path::Path, name: &str) -> std::path::PathBuf {
+    if std::env::var_os("RB_FAMILY_KEEP").is_some() {
+        let a = out_dir().join(format!("{name}.h5"));
+        let _ = std::fs::remove_file(&a);
+        a
+    } else {
+        tmp.join("a.h5")
+    }
+}
+
+/// Checks a case's fitted archive `a` against its truth's joints: every joint fitted
+/// within its limit and inside its bones, nothing above the cut, no calf on a cut; then
+/// (cut cases) bends it 20° at the ankle and the MTPs and back: volume within ±3 %, no
+/// skin node inside a bone, back within 0.1 mm, and, when `folds` is false, no inverted
+/// face; a picture `png`. Pushes what fails to `bad` and returns the table's row.
+#[allow(clippy::too_many_arguments)]
+fn check(
+    label: &str,
+    a: &std::path::Path,
+    truth: &[rangebody::phantom::Joint],
+    cut: Option<f64>,
+    fit_s: f64,
+    png: &std::path::Path,
+    folds: bool,
+    bad: &mut Vec<String>,
+) -> String {
+    use common::ok;
+    let ar = rangebody::archive::Archive::open(a).unwrap();
+    let (net, _) = ar.read_skin().unwrap();
+    let an = ar.read_anatomy().unwrap();
+    drop(ar);
+    let env = SkinQuery::new(&net.nodes, &net.faces).unwrap();
+    let cut_at = cut.unwrap_or(f64::INFINITY);
+    // where the measured skin ends (a fused skin's cap lies up to 3 mm above the cut)
+    let top = if cut.is_some() {
+        net.nodes.iter().map(|p| p[2]).fold(f64::MIN, f64::max)
+    } else {
+        f64::INFINITY
+    };
+    let mut errs = Vec::new();
+    for j in &an.joints {
+        let tj = truth.iter().find(|x| x.name == j.name).unwrap();
+        let e = dist(j.centre, tj.centre);
+        errs.push(format!("{} {e:.1}", j.name));
+        let limit = match j.name.as_str() {
+            "ankle" => 4.0,
+            "mtp1" | "mtp5" => 6.0,
+            "knee" => f64::INFINITY,
+            _ => 8.0,
+        };
+        if e > limit {
+            bad.push(format!(
+                "{label}: {} {e:.1} mm from the truth (limit {limit})",
+                j.name
+            ));
+        }
+        if tj.centre[2] > cut_at {
+            bad.push(format!(
+                "{label}: {} reported; its truth is above the cut",
+                j.name
+            ));
+        }
+        // inside its bones: the ankle in the tarsals or the tibia, an MTP in its ray (the
+        // knee's femur is not in the template)
+        let gap = an
+            .bones
+            .iter()
+            .filter(|b| rangebody::anatomy::is_home(&j.name, &b.name))
+            .map(|b| {
+                if b.sweep.contains(j.centre) {
+                    0.0
+                } else {
+                    b.sweep.coarse_distance(j.centre)
+                }
+            })
+            .fold(f64::INFINITY, f64::min);
+        if gap > 0.0 && gap.is_finite() {
+            bad.push(format!("{label}: {} {gap:.2} mm outside its bones", j.name));
+        }
+    }
+    for n in ["ankle", "mtp1", "mtp2", "mtp3", "mtp4", "mtp5"] {
+        if an.joint(n).is_none() {
+            bad.push(format!("{label}: {n} not fitted"));
+        }
+    }
+    for b in &an.bones {
+        let z = b
+            .sweep
+            .mesh(20, 32)
+            .0
+            .iter()
+            .map(|p| p[2] as f64)
+            .fold(f64::MIN, f64::max);
+        if z > top {
+            bad.push(format!(
+                "{label}: bone {} reaches z {z:.0}, above the scan's top ({top:.0})",
+                b.name
+            ));
+        }
+    }
+    if an.muscle.is_some() && cut.is_some() {
+        bad.push(format!(
+            "{label}: a calf muscle on a scan that ends below the knee"
+        ));
+    }
+    // measured, not yet asserted (issue 29 open): bones short of min_fat by up to 0.4 mm
+    let (short, at) = tissue_shortfall(&an, &env, &net.nodes);
+    let head = format!(
+        "{label:<60} {} nodes, fit {fit_s:.1} s; {}; tissue shortfall {short:.2} mm ({at})",
+        net.nodes.len(),
+        errs.join(" ")
+    );
+    if cut.is_none() {
+        // the whole leg: its bend is the VHF pipeline's test (tests/simulate.rs)
+        return format!("{head}; {} missing", an.missing.len());
+    }
+    let clock = std::time::Instant::now();
+    ok(&[
+        &"run",
+        &"deform",
+        &a,
+        &"--pose",
+        &"bend",
+        &"--joint",
+        &"ankle:20",
+        &"--joint",
+        &"mtp:20",
+    ]);
+    let bend_s = clock.elapsed().as_secs_f64();
+    let pc = common::deform::check_pose(a, "bend");
+    ok(&[
+        &"run", &"deform", &a, &"--pose", &"back", &"--from", &"bend", &"--joint", &"ankle:0",
+        &"--joint", &"mtp:0",
+    ]);
+    let back = common::deform::distance_from_rest(a, "back");
+    if pc.volume_change.abs() > 0.03 || (pc.inverted > 0 && !folds) || pc.inside > 0 || back > 0.1 {
+        bad.push(format!(
+            "{label}: bent: volume {:+.2} %, {} inverted faces, {} skin nodes inside a bone; back {back:.3} mm",
+            100.0 * pc.volume_change,
+            pc.inverted,
+            pc.inside
+        ));
+    }
+    ok(&[&"picture", &a, &"bend", &png, &"--style", &"anatomy"]);
+    format!(
+        "{head}; bend {bend_s:.1} s: volume {:+.2} %, inverted {}, inside {}; back {back:.4} mm; {} missing",
+        100.0 * pc.volume_change,
+        pc.inverted,
+        pc.inside,
+        an.missing.len()
+    )
 }
 
 /// The family through the command line, as a user with a scanner's STL would go: `import
-/// mesh --as skin`, `run fit`, `run deform` 20° at the ankle and the MTPs and back, a
-/// picture; every case checked against its truth.
+/// mesh --as skin` (remeshed to 2 mm), `run fit`, `run deform` 20° at the ankle and the MTPs
+/// and back, a picture; every case checked against its truth ([`check`]).
 #[test]
 #[ignore = "heavy: the warp × crop family through import, fit and deform (24 cases)"]
 fn family_through_the_command_line() {
     use common::ok;
     let base = vhf();
-    let only = std::env::var("RB_FAMILY").ok();
-    let out = out_dir();
     let mut bad = Vec::new();
     let mut rows = Vec::new();
-    for (i, w) in WARPS.iter().enumerate() {
-        for (k, c) in CROPS.iter().enumerate() {
-            let id = format!("{i}{k}");
-            if only
-                .as_ref()
-                .is_some_and(|o| !o.split(',').any(|x| x == id))
-            {
-                continue;
-            }
-            let label = format!("{w} crop {}", c.map_or("none".into(), |c| format!("{c}")));
-            let (skin, truth) = case(&base, w, *c);
-            let d = tempfile::tempdir().unwrap();
-            let stl = d.path().join("scan.stl");
-            let mesh = converters::TriMesh {
-                points: converters::PointCloud {
-                    positions: skin.vertices.iter().map(|p| p.map(|c| c as f32)).collect(),
-                    ..Default::default()
-                },
-                triangles: skin.triangles.clone(),
-                cell_data: vec![],
-            };
-            converters::stl::write(&stl, &mesh).unwrap();
-            let a = d.path().join("a.h5");
-            ok(&[&"new", &a, &"--subject", &"warped"]);
-            ok(&[&"import", &"mesh", &a, &stl, &"--as", &"skin"]);
-            let clock = std::time::Instant::now();
-            ok(&[&"run", &"fit", &a]);
-            let fit_s = clock.elapsed().as_secs_f64();
-            let ar = rangebody::archive::Archive::open(&a).unwrap();
-            let (net, _) = ar.read_skin().unwrap();
-            let an = ar.read_anatomy().unwrap();
-            drop(ar);
-            let env = SkinQuery::new(&net.nodes, &net.faces).unwrap();
-            let cut = c.unwrap_or(f64::INFINITY);
-            let mut errs = Vec::new();
-            for j in &an.joints {
-                let tj = truth.joints.iter().find(|x| x.name == j.name).unwrap();
-                let e = dist(j.centre, tj.centre);
-                errs.push(format!("{} {e:.1}", j.name));
-                let limit = match j.name.as_str() {
-                    "ankle" => 4.0,
-                    "mtp1" | "mtp5" => 6.0,
-                    "knee" => f64::INFINITY,
-                    _ => 8.0,
-                };
-                if e > limit {
-                    bad.push(format!(
-                        "{label}: {} {e:.1} mm from the truth (limit {limit})",
-                        j.name
-                    ));
-                }
-                if tj.centre[2] > cut {
-                    bad.push(format!(
-                        "{label}: {} reported; its truth is above the cut",
-                        j.name
-                    ));
-                }
-                // inside its bones: the ankle in the tarsals or the tibia, an MTP in its ray
-                let homes: Vec<&rangebody::anatomy::Part> = an
-                    .bones
-                    .iter()
-                    .filter(|b| match j.name.as_str() {
-                        "ankle" => b.name == "foot" || b.name == "tibia",
-                        "knee" => b.name == "tibia",
-                        m => b.name.starts_with(&format!("toe{}_", &m[3..])),
-                    })
-                    .collect();
-                let gap = homes
-                    .iter()
-                    .map(|b| {
-                        if b.sweep.contains(j.centre) {
-                            0.0
-                        } else {
-                            b.sweep.coarse_distance(j.centre)
-                        }
-                    })
-                    .fold(f64::INFINITY, f64::min);
-                // measured, not yet asserted (issue 29 open): MTP5 lies up to 0.8 mm outside
-                // the thin fifth ray
-                if gap > 0.0 {
-                    errs.push(format!("({} {gap:.1} mm outside its bones)", j.name));
-                }
-            }
-            for n in ["ankle", "mtp1", "mtp2", "mtp3", "mtp4", "mtp5"] {
-                if an.joint(n).is_none() {
-                    bad.push(format!("{label}: {n} not fitted"));
-                }
-            }
-            for b in &an.bones {
-                let top = b
-                    .sweep
-                    .mesh(20, 32)
-                    .0
-                    .iter()
-                    .map(|p| p[2] as f64)
-                    .fold(f64::MIN, f64::max);
-                if top > cut {
-                    bad.push(format!(
-                        "{label}: bone {} reaches z {top:.0}, above the cut",
-                        b.name
-                    ));
-                }
-            }
-            if an.muscle.is_some() && c.is_some() {
-                bad.push(format!(
-                    "{label}: a calf muscle on a scan that ends below the knee"
-                ));
-            }
-            // measured, not yet asserted (issue 29 open): up to 2 mm short of min_fat on
-            // the cuts, bones up to 1.3 mm out of the skin on the uncut whole legs
-            let short = tissue_shortfall(&an, &env, &net.nodes);
-            if c.is_none() {
-                // the whole leg: its bend is the VHF pipeline's test (tests/simulate.rs, on
-                // the 3.5 mm net); bending this 72 k-node skin would add 5 minutes a case
-                let row = format!(
-                    "{label:<60} {} nodes, fit {fit_s:.1} s; {}; tissue shortfall {short:.2} mm; {} missing",
-                    net.nodes.len(),
-                    errs.join(" "),
-                    an.missing.len()
-                );
-                eprintln!("{row}");
-                rows.push(row);
-                continue;
-            }
-            let clock = std::time::Instant::now();
-            ok(&[
-                &"run",
-                &"deform",
-                &a,
-                &"--pose",
-                &"bend",
-                &"--joint",
-                &"ankle:20",
-                &"--joint",
-                &"mtp:20",
-            ]);
-            let bend_s = clock.elapsed().as_secs_f64();
-            let pc = common::deform::check_pose(&a, "bend");
-            // inverted faces, nodes inside a bone and the way back measured, not yet
-            // asserted (issue 29 open: 200–500 inverted faces on the cut 1.7 mm skins; one
-            // case with 5 nodes inside a bone and 13 mm off after bending back)
-            if pc.volume_change.abs() > 0.03 {
-                bad.push(format!(
-                    "{label}: bent: volume {:+.2} %, {} inverted faces, {} skin nodes inside a bone",
-                    100.0 * pc.volume_change,
-                    pc.inverted,
-                    pc.inside
-                ));
-            }
-            ok(&[
-                &"run", &"deform", &a, &"--pose", &"back", &"--from", &"bend", &"--joint",
-                &"ankle:0", &"--joint", &"mtp:0",
-            ]);
-            let back = common::deform::distance_from_rest(&a, "back");
-            let png = out.join(format!("case{id}.png"));
-            ok(&[&"picture", &a, &"bend", &png, &"--style", &"anatomy"]);
-            let row = format!(
-                "{label:<60} {} nodes, fit {fit_s:.1} s, bend {bend_s:.1} s; {}; tissue shortfall {short:.2} mm; bent: volume {:+.2} %, inverted {}, inside {}; back {back:.4} mm; {} missing",
-                net.nodes.len(),
-                errs.join(" "),
-                100.0 * pc.volume_change,
-                pc.inverted,
-                pc.inside,
-                an.missing.len()
-            );
-            eprintln!("{row}");
-            rows.push(row);
-        }
+    for (id, w, c) in cases(&[0, 1, 2, 3]) {
+        let label = format!("{w} crop {}", c.map_or("none".into(), |c| format!("{c}")));
+        let (skin, truth) = case(&base, w, c);
+        let d = tempfile::tempdir().unwrap();
+        let stl = d.path().join("scan.stl");
+        let mesh = converters::TriMesh {
+            points: converters::PointCloud {
+                positions: skin.vertices.iter().map(|p| p.map(|c| c as f32)).collect(),
+                ..Default::default()
+            },
+            triangles: skin.triangles.clone(),
+            cell_data: vec![],
+        };
+        converters::stl::write(&stl, &mesh).unwrap();
+        let a = archive(d.path(), &format!("case{id}"));
+        ok(&[&"new", &a, &"--subject", &"warped"]);
+        ok(&[&"import", &"mesh", &a, &stl, &"--as", &"skin"]);
+        let clock = std::time::Instant::now();
+        ok(&[&"run", &"fit", &a]);
+        let fit_s = clock.elapsed().as_secs_f64();
+        let png = out_dir().join(format!("case{id}.png"));
+        let row = check(&label, &a, &truth.joints, c, fit_s, &png, false, &mut bad);
+        eprintln!("{row}");
+        rows.push(row);
     }
-    std::fs::write(out.join("family.txt"), rows.join("\n") + "\n").unwrap();
+    std::fs::write(out_dir().join("family.txt"), rows.join("\n") + "\n").unwrap();
+    assert!(bad.is_empty(), "{}", bad.join("\n"));
+}
+
+/// The cut cases of the family through the simulated capture, as the rig measures them:
+/// `simulate --phantom vhf --warp W --crop MM` (eight stations, Gray-code stacks with noise),
+/// decode, triangulate, `run fuse --voxel 1`, `run skin` (2 mm cloth), `run fit`, the bend
+/// and back; the truth from the archive's `/truth/joints` ([`check`]). Table:
+/// target/foot-family/simulated.txt, pictures `simNN.png`.
+#[test]
+#[ignore = "heavy: the family's cut cases through the simulated capture (18 cases)"]
+fn family_through_the_simulated_capture() {
+    use common::ok;
+    let mut bad = Vec::new();
+    let mut rows = Vec::new();
+    for (id, w, c) in cases(&[0, 1, 2]) {
+        let cut = c.unwrap();
+        let label = format!("{w} crop {cut} (simulated capture)");
+        let d = tempfile::tempdir().unwrap();
+        let a = archive(d.path(), &format!("sim{id}"));
+        let crop = format!("{cut}");
+        ok(&[
+            &"simulate",
+            &a,
+            &"--phantom",
+            &"vhf",
+            &"--warp",
+            &w,
+            &"--crop",
+            &crop,
+            &"--data",
+            &common::data(),
+        ]);
+        for stage in ["decode", "triangulate"] {
+            ok(&[&"run", &stage, &a]);
+        }
+        ok(&[&"run", &"fuse", &a, &"--voxel", &"1"]);
+        ok(&[&"run", &"skin", &a]);
+        let clock = std::time::Instant::now();
+        ok(&[&"run", &"fit", &a]);
+        let fit_s = clock.elapsed().as_secs_f64();
+        let truth = rangebody::archive::Archive::open(&a)
+            .unwrap()
+            .read_truth_joints()
+            .unwrap();
+        let png = out_dir().join(format!("sim{id}.png"));
+        // the surface-nets cloth folds in a few faces where bent (measured, not asserted:
+        // issue 30 rebuilds that net)
+        let row = check(&label, &a, &truth, c, fit_s, &png, true, &mut bad);
+        eprintln!("{row}");
+        rows.push(row);
+    }
+    std::fs::write(out_dir().join("simulated.txt"), rows.join("\n") + "\n").unwrap();
     assert!(bad.is_empty(), "{}", bad.join("\n"));
 }
 

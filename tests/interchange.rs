@@ -324,8 +324,18 @@ fn a_mesh_imports_as_the_skin_and_exports_back_bit_for_bit() {
     let truth = Archive::open(&a).unwrap().read_truth_mesh("skin").unwrap();
     let f = d.path().join("truth.ply");
     ok(&[&"export", &a, &"truth/skin", &f]);
+    // `--spacing keep`: the file's own triangles, not remeshed
     ok(&[
-        &"import", &"mesh", &a, &f, &"--as", &"skin", &"--model", &"net",
+        &"import",
+        &"mesh",
+        &a,
+        &f,
+        &"--as",
+        &"skin",
+        &"--model",
+        &"net",
+        &"--spacing",
+        &"keep",
     ]);
     let (net, params) = Archive::open(&a).unwrap().read_skin().unwrap();
     assert_eq!(params.model, rangebody::skin::Model::Net);
@@ -430,7 +440,16 @@ fn a_mesh_imports_as_the_skin_and_exports_back_bit_for_bit() {
     for ext in ["stl", "obj"] {
         let h = d.path().join(format!("truth.{ext}"));
         ok(&[&"export", &a, &"truth/skin", &h]);
-        ok(&[&"import", &"mesh", &a, &h, &"--as", &"skin"]);
+        ok(&[
+            &"import",
+            &"mesh",
+            &a,
+            &h,
+            &"--as",
+            &"skin",
+            &"--spacing",
+            &"keep",
+        ]);
         let (n2, p2) = Archive::open(&a).unwrap().read_skin().unwrap();
         assert_eq!(p2.model, rangebody::skin::Model::Cloth, "the default model");
         // STL merges corners at the same position: triangles that then repeat a corner

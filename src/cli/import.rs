@@ -54,6 +54,10 @@ pub enum ImportCmd {
         /// Skin: the spring model, net or cloth.
         #[arg(long, default_value = "cloth")]
         model: String,
+        /// Skin: remesh the surface to this edge length first (mm; isotropic remeshing,
+        /// no slivers), or `keep` its vertices and triangles as they are.
+        #[arg(long, default_value = "2", value_name = "MM|keep")]
+        spacing: String,
         /// The truth mesh's name (/truth/NAME; default: the file's stem).
         #[arg(long)]
         name: Option<String>,
@@ -153,15 +157,19 @@ pub fn run(cmd: ImportCmd, q: bool) -> Result<()> {
                 file,
                 as_,
                 model,
+                spacing,
                 name,
                 place,
                 ..
             } => import::import_mesh(
                 archive,
                 file,
-                as_,
-                model,
-                name.as_deref(),
+                &import::MeshAs {
+                    as_,
+                    model,
+                    spacing,
+                    name: name.as_deref(),
+                },
                 &place.placement(),
                 q,
             )?,

@@ -82,6 +82,14 @@ pub struct SweepSection {
     pub radii: Vec<f64>,
 }
 
+/// The rays [`Sweep::probe`] confirms an "inside" by: unit, off every axis and diagonal
+/// (so that a ray seldom grazes a ring's edge).
+const RAY_DIRECTIONS: [[f64; 3]; 3] = [
+    [0.816_496_6, 0.408_248_3, 0.408_248_3],
+    [-0.267_261_2, 0.534_522_5, 0.801_783_7],
+    [0.301_511_3, -0.904_534_0, 0.301_511_3],
+];
+
 /// A generalized cylinder with discrete sections (see the module docs).
 #[derive(Debug, Clone)]
 pub struct Sweep {
@@ -277,21 +285,46 @@ impl Sweep {
     }
 
     /// Whether `q` is inside: by the dense query mesh (closed, outward; parry's
-    /// pseudo-normal test), exact to its chord error.
+    /// pseudo-normal test, an "inside" confirmed by [`Sweep::crossings`]), exact to its
+    /// chord error.
     pub fn contains(&self, q: [f64; 3]) -> bool {
-        let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
-        self.bvh.project_local_point(qp, false).is_inside
+        self.probe(q).1
     }
 
-    /// [`Sweep::coarse_distance`] and [`Sweep::contains`] from one projection.
+    /// [`Sweep::coarse_distance`] and [`Sweep::contains`] from one projection. The
+    /// pseudo-normal test is wrong next to a notch whose rings pass through the axis
+    /// (degenerate triangles there: seen 14 mm outside a tarsal block carved by the fit),
+    /// so an "inside" is kept only when a ray cast from `q` agrees (an odd
+    /// [`Sweep::crossings`] count), or, when the first does not, the other two both do: a
+    /// majority of the four tests, a tie counted outside. Rays are cast only for an
+    /// "inside", and a true one costs one ray.
     pub fn probe(&self, q: [f64; 3]) -> (f64, bool) {
         let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
         let pr = self.bvh.project_local_point(qp, false);
         let p = pr.point;
-        (
-            norm(sub(q, [p.x as f64, p.y as f64, p.z as f64])),
-            pr.is_inside,
-        )
+        let odd = |d: [f64; 3]| self.crossings(q, d) % 2 == 1;
+        let [d1, d2, d3] = RAY_DIRECTIONS;
+        let inside = pr.is_inside && (odd(d1) || (odd(d2) && odd(d3)));
+        (norm(sub(q, [p.x as f64, p.y as f64, p.z as f64])), inside)
+    }
+
+    /// How many times the ray from `q` along `d` crosses the query mesh (each hit
+    /// stepped past by 1 µm; at most 256).
+    pub fn crossings(&self, q: [f64; 3], d: [f64; 3]) -> usize {
+        use parry3d::query::{Ray, RayCast};
+        let dir = parry3d::math::Vector::new(d[0] as f32, d[1] as f32, d[2] as f32);
+        let mut o = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
+        let mut n = 0;
+        while n < 256 {
+            match self.bvh.cast_local_ray(&Ray::new(o, dir), f32::MAX, false) {
+                Some(t) => {
+                    o += dir * (t + 1e-3);
+                    n += 1;
+                }
+                None => break,
+            }
+        }
+        n
     }
 
     /// A closed, outward-oriented mesh: `rings` rings of `around` vertices, capped.
@@ -701,6 +734,60 @@ impl From<&Sweep> for SweepSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The tarsal block a fit carved (the VHF phantom warped by hallux 8° + splay 3°, cut
+    /// at 150 mm, before `probe` checked by rays): notches of 0.5 mm radius at three
+    /// angles of two sections. Parry's pseudo-normal test called a skin node 13.9 mm
+    /// outside it inside, and the bend pulled that node and four beside it into the foot;
+    /// rays cast from it cross the surface an even number of times.
+    #[test]
+    #[allow(clippy::approx_constant)] // a radius of 6.28 mm, not 2π
+    fn a_point_beside_a_carved_notch_is_outside() {
+        let control = vec![
+            [-50.9, -88.04, 38.12],
+            [-41.79, -77.04, 40.05],
+            [-34.84, -63.7, 51.92],
+            [-29.67, -52.16, 59.26],
+            [-23.9, -40.62, 61.49],
+            [-16.46, -30.67, 56.15],
+            [-10.07, -19.77, 56.12],
+            [-6.08, -8.8, 52.21],
+            [-3.86, 3.06, 50.17],
+            [-6.44, 16.02, 47.32],
+        ];
+        #[rustfmt::skip]
+        let radii: [(f64, [f64; 32]); 10] = [
+            (0.0, [1.98, 13.1, 15.3, 13.63, 11.7, 10.59, 10.76, 11.56, 12.37, 13.15, 14.22, 15.33, 16.24, 16.84, 16.94, 16.5, 15.89, 15.4, 14.65, 13.97, 13.78, 13.76, 13.7, 13.6, 13.39, 13.11, 13.2, 14.04, 15.23, 15.26, 4.85, 1.42]),
+            (14.51, [9.73, 15.34, 13.61, 14.73, 14.32, 13.36, 12.66, 13.12, 13.23, 13.61, 14.75, 19.47, 0.5, 0.5, 0.5, 6.63, 5.28, 4.75, 4.37, 16.74, 14.03, 12.86, 13.55, 15.93, 18.46, 18.72, 16.59, 12.01, 8.74, 10.13, 9.18, 10.1]),
+            (33.78, [11.87, 16.54, 16.23, 15.71, 15.88, 15.51, 13.88, 13.34, 14.65, 17.49, 18.09, 18.93, 0.5, 0.5, 0.5, 12.74, 9.03, 3.83, 0.5, 13.37, 17.42, 17.37, 16.13, 16.37, 16.05, 15.82, 14.89, 15.64, 17.04, 16.24, 16.65, 10.84]),
+            (48.46, [24.03, 22.64, 23.19, 24.23, 22.2, 20.37, 19.34, 18.48, 14.18, 14.35, 17.21, 22.06, 8.99, 9.73, 12.77, 31.92, 31.86, 26.3, 22.1, 17.62, 13.56, 11.73, 11.95, 15.85, 19.77, 22.97, 24.62, 23.27, 22.35, 21.99, 23.55, 23.35]),
+            (61.77, [26.44, 25.34, 24.85, 23.19, 19.64, 17.05, 16.76, 17.57, 17.81, 18.0, 20.32, 7.8, 10.26, 12.3, 14.61, 27.82, 23.9, 13.44, 11.29, 9.54, 15.1, 17.69, 18.81, 20.36, 21.75, 22.08, 9.82, 9.01, 3.43, 1.77, 3.16, 20.69]),
+            (75.34, [18.72, 22.65, 15.79, 8.73, 9.25, 13.34, 14.51, 15.93, 17.4, 18.48, 21.28, 8.29, 9.43, 9.3, 9.97, 17.5, 14.91, 10.17, 14.07, 12.81, 13.5, 13.31, 13.5, 15.68, 19.15, 20.86, 9.78, 10.47, 6.28, 5.4, 6.0, 8.1]),
+            (88.03, [12.41, 18.12, 16.16, 14.34, 13.13, 12.52, 13.08, 14.13, 16.46, 19.8, 24.17, 29.3, 31.93, 22.57, 21.72, 13.9, 6.82, 5.62, 12.97, 13.67, 12.06, 8.33, 10.37, 19.99, 26.55, 26.43, 10.97, 9.12, 7.77, 7.08, 3.75, 1.89]),
+            (100.38, [17.72, 17.14, 16.23, 15.01, 15.66, 16.21, 16.72, 18.15, 20.11, 23.5, 26.17, 28.72, 30.46, 19.37, 14.41, 9.94, 7.8, 12.0, 9.8, 11.65, 14.94, 17.98, 20.89, 24.39, 26.72, 26.22, 24.19, 22.13, 20.51, 19.28, 18.61, 18.22]),
+            (112.68, [12.57, 13.66, 14.58, 14.64, 15.1, 15.62, 17.49, 19.24, 21.28, 21.45, 20.69, 17.53, 15.48, 14.68, 11.2, 7.79, 8.15, 13.54, 16.58, 17.49, 18.82, 19.59, 20.28, 19.8, 19.18, 17.79, 16.37, 16.11, 16.22, 15.36, 13.29, 12.51]),
+            (126.25, [11.56, 12.33, 12.6, 13.12, 13.62, 13.95, 11.71, 8.37, 6.81, 5.81, 5.97, 6.35, 6.88, 8.38, 12.8, 14.17, 16.48, 16.5, 14.17, 13.4, 14.03, 13.86, 12.42, 10.83, 8.99, 7.76, 7.29, 7.33, 7.78, 8.55, 9.69, 10.89]),
+        ];
+        let sections = radii
+            .iter()
+            .map(|(s, r)| SweepSection {
+                s: *s,
+                radii: r.to_vec(),
+            })
+            .collect();
+        let sw = Sweep::new(control, sections, [-0.0015, 0.003, 1.0]).unwrap();
+        let q = [-12.14, -61.51, 32.11];
+        let (d, inside) = sw.probe(q);
+        assert!(d > 13.0, "{d}");
+        assert!(!inside && !sw.contains(q));
+        // it is outside by parity along every direction
+        for dir in RAY_DIRECTIONS {
+            assert_eq!(sw.crossings(q, dir) % 2, 0);
+        }
+        // and a point on its axis is inside
+        let c = sw.axis.point(60.0);
+        assert!(sw.contains(c) && sw.crossings(c, RAY_DIRECTIONS[0]) % 2 == 1);
+    }
 
     /// A bent tube whose sections change from a circle to an ellipse to a sampled
     /// square-ish contour.

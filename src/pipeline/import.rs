@@ -201,17 +201,32 @@ fn parse_pose(pose: Option<&str>) -> Result<Pose> {
     Ok(import::stanford_pose(&v))
 }
 
+/// What `import mesh` makes of a file: `as_` truth, range or skin; for a skin its spring
+/// `model` (net or cloth) and `spacing` (mm to remesh to, or `keep`); for a truth mesh its
+/// `name` (default: the file's stem).
+#[derive(Debug, Clone, Copy)]
+pub struct MeshAs<'a> {
+    pub as_: &'a str,
+    pub model: &'a str,
+    pub spacing: &'a str,
+    pub name: Option<&'a str>,
+}
+
 /// `rangebody import mesh`: a foreign mesh or point cloud as /truth/NAME, /range/S/P or
 /// /skin/net.
 pub fn import_mesh(
     archive: &Path,
     file: &Path,
-    as_: &str,
-    model: &str,
-    name: Option<&str>,
+    what: &MeshAs,
     place: &Placement,
     q: bool,
 ) -> Result<String> {
+    let MeshAs {
+        as_,
+        model,
+        spacing,
+        name,
+    } = *what;
     let (scale, pose) = place.checked()?;
     let (station, position) = (place.station, place.position);
     let stem = file
@@ -224,6 +239,19 @@ pub fn import_mesh(
         )));
     }
     let model: crate::skin::Model = model.parse().map_err(Error::Param)?;
+    let spacing: Option<f64> = match spacing {
+        "keep" => None,
+        s => Some(
+            s.parse::<f64>()
+                .ok()
+                .filter(|x| *x > 0.0 && x.is_finite())
+                .ok_or_else(|| {
+                    Error::Param(format!(
+                        "--spacing {s}: expected a positive length in mm, or keep"
+                    ))
+                })?,
+        ),
+    };
     let bar = crate::progress::spinner("import", q);
     bar.set_message(file.display().to_string());
     let mut m = import::read_points_or_mesh(file, as_ != "range")?;
@@ -245,7 +273,10 @@ pub fn import_mesh(
         }
     }
     let sha = file_sha256(file)?;
-    let record = serde_json::json!({"source": file.display().to_string(), "sha256": sha, "scale": scale, "pose": {"r": pose.r.as_slice(), "t": pose.t.as_slice()}});
+    let mut record = serde_json::json!({"source": file.display().to_string(), "sha256": sha, "scale": scale, "pose": {"r": pose.r.as_slice(), "t": pose.t.as_slice()}});
+    if as_ == "skin" {
+        record["spacing"] = spacing.map_or("keep".into(), serde_json::Value::from);
+    }
     Ok(match as_ {
         "truth" => {
             let name = name.unwrap_or(&stem);
@@ -308,14 +339,34 @@ pub fn import_mesh(
             )
         }
         _ => {
-            let vertices: Vec<[f64; 3]> = m
-                .points
-                .positions
-                .iter()
-                .map(|v| v.map(f64::from))
-                .collect();
+            let read = crate::geometry::crop::Mesh::from(&m);
+            // remeshed, the file's normals no longer belong to its vertices
+            let (mesh, normals, remeshed) = match spacing {
+                None => (read, m.points.normals.as_deref(), String::new()),
+                Some(h) => {
+                    let sliver = |x: &crate::geometry::crop::Mesh| {
+                        let a = crate::geometry::remesh::min_angles(x);
+                        100.0 * a.iter().filter(|&&d| d < 20.0).count() as f64
+                            / a.len().max(1) as f64
+                    };
+                    let before = sliver(&read);
+                    let r = crate::geometry::remesh::isotropic(&read, h).map_err(|e| {
+                        Error::bad_input(
+                            file,
+                            format!("not usable as a skin: {e} (--spacing keep takes its triangles as they are)"),
+                        )
+                    })?;
+                    let note = format!(
+                        "; remeshed to {h} mm from {} vertices and {} triangles ({before:.1}% of them with an angle under 20°, now {:.2}%)",
+                        read.vertices.len(),
+                        read.triangles.len(),
+                        sliver(&r)
+                    );
+                    (r, None, note)
+                }
+            };
             let (net, dropped) =
-                crate::skin::net_from_mesh(&vertices, m.points.normals.as_deref(), &m.triangles)
+                crate::skin::net_from_mesh(&mesh.vertices, normals, &mesh.triangles)
                     .map_err(|e| Error::bad_input(file, format!("not usable as a skin: {e}")))?;
             let params = crate::skin::SkinParams {
                 spacing: net.spacing,
@@ -333,7 +384,7 @@ pub fn import_mesh(
             });
             bar.finish_and_clear();
             format!(
-                    "imported {} as /skin/net ({:?}): {} nodes{}, {} springs, {} faces ({:.2}% of edges shared by two faces), median edge {:.3} mm; it covers z {:.1} to {:.1} mm and ends {}",
+                    "imported {} as /skin/net ({:?}): {} nodes{}, {} springs, {} faces ({:.2}% of edges shared by two faces), median edge {:.3} mm{remeshed}; it covers z {:.1} to {:.1} mm and ends {}",
                     file.display(),
                     model,
                     net.nodes.len(),

@@ -1,0 +1,196 @@
+//! Isotropic remeshing: a surface's triangles made near-equilateral at one edge length.
+//!
+//! Scanners' meshes (and iso-surfaces of voxel grids) hold slivers: on the VHF phantom's
+//! skin at 3 mm voxels 13 % of the triangles have an angle under 10° and 30 % under 20°.
+//! A spring net built on such triangles folds where it is bent (a sliver of 0.005 mm²
+//! turns over at the smallest push), so a skin taken from a mesh file is first remeshed.
+//!
+//! [`isotropic`] is the incremental remeshing of Botsch & Kobbelt ("A remeshing approach
+//! to multiresolution modeling", SGP 2004), as `baby_shark`'s `IncrementalRemesher`
+//! implements it: each round splits the edges longer than ⁴⁄₃·L at their middle,
+//! collapses those shorter than ⁴⁄₅·L, flips edges towards valence 6, relaxes every
+//! vertex tangentially towards its neighbours' centroid and projects it back onto the
+//! input surface (so the result stays on it). Boundary edges (an open rim) are kept.
+//! Single-threaded and free of hashing order: the same input gives the same mesh.
+
+use super::crop::Mesh;
+use super::vec3::{cross, dot, norm, sub};
+use baby_shark::exports::nalgebra::Vector3;
+use baby_shark::mesh::corner_table::CornerTableD;
+use baby_shark::mesh::traits::TriangleMesh;
+use baby_shark::remeshing::incremental::IncrementalRemesher;
+
+/// The remesher's median edge is this many times the length it is given (measured on
+/// skins of 5–25 k vertices at 1.8–3 mm: 1.12–1.14), so [`isotropic`] asks for
+/// `spacing / EDGE_GAIN` to give a median edge of `spacing`.
+pub const EDGE_GAIN: f64 = 1.13;
+
+/// Rounds of split, collapse, flip, relax and project.
+pub const ROUNDS: u16 = 10;
+
+/// The most triangles a remesh may make (about 1 GB of working memory in the remesher).
+pub const MAX_TRIANGLES: f64 = 8.0e6;
+
+/// The mesh remeshed to a median edge of about `spacing` (mm). Refuses a spacing that
+/// is not positive, one that would make more than [`MAX_TRIANGLES`], and a mesh that is
+/// not edge-manifold (the remesher's corner table needs each edge on at most two
+/// triangles, consistently oriented).
+pub fn isotropic(mesh: &Mesh, spacing: f64) -> Result<Mesh, String> {
+    if !(spacing > 0.0 && spacing.is_finite()) {
+        return Err(format!(
+            "spacing {spacing}: expected a positive length (mm)"
+        ));
+    }
+    let area = area(mesh);
+    // an equilateral triangle of edge L covers √3/4·L²
+    let want = area / (3f64.sqrt() / 4.0 * spacing * spacing);
+    if want > MAX_TRIANGLES {
+        return Err(format!(
+            "spacing {spacing} mm would make about {:.1} M triangles over the surface's {:.0} mm²; at most {:.0} M (choose a spacing of at least {:.2} mm)",
+            want / 1e6,
+            area,
+            MAX_TRIANGLES / 1e6,
+            (area / (3f64.sqrt() / 4.0 * MAX_TRIANGLES)).sqrt()
+        ));
+    }
+    let vertices: Vec<Vector3<f64>> = mesh
+        .vertices
+        .iter()
+        .map(|v| Vector3::new(v[0], v[1], v[2]))
+        .collect();
+    // triangles repeating a vertex (an STL's corners merged) have no surface
+    let faces: Vec<usize> = mesh
+        .triangles
+        .iter()
+        .filter(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2])
+        .flat_map(|t| t.map(|i| i as usize))
+        .collect();
+    // each directed edge once: no edge on three triangles, none between two that face
+    // opposite ways (the corner table would drop such a triangle without a word)
+    let mut directed: Vec<(usize, usize)> = faces
+        .chunks(3)
+        .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+        .collect();
+    directed.sort_unstable();
+    let repeated = directed.windows(2).any(|w| w[0] == w[1]);
+    let mut table = CornerTableD::from_vertex_and_face_slices(&vertices, &faces);
+    if repeated || table.faces().count() != faces.len() / 3 {
+        return Err(
+            "the mesh is not edge-manifold (an edge on three or more triangles, or two triangles facing opposite ways across one): it cannot be remeshed".into(),
+        );
+    }
+    IncrementalRemesher::new()
+        .with_iterations_count(ROUNDS)
+        .with_keep_boundary(true)
+        .remesh(&mut table, spacing / EDGE_GAIN);
+    // the vertices on a triangle, renumbered in order
+    let faces: Vec<_> = TriangleMesh::faces(&table).collect();
+    let used: std::collections::BTreeSet<_> = faces.iter().flatten().copied().collect();
+    let index: std::collections::BTreeMap<_, u32> = used
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| (v, i as u32))
+        .collect();
+    let vertices = used.iter().map(|&v| table.position(v)).collect();
+    let triangles = faces.iter().map(|f| f.map(|v| index[&v])).collect();
+    Ok(Mesh {
+        vertices,
+        triangles,
+    })
+}
+
+/// The mesh's surface area (mm²).
+pub fn area(mesh: &Mesh) -> f64 {
+    mesh.triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
+            0.5 * norm(cross(sub(b, a), sub(c, a)))
+        })
+        .sum()
+}
+
+/// Each triangle's smallest angle (degrees; 0 for a degenerate one).
+pub fn min_angles(mesh: &Mesh) -> Vec<f64> {
+    let angle = |p: [f64; 3], q: [f64; 3], r: [f64; 3]| {
+        let (u, v) = (sub(q, p), sub(r, p));
+        let d = norm(u) * norm(v);
+        if d > 0.0 {
+            (dot(u, v) / d).clamp(-1.0, 1.0).acos().to_degrees()
+        } else {
+            0.0
+        }
+    };
+    mesh.triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
+            angle(a, b, c).min(angle(b, c, a)).min(angle(c, a, b))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An icosphere's triangles squeezed into slivers along z (an ellipsoid of half-axes
+    /// 60, 40, 12: long thin triangles near the rim).
+    fn slivery() -> Mesh {
+        let mut m = Mesh::icosphere([0.0; 3], 1.0, 4);
+        for v in &mut m.vertices {
+            *v = [60.0 * v[0], 40.0 * v[1], 12.0 * v[2]];
+        }
+        m
+    }
+
+    #[test]
+    fn remeshed_triangles_are_near_equilateral_on_the_same_surface() {
+        let m = slivery();
+        let before = min_angles(&m);
+        let r = isotropic(&m, 3.0).unwrap();
+        let after = min_angles(&r);
+        let share = |a: &[f64]| a.iter().filter(|&&x| x < 20.0).count() as f64 / a.len() as f64;
+        assert!(share(&before) > 0.1, "the input has slivers");
+        assert!(share(&after) < 0.01, "{:.3} under 20°", share(&after));
+        // the median edge is the spacing asked for
+        let mut e: Vec<f64> = r
+            .triangles
+            .iter()
+            .map(|t| norm(sub(r.vertices[t[0] as usize], r.vertices[t[1] as usize])))
+            .collect();
+        e.sort_by(f64::total_cmp);
+        let med = e[e.len() / 2];
+        assert!((med - 3.0).abs() < 0.3, "median edge {med}");
+        // every vertex on the ellipsoid (the input's chords lie inside it by < 0.3 mm)
+        for v in &r.vertices {
+            let f = ((v[0] / 60.0).powi(2) + (v[1] / 40.0).powi(2) + (v[2] / 12.0).powi(2)).sqrt();
+            assert!((f - 1.0).abs() < 0.03, "{v:?} off the surface ({f})");
+        }
+        // closed, consistently oriented: the volume is the ellipsoid's within 1 %
+        let vol = crate::deform::volume(&r.vertices, &r.triangles);
+        let want = 4.0 / 3.0 * std::f64::consts::PI * 60.0 * 40.0 * 12.0;
+        assert!((vol / want - 1.0).abs() < 0.01, "{vol} vs {want}");
+        // deterministic
+        assert_eq!(isotropic(&m, 3.0).unwrap(), r);
+    }
+
+    #[test]
+    fn remeshing_refuses_what_it_cannot_do() {
+        let m = slivery();
+        assert!(isotropic(&m, 0.0).unwrap_err().contains("positive"));
+        assert!(isotropic(&m, 0.001).unwrap_err().contains("at most"));
+        // three triangles on one edge
+        let bad = Mesh {
+            vertices: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [0.0, -1.0, 0.0],
+                [0.0, 0.0, 1.0],
+            ],
+            triangles: vec![[0, 1, 2], [1, 0, 3], [0, 1, 4]],
+        };
+        assert!(isotropic(&bad, 0.5).unwrap_err().contains("manifold"));
+    }
+}
