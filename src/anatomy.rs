@@ -770,11 +770,19 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
                 -norm(sub(tip, q))
             };
             let need = min_fat(tip, q) - depth;
-            if need > 0.0 && pulled[e] + need <= MAX_PULL_BACK * full {
+            if need > 0.0 && pulled[e] + need <= (MAX_PULL_BACK * full).min(MAX_PULL_BACK_MM) {
                 if let Some(t) = pull_back(&out, at_end, need + 0.05) {
-                    out = t;
-                    pulled[e] += need + 0.05;
-                    moved = true;
+                    // kept only when the new tip lacks less (along a skin parallel to the
+                    // axis, pulling back gains nothing)
+                    let tip = t.axis.point(if at_end { t.length() } else { 0.0 });
+                    let (q, inside) = skin.project(tip);
+                    let d = norm(sub(tip, q));
+                    let after = min_fat(tip, q) - if inside { d } else { -d };
+                    if after < need {
+                        out = t;
+                        pulled[e] += need + 0.05;
+                        moved = true;
+                    }
                 }
             }
         }
@@ -785,8 +793,13 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
     Ok(out)
 }
 
-/// The most of a bone's length [`keep_inside_by`] takes off its tips (per end).
+/// The most of a bone's length [`keep_inside_by`] takes off its tips (per end), as a
+/// share of its length and in mm: a tip lacks a millimetre or two where the similarity
+/// carried a phalanx into a toe's tip; more is a bone running along the skin (bounded by
+/// the share alone, the VHF pipeline's fit gave a heel node a fat spring of 34 mm where a
+/// bone was 5 mm away).
 const MAX_PULL_BACK: f64 = 0.3;
+const MAX_PULL_BACK_MM: f64 = 4.0;
 
 /// The sweep with one end (`at_end`: the end of the axis, else its start) pulled back
 /// along the axis by `by` mm: the end ring moved towards its neighbour, rings dropped when
@@ -1159,10 +1172,7 @@ fn into_bones(c: [f64; 3], homes: &[&Sweep]) -> [f64; 3] {
     let a = s.axis.point(sv.clamp(d, s.length() - d));
     (1..=40)
         .map(|i| add(c, scale(sub(a, c), i as f64 / 40.0)))
-        .find(|&p| {
-            let (d, inside) = s.probe(p);
-            inside && d >= JOINT_DEPTH
-        })
+        .find(|&p| s.contains(p) && s.coarse_distance(p) >= JOINT_DEPTH)
         .unwrap_or(a)
 }
 
@@ -1228,7 +1238,7 @@ pub fn fat_springs(an: &Anatomy, nodes: &[[f64; 3]]) -> Fat {
                 let buried = surf.iter().enumerate().any(|(k, (_, o))| {
                     k != i && o.box_distance(beyond) < 3.0 && {
                         let (db, inside) = o.probe(beyond);
-                        db < 3.0 && inside && o.contains(a)
+                        db < 3.0 && inside && o.probe(a).1
                     }
                 });
                 if !buried {

@@ -220,7 +220,8 @@ fn check(
             "{label}: a calf muscle on a scan that ends below the knee"
         ));
     }
-    // measured, not yet asserted (issue 29 open): bones short of min_fat by up to 0.4 mm
+    // measured, not yet asserted (issue 29 open): the toes' phalanges up to 1 mm short
+    // of min_fat on the cut imports, up to 5.4 mm on the simulated captures
     let (short, at) = tissue_shortfall(&an, &env, &net.nodes);
     let head = format!(
         "{label:<60} {} nodes, fit {fit_s:.1} s; {}; tissue shortfall {short:.2} mm ({at})",

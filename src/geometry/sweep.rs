@@ -82,7 +82,7 @@ pub struct SweepSection {
     pub radii: Vec<f64>,
 }
 
-/// The rays [`Sweep::probe`] confirms an "inside" by: unit, off every axis and diagonal
+/// The rays [`Sweep::contains`] confirms an "inside" by: unit, off every axis and diagonal
 /// (so that a ray seldom grazes a ring's edge).
 const RAY_DIRECTIONS: [[f64; 3]; 3] = [
     [0.816_496_6, 0.408_248_3, 0.408_248_3],
@@ -285,27 +285,29 @@ impl Sweep {
     }
 
     /// Whether `q` is inside: by the dense query mesh (closed, outward; parry's
-    /// pseudo-normal test, an "inside" confirmed by [`Sweep::crossings`]), exact to its
-    /// chord error.
+    /// pseudo-normal test, [`Sweep::probe`]), an "inside" confirmed by casting rays: an
+    /// odd [`Sweep::crossings`] count along one fixed direction, or, when it is even,
+    /// along both of two others (a majority of the four tests, a tie counted outside).
+    /// The pseudo-normal test is wrong next to a notch whose rings pass through the axis
+    /// (degenerate triangles there: it called a skin node 13.9 mm outside a tarsal block
+    /// the fit had carved inside it, and the bend's contact step pulled that node into the
+    /// foot). Rays are cast only for an "inside"; a true one costs one ray.
     pub fn contains(&self, q: [f64; 3]) -> bool {
-        self.probe(q).1
+        let odd = |d: [f64; 3]| self.crossings(q, d) % 2 == 1;
+        let [d1, d2, d3] = RAY_DIRECTIONS;
+        self.probe(q).1 && (odd(d1) || (odd(d2) && odd(d3)))
     }
 
-    /// [`Sweep::coarse_distance`] and [`Sweep::contains`] from one projection. The
-    /// pseudo-normal test is wrong next to a notch whose rings pass through the axis
-    /// (degenerate triangles there: seen 14 mm outside a tarsal block carved by the fit),
-    /// so an "inside" is kept only when a ray cast from `q` agrees (an odd
-    /// [`Sweep::crossings`] count), or, when the first does not, the other two both do: a
-    /// majority of the four tests, a tie counted outside. Rays are cast only for an
-    /// "inside", and a true one costs one ray.
+    /// [`Sweep::coarse_distance`] and the pseudo-normal inside test from one projection
+    /// (fast, and wrong beside a carved notch: see [`Sweep::contains`]).
     pub fn probe(&self, q: [f64; 3]) -> (f64, bool) {
         let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
         let pr = self.bvh.project_local_point(qp, false);
         let p = pr.point;
-        let odd = |d: [f64; 3]| self.crossings(q, d) % 2 == 1;
-        let [d1, d2, d3] = RAY_DIRECTIONS;
-        let inside = pr.is_inside && (odd(d1) || (odd(d2) && odd(d3)));
-        (norm(sub(q, [p.x as f64, p.y as f64, p.z as f64])), inside)
+        (
+            norm(sub(q, [p.x as f64, p.y as f64, p.z as f64])),
+            pr.is_inside,
+        )
     }
 
     /// How many times the ray from `q` along `d` crosses the query mesh (each hit
@@ -777,9 +779,10 @@ mod tests {
             .collect();
         let sw = Sweep::new(control, sections, [-0.0015, 0.003, 1.0]).unwrap();
         let q = [-12.14, -61.51, 32.11];
-        let (d, inside) = sw.probe(q);
+        let (d, fooled) = sw.probe(q);
         assert!(d > 13.0, "{d}");
-        assert!(!inside && !sw.contains(q));
+        // the pseudo-normal test alone is fooled; the rays are not
+        assert!(fooled && !sw.contains(q));
         // it is outside by parity along every direction
         for dir in RAY_DIRECTIONS {
             assert_eq!(sw.crossings(q, dir) % 2, 0);
