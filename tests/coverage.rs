@@ -60,10 +60,8 @@ fn a_cropped_subject_is_cut_flat_and_its_skin_says_where_it_ends() {
         .unwrap()
         .read_skin()
         .unwrap();
-    let sliver = |m: &rangebody::geometry::crop::Mesh| {
-        let a = rangebody::geometry::remesh::min_angles(m);
-        a.iter().filter(|&&d| d < 20.0).count() as f64 / a.len() as f64
-    };
+    let sliver =
+        |m: &rangebody::geometry::crop::Mesh| rangebody::geometry::remesh::share_below(m, 20.0);
     let remeshed = rangebody::geometry::crop::Mesh {
         vertices: net.nodes.clone(),
         triangles: net.faces.clone(),

@@ -110,6 +110,12 @@ pub fn area(mesh: &Mesh) -> f64 {
         .sum()
 }
 
+/// The share of the triangles with an angle under `deg` degrees (0 for no triangles).
+pub fn share_below(mesh: &Mesh, deg: f64) -> f64 {
+    let a = min_angles(mesh);
+    a.iter().filter(|&&x| x < deg).count() as f64 / a.len().max(1) as f64
+}
+
 /// Each triangle's smallest angle (degrees; 0 for a degenerate one).
 pub fn min_angles(mesh: &Mesh) -> Vec<f64> {
     let angle = |p: [f64; 3], q: [f64; 3], r: [f64; 3]| {
@@ -147,12 +153,13 @@ mod tests {
     #[test]
     fn remeshed_triangles_are_near_equilateral_on_the_same_surface() {
         let m = slivery();
-        let before = min_angles(&m);
         let r = isotropic(&m, 3.0).unwrap();
-        let after = min_angles(&r);
-        let share = |a: &[f64]| a.iter().filter(|&&x| x < 20.0).count() as f64 / a.len() as f64;
-        assert!(share(&before) > 0.1, "the input has slivers");
-        assert!(share(&after) < 0.01, "{:.3} under 20°", share(&after));
+        assert!(share_below(&m, 20.0) > 0.1, "the input has slivers");
+        assert!(
+            share_below(&r, 20.0) < 0.01,
+            "{:.3} under 20°",
+            share_below(&r, 20.0)
+        );
         // the median edge is the spacing asked for
         let mut e: Vec<f64> = r
             .triangles

@@ -345,9 +345,7 @@ pub fn import_mesh(
                 None => (read, m.points.normals.as_deref(), String::new()),
                 Some(h) => {
                     let sliver = |x: &crate::geometry::crop::Mesh| {
-                        let a = crate::geometry::remesh::min_angles(x);
-                        100.0 * a.iter().filter(|&&d| d < 20.0).count() as f64
-                            / a.len().max(1) as f64
+                        100.0 * crate::geometry::remesh::share_below(x, 20.0)
                     };
                     let before = sliver(&read);
                     let r = crate::geometry::remesh::isotropic(&read, h).map_err(|e| {
