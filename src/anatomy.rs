@@ -695,6 +695,79 @@ fn keep_inside(s: &Sweep, skin: &SkinQuery, min_fat: f64) -> Result<Sweep, Strin
 /// The minimum tissue between a bone's surface point and its nearest skin point.
 type Minimum<'a> = &'a (dyn Fn([f64; 3], [f64; 3]) -> f64 + Sync);
 
+/// The thinnest a bone's section gets when [`keep_inside_by`] and [`keep_clear`] shrink it
+/// (mm).
+const RADIUS_FLOOR: f64 = 0.5;
+/// [`axis_inside`]'s walk: at most this many steps of at most this length (mm), each away
+/// from the nearest skin point, so that a thin toe's axis climbs to its middle, not through it.
+const AXIS_STEPS: usize = 10;
+const AXIS_STEP: f64 = 1.0;
+
+/// The axis moved into the skin where it runs nearer to it than [`RADIUS_FLOOR`] plus the
+/// region's minimum tissue, which no shrinking of the radii can mend: each such section's
+/// ring moved away from the nearest skin point to its axis point (on the envelope, or a
+/// skin net's node `nodes` inside it, which can lie a few millimetres deeper: the net cuts
+/// across a toe; `most` is the largest minimum) until that deep, in steps ([`AXIS_STEPS`]), kept only where it ends deeper than
+/// it began. On the simulated capture a phalanx carried by its bone's similarity into a
+/// toe's tip ran 1 mm out of the skin over its last 15 mm.
+fn axis_inside(
+    s: &Sweep,
+    skin: &SkinQuery,
+    nodes: &[[f64; 3]],
+    min_fat: Minimum,
+    most: f64,
+) -> Result<Sweep, String> {
+    // nodes farther than the largest minimum from the bone's box are never too near its axis
+    let nodes: Vec<[f64; 3]> = nodes
+        .iter()
+        .filter(|q| s.box_distance(**q) < most + RADIUS_FLOOR)
+        .copied()
+        .collect();
+    // (depth, the skin point it is measured from, its minimum tissue)
+    let depth = |c: [f64; 3]| {
+        let (q, inside) = skin.project(c);
+        let d = norm(sub(c, q));
+        let mut best = (if inside { d } else { -d }, q);
+        if inside {
+            for n in &nodes {
+                let dn = norm(sub(c, *n));
+                if dn < best.0 {
+                    best = (dn, *n);
+                }
+            }
+        }
+        (best.0, best.1, min_fat(c, best.1))
+    };
+    let mut rings = s.rings();
+    let mut moved = false;
+    for (ring, sec) in rings.iter_mut().zip(&s.sections) {
+        let c0 = s.frame(sec.s).0;
+        let (d0, _, m0) = depth(c0);
+        let mut c = c0;
+        for _ in 0..AXIS_STEPS {
+            let (d, q, m) = depth(c);
+            let need = m + RADIUS_FLOOR - d;
+            if need <= 0.0 {
+                break;
+            }
+            let inward = unit(if d >= 0.0 { sub(c, q) } else { sub(q, c) });
+            c = axpy(c, (need + 0.05).min(AXIS_STEP), inward);
+        }
+        let (d1, _, m1) = depth(c);
+        if c != c0 && m1 - d1 < m0 - d0 {
+            let shift = sub(c, c0);
+            for p in ring.iter_mut() {
+                *p = add(*p, shift);
+            }
+            moved = true;
+        }
+    }
+    if !moved {
+        return Ok(s.clone());
+    }
+    Sweep::from_rings(&rings, s.up, s.angles()).map_err(|e| e.to_string())
+}
+
 /// [`keep_inside`] with a minimum that varies over the skin ([`tissue::Regions`]).
 fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep, String> {
     let mut sections = s.sections.clone();
@@ -745,7 +818,7 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
         for (sec, sh) in sections.iter_mut().zip(&shrink) {
             for j in 0..m {
                 if sh[j] > 0.0 {
-                    sec.radii[j] = (sec.radii[j] - sh[j]).max(0.5);
+                    sec.radii[j] = (sec.radii[j] - sh[j]).max(RADIUS_FLOOR);
                     any = true;
                 }
             }
@@ -894,7 +967,7 @@ fn keep_clear(s: &Sweep, nodes: &[[f64; 3]], min_fat: Minimum, most: f64) -> Res
         for (sec, sh) in sections.iter_mut().zip(&shrink) {
             for j in 0..m {
                 if sh[j] > 0.0 {
-                    sec.radii[j] = (sec.radii[j] - sh[j]).max(0.5);
+                    sec.radii[j] = (sec.radii[j] - sh[j]).max(RADIUS_FLOOR);
                 }
             }
         }
@@ -1065,6 +1138,7 @@ pub fn fit_with(
                 )
             })?;
             let cut = s.sections.len() < rings;
+            let s = axis_inside(&s, skin, nodes, &minimum, most)?;
             let s = keep_inside_by(&s, skin, &minimum)?;
             let s = keep_clear(&s, nodes, &minimum, most)?;
             let part = Part {

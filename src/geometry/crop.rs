@@ -238,9 +238,13 @@ const FLAT_TOL: f64 = 0.5;
 /// A flat top of at least this area is a cut (mm²): a limb's section is thousands; the
 /// faces of a rounded surface within [`FLAT_TOL`] of its top, a few.
 const CAP_AREA: f64 = 100.0;
+/// A cap under at most this much surface (mm²) is still the top: a fused surface's stray
+/// voxel a millimetre above its cap (≈ 2 mm²); a rounded top gathers it within 0.1 mm.
+const SPUR_AREA: f64 = 25.0;
 
 /// Where a scan ends (see [`Coverage`]): boundary edges near its top make an open rim;
-/// near-horizontal faces at its top covering at least [`CAP_AREA`] make a cap.
+/// near-horizontal faces at its top covering at least [`CAP_AREA`] make a cap, a few stray
+/// faces above it (a fused surface's spur, at most [`SPUR_AREA`]) left out.
 pub fn coverage(mesh: &Mesh) -> Coverage {
     let v = &mesh.vertices;
     let (bottom, zmax) = v
@@ -272,22 +276,10 @@ pub fn coverage(mesh: &Mesh) -> Coverage {
             cap_area: 0.0,
         };
     }
-    let cap_area: f64 = mesh
-        .triangles
-        .iter()
-        .filter_map(|t| {
-            let [a, b, c] = t.map(|i| v[i as usize]);
-            if [a, b, c].iter().any(|p| p[2] < zmax - FLAT_TOL) {
-                return None;
-            }
-            let n = cross(sub(b, a), sub(c, a));
-            let l = norm(n);
-            (l > 0.0 && dot(n, [0.0, 0.0, 1.0]) > 0.99 * l).then_some(0.5 * l)
-        })
-        .sum();
+    let (top, cap_area) = flat_top(mesh, zmax);
     Coverage {
         bottom,
-        top: zmax,
+        top,
         ends: if cap_area >= CAP_AREA {
             Top::Cap
         } else {
@@ -295,6 +287,63 @@ pub fn coverage(mesh: &Mesh) -> Coverage {
         },
         cap_area,
     }
+}
+
+/// The highest flat top under at most [`SPUR_AREA`] of surface: (its height, the area of
+/// the upward faces within [`FLAT_TOL`] below it), the first of at least [`CAP_AREA`], else
+/// the highest point's (`zmax`). Each upward face's highest vertex is a candidate height h,
+/// from the top down; the faces wholly within [h − FLAT_TOL, h] are h's cap.
+fn flat_top(mesh: &Mesh, zmax: f64) -> (f64, f64) {
+    let v = &mesh.vertices;
+    // (lowest, highest vertex z, area, flat and facing up) of each face, highest first
+    let mut faces: Vec<(f64, f64, f64, bool)> = mesh
+        .triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| v[i as usize]);
+            let n = cross(sub(b, a), sub(c, a));
+            let l = norm(n);
+            let lo = a[2].min(b[2]).min(c[2]);
+            let hi = a[2].max(b[2]).max(c[2]);
+            (
+                lo,
+                hi,
+                0.5 * l,
+                l > 0.0 && dot(n, [0.0, 0.0, 1.0]) > 0.99 * l,
+            )
+        })
+        .collect();
+    faces.sort_by(|x, y| y.1.total_cmp(&x.1));
+    let cap = |h: f64| -> f64 {
+        faces
+            .iter()
+            .skip_while(|f| f.1 > h)
+            .take_while(|f| f.1 >= h - FLAT_TOL)
+            .filter(|f| f.3 && f.0 >= h - FLAT_TOL)
+            .map(|f| f.2)
+            .sum()
+    };
+    // the area of the faces higher than the current one, and of those at its height so far
+    let (mut above, mut tie) = (0.0, (f64::INFINITY, 0.0));
+    let mut last = f64::INFINITY;
+    for f in &faces {
+        if f.1 < tie.0 {
+            above += tie.1;
+            tie = (f.1, 0.0);
+        }
+        if above > SPUR_AREA {
+            break;
+        }
+        if f.3 && f.1 < last {
+            last = f.1;
+            let area = cap(f.1);
+            if area >= CAP_AREA {
+                return (f.1, area);
+            }
+        }
+        tie.1 += f.2;
+    }
+    (zmax, cap(zmax))
 }
 
 #[cfg(test)]
@@ -348,6 +397,45 @@ mod tests {
         let whole = coverage(&s);
         assert_eq!(whole.ends, Top::Closed, "{whole:?}");
         assert!((whole.top - r).abs() < 1e-9);
+    }
+
+    /// A fused surface's cap with a stray voxel above it (the simulated capture's leg cut at
+    /// 250 mm: 2 mm² a millimetre above a 560 mm² top) is still a cap, at its own height.
+    #[test]
+    fn a_spur_above_a_cap_leaves_it_a_cap() {
+        let s = Mesh::icosphere([0.0; 3], 50.0, 4);
+        let h = 15.0;
+        let mut c = crop_above(&s, h, true);
+        let clean = coverage(&c);
+        // a small closed tetrahedron floating 0.3–1.5 mm above the cap
+        let b = c.vertices.len() as u32;
+        c.vertices.extend([
+            [0.0, 0.0, h + 0.3],
+            [1.5, 0.0, h + 0.3],
+            [0.0, 1.5, h + 0.3],
+            [0.3, 0.3, h + 1.5],
+        ]);
+        c.triangles
+            .extend([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]].map(|t| t.map(|i| b + i)));
+        let spur = coverage(&c);
+        assert_eq!(spur.ends, Top::Cap, "{spur:?}");
+        assert_eq!(spur.top, clean.top);
+        assert!(
+            (spur.cap_area - clean.cap_area).abs() < 1e-9,
+            "{spur:?} vs {clean:?}"
+        );
+        // a larger blob above is surface, not a spur: the top is where the surface closes
+        let mut tall = c.clone();
+        let b = tall.vertices.len() as u32;
+        tall.vertices.extend([
+            [-10.0, -10.0, h + 0.3],
+            [10.0, -10.0, h + 0.3],
+            [0.0, 10.0, h + 0.3],
+            [0.0, 0.0, h + 8.0],
+        ]);
+        tall.triangles
+            .extend([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]].map(|t| t.map(|i| b + i)));
+        assert_eq!(coverage(&tall).ends, Top::Closed);
     }
 
     /// The analytic phantom's leg, cut as foot and leg scanners cut: a cap at the cut,
