@@ -742,9 +742,8 @@ impl<'a> Body<'a> {
         })
     }
 
-    /// Skin nodes with fat inside a bone posed by `jt`: (fat spring, a point 0.5 mm (or the
-    /// node's clearance at rest, when less) outside the bone's surface nearest the node),
-    /// tested in each bone's rest frame.
+    /// Skin nodes with fat inside a bone posed by `jt`: (fat spring, a point 0.5 mm outside
+    /// the bone's surface nearest the node), tested in each bone's rest frame.
     fn inside_bones(&self, x: &[[f64; 3]], jt: &[Isometry3<f64>]) -> Vec<(usize, [f64; 3])> {
         let fat = &self.anatomy.fat;
         let to_rest: Vec<Isometry3<f64>> = self
@@ -780,12 +779,8 @@ impl<'a> Body<'a> {
                     if (0..3).any(|k| y[k] < lo[k] || y[k] > hi[k]) || !bone.sweep.contains(y) {
                         continue;
                     }
-                    // out to 0.5 mm above the surface, or to where it was at rest when
-                    // nearer (else a node the fit left 0.2 mm from a phalanx comes back
-                    // from a bend 0.3 mm off its rest)
                     let (a, d) = bone.sweep.nearest(y);
-                    let above = d0.clamp(0.05, 0.5);
-                    let out = add(a, scale(sub(a, y), above / d.max(1e-9)));
+                    let out = add(a, scale(sub(a, y), 0.5 / d.max(1e-9)));
                     let t = self.bone_joint[b]
                         .map(|j| jt[j])
                         .unwrap_or_else(Isometry3::identity);

@@ -109,6 +109,10 @@ pub struct Sweep {
 /// Ring spacing of the dense query mesh (mm); it has four times the sweep's angles.
 const QUERY_RING_MM: f64 = 1.0;
 
+/// [`Sweep::nearest`] stops at a surface point no farther than the dense mesh's nearest
+/// point plus this (mm): float noise where the mesh touches the surface.
+const NEAR_ENOUGH: f64 = 1e-6;
+
 impl Sweep {
     /// Sweeps `sections` (by arc length `s`, all with the same number of radii ≥ 8, each
     /// radius positive) along the natural spline through `control`; the frame's first normal starts
@@ -489,6 +493,15 @@ impl Sweep {
             }
         };
         let mut raw = best.0 == coarse;
+        // the mesh is within its chord error ε of the surface, so no surface point is nearer
+        // than dc − ε: a point of the surface no farther than dc (a cap's, or a start's once
+        // refined) is within ε of the nearest, and the search stops there (the caps first: on
+        // one, no start on the side converges, and the searches below are long)
+        let dc = norm(sub(q, coarse));
+        let on_caps = self.nearer_on_caps(q, (coarse, f64::INFINITY));
+        if on_caps.1 <= dc + NEAR_ENOUGH {
+            return on_caps;
+        }
         // starts (s, φ): the coarse point's axis arc length and angle in its frame, and
         // 0.7 mm either side (near an end the nearest axis point can mislead)
         let (s0, _) = self.axis.nearest(coarse);
@@ -545,6 +558,7 @@ impl Sweep {
                 let (d0, d1) = ((c * g0 - b * g1) / det, (a * g1 - b * g0) / det);
                 let mut step = 1.0;
                 let mut moved = false;
+                let before = dist;
                 while step > 1e-4 {
                     let (s2, p2) = ((s - step * d0).clamp(0.0, len), phi - step * d1);
                     let d2 = norm(sub(self.surface_point(s2, p2), q));
@@ -554,73 +568,37 @@ impl Sweep {
                     }
                     step *= 0.5;
                 }
-                if !moved || (d0.abs() < 1e-9 && d1.abs() < 1e-10) {
+                // converged: no step, a negligible one, or one gaining under a nanometre
+                if !moved || (d0.abs() < 1e-9 && d1.abs() < 1e-10) || before - dist < 1e-6 * 1e-3 {
                     break;
                 }
             }
             let p = self.surface_point(s, phi);
             let d = norm(sub(q, p));
-            // the refined point is on the surface; the mesh's is off it by up to its chord error
             // a refined point lies on the surface; the raw mesh point is off it by up to
             // the mesh's chord error, so it yields to one nearly as near
             if d < best.1 + if raw { 0.02 } else { 1e-9 } {
                 best = (p, d);
                 raw = false;
             }
+            if !raw && best.1 <= dc + NEAR_ENOUGH {
+                return self.nearer_on_caps(q, best);
+            }
         }
         if raw {
             // rare: no start converged near the mesh point; search the surface about it
             let (s0, _) = self.axis.nearest(coarse);
-            let len = self.length();
-            let mut sv = (s0 - 3.0).max(0.0);
-            let mut found = (f64::INFINITY, [0.0; 3]);
-            while sv <= (s0 + 3.0).min(len) {
-                for j in 0..512 {
-                    let p = self.surface_point(sv, 2.0 * PI * j as f64 / 512.0);
-                    let d = norm(sub(q, p));
-                    if d < found.0 {
-                        found = (d, p);
-                    }
-                }
-                sv += 0.05;
-            }
-            if found.0 < best.1 + 0.05 {
-                best = (found.1, found.0);
+            let (d, sv, phi) = self.grid_search(q, s0 - 3.0, s0 + 3.0);
+            if d < best.1 + 0.05 {
+                best = (self.surface_point(sv, phi), d);
                 raw = false;
             }
         }
         if raw && !matches!(feature, parry3d::shape::FeatureId::Face(_)) {
             // the mesh point is on an edge or a vertex (no triangle to take parameters
-            // from): search the whole surface, then polish
-            let len = self.length();
-            let mut found = (f64::INFINITY, 0.0, 0.0);
-            let mut sv = 0.0;
-            while sv <= len {
-                for j in 0..256 {
-                    let phi = 2.0 * PI * j as f64 / 256.0;
-                    let d = norm(sub(q, self.surface_point(sv, phi)));
-                    if d < found.0 {
-                        found = (d, sv, phi);
-                    }
-                }
-                sv += 0.25;
-            }
-            let (mut sv, mut phi) = (found.1, found.2);
-            let mut step = (0.25, 2.0 * PI / 256.0);
-            for _ in 0..30 {
-                let mut moved = false;
-                for (ds, dp) in [(step.0, 0.0), (-step.0, 0.0), (0.0, step.1), (0.0, -step.1)] {
-                    let (s2, p2) = ((sv + ds).clamp(0.0, len), phi + dp);
-                    let d = norm(sub(q, self.surface_point(s2, p2)));
-                    if d < found.0 {
-                        (found.0, sv, phi, moved) = (d, s2, p2, true);
-                    }
-                }
-                if !moved {
-                    step = (step.0 * 0.5, step.1 * 0.5);
-                }
-            }
-            best = (self.surface_point(sv, phi), found.0);
+            // from): search the whole surface
+            let (d, sv, phi) = self.grid_search(q, 0.0, self.length());
+            best = (self.surface_point(sv, phi), d);
             raw = false;
         }
         if raw {
@@ -656,8 +634,49 @@ impl Sweep {
                 }
             }
         }
-        // the flat caps, exactly: the point's foot on each cap plane, kept within the
-        // end section's contour
+        self.nearer_on_caps(q, best)
+    }
+
+    /// The nearest point to `q` of the side between arc lengths `lo` and `hi` (clamped to
+    /// the axis), by a grid (0.25 mm × 128 angles) polished by a pattern search that halves
+    /// its steps: (distance, s, φ).
+    fn grid_search(&self, q: [f64; 3], lo: f64, hi: f64) -> (f64, f64, f64) {
+        let len = self.length();
+        let (lo, hi) = (lo.max(0.0), hi.min(len));
+        let m = 128;
+        let mut found = (f64::INFINITY, lo, 0.0);
+        let mut sv = lo;
+        while sv <= hi {
+            for j in 0..m {
+                let phi = 2.0 * PI * j as f64 / m as f64;
+                let d = norm(sub(q, self.surface_point(sv, phi)));
+                if d < found.0 {
+                    found = (d, sv, phi);
+                }
+            }
+            sv += 0.25;
+        }
+        let (mut d0, mut sv, mut phi) = found;
+        let mut step = (0.25, 2.0 * PI / m as f64);
+        for _ in 0..40 {
+            let mut moved = false;
+            for (ds, dp) in [(step.0, 0.0), (-step.0, 0.0), (0.0, step.1), (0.0, -step.1)] {
+                let (s2, p2) = ((sv + ds).clamp(lo, hi), phi + dp);
+                let d = norm(sub(q, self.surface_point(s2, p2)));
+                if d < d0 {
+                    (d0, sv, phi, moved) = (d, s2, p2, true);
+                }
+            }
+            if !moved {
+                step = (step.0 * 0.5, step.1 * 0.5);
+            }
+        }
+        (d0, sv, phi)
+    }
+
+    /// `best`, or the nearest point of the flat end caps when nearer: the point's foot on
+    /// each cap plane, kept within the end section's contour.
+    fn nearer_on_caps(&self, q: [f64; 3], mut best: ([f64; 3], f64)) -> ([f64; 3], f64) {
         let len = self.length();
         for se in [0.0, len] {
             let (o, t, n, b) = self.frame(se);
