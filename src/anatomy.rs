@@ -492,13 +492,14 @@ impl SkinQuery {
 
     /// Signed distance to the skin: positive inside.
     pub fn depth(&self, p: [f64; 3]) -> f64 {
+        self.depth_from(p).0
+    }
+
+    /// [`SkinQuery::depth`] and the nearest skin point it is measured from.
+    pub fn depth_from(&self, p: [f64; 3]) -> (f64, [f64; 3]) {
         let (q, inside) = self.project(p);
         let d = norm(sub(p, q));
-        if inside {
-            d
-        } else {
-            -d
-        }
+        (if inside { d } else { -d }, q)
     }
 
     /// The distance from `o` along unit `d` to the skin.
@@ -707,8 +708,8 @@ const AXIS_STEP: f64 = 1.0;
 /// region's minimum tissue, which no shrinking of the radii can mend: each such section's
 /// ring moved away from the nearest skin point to its axis point (on the envelope, or a
 /// skin net's node `nodes` inside it, which can lie a few millimetres deeper: the net cuts
-/// across a toe; `most` is the largest minimum) until that deep, in steps ([`AXIS_STEPS`]), kept only where it ends deeper than
-/// it began. On the simulated capture a phalanx carried by its bone's similarity into a
+/// across a toe; `most` is the largest minimum) until that deep, in steps ([`AXIS_STEPS`]),
+/// kept only where it ends deeper than it began. On the simulated capture a phalanx carried by its bone's similarity into a
 /// toe's tip ran 1 mm out of the skin over its last 15 mm.
 fn axis_inside(
     s: &Sweep,
@@ -725,10 +726,8 @@ fn axis_inside(
         .collect();
     // (depth, the skin point it is measured from, its minimum tissue)
     let depth = |c: [f64; 3]| {
-        let (q, inside) = skin.project(c);
-        let d = norm(sub(c, q));
-        let mut best = (if inside { d } else { -d }, q);
-        if inside {
+        let mut best = skin.depth_from(c);
+        if best.0 >= 0.0 {
             for n in &nodes {
                 let dn = norm(sub(c, *n));
                 if dn < best.0 {
@@ -792,12 +791,7 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
                 for j2 in 0..2 * m {
                     let phi = std::f64::consts::PI * j2 as f64 / m as f64;
                     let b = cur.surface_point(sv, phi);
-                    let (q, inside) = skin.project(b);
-                    let depth = if inside {
-                        norm(sub(b, q))
-                    } else {
-                        -norm(sub(b, q))
-                    };
+                    let (depth, q) = skin.depth_from(b);
                     let min_fat = min_fat(b, q);
                     if depth >= min_fat {
                         continue;
@@ -836,21 +830,15 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
         let mut moved = false;
         for (e, at_end) in [(0, false), (1, true)] {
             let tip = out.axis.point(if at_end { out.length() } else { 0.0 });
-            let (q, inside) = skin.project(tip);
-            let depth = if inside {
-                norm(sub(tip, q))
-            } else {
-                -norm(sub(tip, q))
-            };
+            let (depth, q) = skin.depth_from(tip);
             let need = min_fat(tip, q) - depth;
             if need > 0.0 && pulled[e] + need <= (MAX_PULL_BACK * full).min(MAX_PULL_BACK_MM) {
                 if let Some(t) = pull_back(&out, at_end, need + 0.05) {
                     // kept only when the new tip lacks less (along a skin parallel to the
                     // axis, pulling back gains nothing)
                     let tip = t.axis.point(if at_end { t.length() } else { 0.0 });
-                    let (q, inside) = skin.project(tip);
-                    let d = norm(sub(tip, q));
-                    let after = min_fat(tip, q) - if inside { d } else { -d };
+                    let (d, q) = skin.depth_from(tip);
+                    let after = min_fat(tip, q) - d;
                     if after < need {
                         out = t;
                         pulled[e] += need + 0.05;
