@@ -316,7 +316,10 @@ pub fn views(
 }
 
 /// A floor under the subject: the 1 mm slice among the lowest tenth of the points' heights
-/// that holds the most points, if it holds at least 5 % of all.
+/// that holds the most points, if it stands out: at least [`FLOOR_SHARE`] of all the points
+/// and [`FLOOR_PEAK`] times the median slice of that tenth. (A floor seen around a foot
+/// holds 4–7 % of a capture's points, the 1 mm slices above it about 0.1–0.5 % each; a 5 % share
+/// alone, the rule before, missed one foot's floor at 4.96 %.)
 pub fn detect_floor(zs: &mut [f32]) -> Option<f64> {
     if zs.len() < 100 {
         return None;
@@ -324,15 +327,57 @@ pub fn detect_floor(zs: &mut [f32]) -> Option<f64> {
     zs.sort_by(f32::total_cmp);
     let (lo, hi) = (zs[0] as f64, zs[zs.len() - 1] as f64);
     let top = lo + 0.1 * (hi - lo);
-    let mut best = (0usize, lo);
+    let count = |z: f64| {
+        zs.partition_point(|&v| (v as f64) < z + 0.5)
+            - zs.partition_point(|&v| (v as f64) < z - 0.5)
+    };
+    let mut slices = Vec::new();
     let mut z = lo;
     while z <= top {
-        let a = zs.partition_point(|&v| (v as f64) < z - 0.5);
-        let b = zs.partition_point(|&v| (v as f64) < z + 0.5);
-        if b - a > best.0 {
-            best = (b - a, z);
-        }
+        slices.push((count(z), z));
         z += 0.5;
     }
-    (best.0 * 20 >= zs.len()).then_some(best.1)
+    let best = *slices.iter().max_by_key(|s| s.0)?;
+    // the median of the disjoint 1 mm slices (every other one)
+    let mut each: Vec<usize> = slices.iter().step_by(2).map(|s| s.0).collect();
+    each.sort_unstable();
+    let median = each[each.len() / 2];
+    (best.0 as f64 >= FLOOR_SHARE * zs.len() as f64 && best.0 >= FLOOR_PEAK * median.max(1))
+        .then_some(best.1)
+}
+
+/// [`detect_floor`]: the share of all points a floor's slice holds at least.
+const FLOOR_SHARE: f64 = 0.01;
+/// [`detect_floor`]: a floor's slice holds at least this many times the median slice.
+const FLOOR_PEAK: usize = 5;
+
+#[cfg(test)]
+mod tests {
+    use super::detect_floor;
+
+    /// Heights of a capture: `n` subject points spread evenly over 0–250 mm (a leg cut at
+    /// 250 mm), and a floor at z = 0 holding `share` of all the points (±0.1 mm).
+    fn capture(n: usize, share: f64) -> Vec<f32> {
+        let mut z: Vec<f32> = (0..n).map(|i| 250.0 * i as f32 / n as f32).collect();
+        let floor = (share / (1.0 - share) * n as f64) as usize;
+        z.extend((0..floor).map(|i| 0.2 * (i as f32 / floor as f32) - 0.1));
+        z
+    }
+
+    #[test]
+    fn a_floor_that_stands_out_is_found_at_its_height() {
+        for share in [0.0496, 0.02, 0.3] {
+            let f = detect_floor(&mut capture(200_000, share));
+            assert!(f.is_some_and(|f| f.abs() <= 0.5), "{share}: {f:?}");
+        }
+    }
+
+    #[test]
+    fn no_floor_under_a_subject_without_one() {
+        assert_eq!(detect_floor(&mut capture(200_000, 0.0)), None);
+        // a slight excess at the bottom (a subject's rounded underside) is not a floor
+        let mut z = capture(200_000, 0.0);
+        z.extend((0..3000).map(|i| 2.0 * i as f32 / 3000.0));
+        assert_eq!(detect_floor(&mut z), None);
+    }
 }
