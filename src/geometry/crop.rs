@@ -238,13 +238,18 @@ const FLAT_TOL: f64 = 0.5;
 /// A flat top of at least this area is a cut (mm²): a limb's section is thousands; the
 /// faces of a rounded surface within [`FLAT_TOL`] of its top, a few.
 const CAP_AREA: f64 = 100.0;
-/// A cap under at most this much surface (mm²) is still the top: a fused surface's stray
-/// voxel a millimetre above its cap (≈ 2 mm²); a rounded top gathers it within 0.1 mm.
-const SPUR_AREA: f64 = 25.0;
+/// How deep below the highest point the top's flatness is judged (mm).
+const DOME_DEPTH: f64 = 6.0;
+/// A top is a cut when at least this share of the surface within [`DOME_DEPTH`] of its
+/// highest point is flat and faces up: a capped cut (its cap against the sides' band) and a
+/// fusion's voxel terraces over a cut no camera saw (the simulated leg cut at 250 mm: 64 %)
+/// have most; a rounded end has little (the VHF phantom's fused top 18 %, a ball 8 %).
+const FLAT_SHARE: f64 = 0.4;
 
-/// Where a scan ends (see [`Coverage`]): boundary edges near its top make an open rim;
-/// near-horizontal faces at its top covering at least [`CAP_AREA`] make a cap, a few stray
-/// faces above it (a fused surface's spur, at most [`SPUR_AREA`]) left out.
+/// Where a scan ends (see [`Coverage`]): boundary edges near its top make an open rim; a
+/// top mostly flat ([`FLAT_SHARE`]) with a level of near-horizontal faces covering at
+/// least [`CAP_AREA`] is a cap, at the highest such level (a stray voxel or a fusion's
+/// terraces above a cap leave it a cap); anything else is closed.
 pub fn coverage(mesh: &Mesh) -> Coverage {
     let v = &mesh.vertices;
     let (bottom, zmax) = v
@@ -276,26 +281,35 @@ pub fn coverage(mesh: &Mesh) -> Coverage {
             cap_area: 0.0,
         };
     }
-    let (top, cap_area) = flat_top(mesh, zmax);
-    Coverage {
-        bottom,
-        top,
-        ends: if cap_area >= CAP_AREA {
-            Top::Cap
-        } else {
-            Top::Closed
-        },
-        cap_area,
+    let faces = top_faces(mesh);
+    let (flat, all) = faces
+        .iter()
+        .filter(|f| f.1 >= zmax - DOME_DEPTH)
+        .fold((0.0, 0.0), |(a, b), f| {
+            (a + if f.3 { f.2 } else { 0.0 }, b + f.2)
+        });
+    let (top, cap_area) = flat_top(&faces);
+    if cap_area >= CAP_AREA && flat >= FLAT_SHARE * all {
+        Coverage {
+            bottom,
+            top,
+            ends: Top::Cap,
+            cap_area,
+        }
+    } else {
+        Coverage {
+            bottom,
+            top: zmax,
+            ends: Top::Closed,
+            cap_area: cap_at(&faces, zmax),
+        }
     }
 }
 
-/// The highest flat top under at most [`SPUR_AREA`] of surface: (its height, the area of
-/// the upward faces within [`FLAT_TOL`] below it), the first of at least [`CAP_AREA`], else
-/// the highest point's (`zmax`). Each upward face's highest vertex is a candidate height h,
-/// from the top down; the faces wholly within [h − FLAT_TOL, h] are h's cap.
-fn flat_top(mesh: &Mesh, zmax: f64) -> (f64, f64) {
+/// Each face's (lowest vertex z, highest vertex z, area, flat and facing up), highest
+/// first.
+fn top_faces(mesh: &Mesh) -> Vec<(f64, f64, f64, bool)> {
     let v = &mesh.vertices;
-    // (lowest, highest vertex z, area, flat and facing up) of each face, highest first
     let mut faces: Vec<(f64, f64, f64, bool)> = mesh
         .triangles
         .iter()
@@ -314,36 +328,36 @@ fn flat_top(mesh: &Mesh, zmax: f64) -> (f64, f64) {
         })
         .collect();
     faces.sort_by(|x, y| y.1.total_cmp(&x.1));
-    let cap = |h: f64| -> f64 {
-        faces
-            .iter()
-            .skip_while(|f| f.1 > h)
-            .take_while(|f| f.1 >= h - FLAT_TOL)
-            .filter(|f| f.3 && f.0 >= h - FLAT_TOL)
-            .map(|f| f.2)
-            .sum()
-    };
-    // the area of the faces higher than the current one, and of those at its height so far
-    let (mut above, mut tie) = (0.0, (f64::INFINITY, 0.0));
+    faces
+}
+
+/// The area of the upward flat faces wholly within [h − [`FLAT_TOL`], h].
+fn cap_at(faces: &[(f64, f64, f64, bool)], h: f64) -> f64 {
+    faces
+        .iter()
+        .skip_while(|f| f.1 > h)
+        .take_while(|f| f.1 >= h - FLAT_TOL)
+        .filter(|f| f.3 && f.0 >= h - FLAT_TOL)
+        .map(|f| f.2)
+        .sum()
+}
+
+/// The highest flat level ([`top_faces`], highest first): (its height, [`cap_at`] it), the
+/// first of at least [`CAP_AREA`] from the top down (each upward face's highest vertex a
+/// candidate); (the highest point, its area) when none has that much.
+fn flat_top(faces: &[(f64, f64, f64, bool)]) -> (f64, f64) {
     let mut last = f64::INFINITY;
-    for f in &faces {
-        if f.1 < tie.0 {
-            above += tie.1;
-            tie = (f.1, 0.0);
-        }
-        if above > SPUR_AREA {
-            break;
-        }
+    for f in faces {
         if f.3 && f.1 < last {
             last = f.1;
-            let area = cap(f.1);
+            let area = cap_at(faces, f.1);
             if area >= CAP_AREA {
                 return (f.1, area);
             }
         }
-        tie.1 += f.2;
     }
-    (zmax, cap(zmax))
+    let zmax = faces.first().map_or(0.0, |f| f.1);
+    (zmax, cap_at(faces, zmax))
 }
 
 #[cfg(test)]
@@ -424,18 +438,62 @@ mod tests {
             (spur.cap_area - clean.cap_area).abs() < 1e-9,
             "{spur:?} vs {clean:?}"
         );
-        // a larger blob above is surface, not a spur: the top is where the surface closes
+        // a low terraced dome over it (a fusion's voxels over a cut no camera saw: discs
+        // 1 mm apart, each 8 mm narrower, a 90 mm² stray blob on the highest) leaves the
+        // cap a cap, at its highest terrace
+        let mut terraced = c.clone();
+        for k in 1..=4 {
+            disc(&mut terraced, 40.0 - 8.0 * k as f64, h + k as f64);
+        }
+        let b = terraced.vertices.len() as u32;
+        terraced.vertices.extend([
+            [0.0, 0.0, h + 4.3],
+            [7.0, 0.0, h + 4.3],
+            [0.0, 7.0, h + 4.3],
+            [1.0, 1.0, h + 9.0],
+        ]);
+        terraced
+            .triangles
+            .extend([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]].map(|t| t.map(|i| b + i)));
+        let t = coverage(&terraced);
+        assert_eq!(t.ends, Top::Cap, "{t:?}");
+        assert!((t.top - (h + 4.0)).abs() < 1e-9, "{t:?}");
+        // a tall rounded end over it (a cone 40 mm high) is surface: closed
         let mut tall = c.clone();
         let b = tall.vertices.len() as u32;
-        tall.vertices.extend([
-            [-10.0, -10.0, h + 0.3],
-            [10.0, -10.0, h + 0.3],
-            [0.0, 10.0, h + 0.3],
-            [0.0, 0.0, h + 8.0],
-        ]);
-        tall.triangles
-            .extend([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]].map(|t| t.map(|i| b + i)));
-        assert_eq!(coverage(&tall).ends, Top::Closed);
+        let n = 48u32;
+        for k in 0..n {
+            let a = std::f64::consts::TAU * k as f64 / n as f64;
+            tall.vertices
+                .push([40.0 * a.cos(), 40.0 * a.sin(), h + 0.3]);
+        }
+        tall.vertices.push([0.0, 0.0, h + 40.0]);
+        tall.vertices.push([0.0, 0.0, h + 0.3]);
+        for k in 0..n {
+            let j = (k + 1) % n;
+            tall.triangles.push([b + k, b + j, b + n]);
+            tall.triangles.push([b + j, b + k, b + n + 1]);
+        }
+        let t = coverage(&tall);
+        assert_eq!(t.ends, Top::Closed, "{t:?}");
+    }
+
+    /// A flat disc of radius `r` at height `z` facing up (its underside 0.01 mm below,
+    /// facing down).
+    fn disc(m: &mut Mesh, r: f64, z: f64) {
+        let b = m.vertices.len() as u32;
+        let n = 48u32;
+        for k in 0..n {
+            let a = std::f64::consts::TAU * k as f64 / n as f64;
+            m.vertices.push([r * a.cos(), r * a.sin(), z]);
+        }
+        m.vertices.push([0.0, 0.0, z]);
+        m.vertices.push([0.0, 0.0, z - 0.01]);
+        for k in 0..n {
+            let j = (k + 1) % n;
+            m.triangles.push([b + k, b + j, b + n]);
+            m.triangles.push([b + j, b + k, b + n + 1]);
+        }
     }
 
     /// The analytic phantom's leg, cut as foot and leg scanners cut: a cap at the cut,
