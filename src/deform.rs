@@ -39,6 +39,10 @@ const CLEARANCE_CAP: f64 = 30.0;
 
 /// A contact spring's constant, relative to the fat's.
 const CONTACT_STIFFNESS: f64 = 25.0;
+/// A caught node is pulled this far outside the bone (mm), or to its rest clearance where
+/// that is nearer, but never nearer than [`CONTACT_NEAREST`].
+const CONTACT_OUT: f64 = 0.5;
+const CONTACT_NEAREST: f64 = 0.1;
 
 /// A rigid transform as rows of [R | t].
 pub type Rigid = [[f64; 4]; 3];
@@ -742,8 +746,9 @@ impl<'a> Body<'a> {
         })
     }
 
-    /// Skin nodes with fat inside a bone posed by `jt`: (fat spring, a point 0.5 mm outside
-    /// the bone's surface nearest the node), tested in each bone's rest frame.
+    /// Skin nodes with fat inside a bone posed by `jt`: (fat spring, a point outside the
+    /// bone's surface nearest the node: its rest clearance within [`CONTACT_NEAREST`] …
+    /// [`CONTACT_OUT`]), tested in each bone's rest frame.
     fn inside_bones(&self, x: &[[f64; 3]], jt: &[Isometry3<f64>]) -> Vec<(usize, [f64; 3])> {
         let fat = &self.anatomy.fat;
         let to_rest: Vec<Isometry3<f64>> = self
@@ -779,8 +784,11 @@ impl<'a> Body<'a> {
                     if (0..3).any(|k| y[k] < lo[k] || y[k] > hi[k]) || !bone.sweep.contains(y) {
                         continue;
                     }
+                    // out to where it was at rest, if that was nearer than the usual
+                    // 0.5 mm (else the skin cannot come back), never nearer than 0.1 mm
                     let (a, d) = bone.sweep.nearest(y);
-                    let out = add(a, scale(sub(a, y), 0.5 / d.max(1e-9)));
+                    let gap = d0.clamp(CONTACT_NEAREST, CONTACT_OUT);
+                    let out = add(a, scale(sub(a, y), gap / d.max(1e-9)));
                     let t = self.bone_joint[b]
                         .map(|j| jt[j])
                         .unwrap_or_else(Isometry3::identity);
