@@ -709,8 +709,11 @@ const AXIS_STEP: f64 = 1.0;
 /// ring moved away from the nearest skin point to its axis point (on the envelope, or a
 /// skin net's node `nodes` inside it, which can lie a few millimetres deeper: the net cuts
 /// across a toe; `most` is the largest minimum) until that deep, in steps ([`AXIS_STEPS`]),
-/// kept only where it ends deeper than it began. On the simulated capture a phalanx carried by its bone's similarity into a
-/// toe's tip ran 1 mm out of the skin over its last 15 mm.
+/// kept only where it ends deeper than it began. The axis is tried at each section and at
+/// a quarter, half and three quarters of the way to the next; a ring moves by the largest
+/// shift of the points it carries. On the simulated capture a phalanx carried by its
+/// bone's similarity into a toe's tip ran 1 mm out of the skin over its last 15 mm, and a
+/// net's pit between two sections of the fifth metatarsal's base came within 0.1 mm of it.
 fn axis_inside(
     s: &Sweep,
     skin: &SkinQuery,
@@ -737,32 +740,56 @@ fn axis_inside(
         }
         (best.0, best.1, min_fat(c, best.1))
     };
-    let mut rings = s.rings();
-    let mut moved = false;
-    for (ring, sec) in rings.iter_mut().zip(&s.sections) {
-        let c0 = s.frame(sec.s).0;
-        let (d0, _, m0) = depth(c0);
-        let mut c = c0;
-        for _ in 0..AXIS_STEPS {
-            let (d, q, m) = depth(c);
-            let need = m + RADIUS_FLOOR - d;
-            if need <= 0.0 {
-                break;
+    // the axis at each section and a quarter, a half and three quarters of the way to the
+    // next (a net's pit between two sections 7 mm apart), with the sections it moves
+    let secs = &s.sections;
+    let mut samples: Vec<(f64, usize, usize)> = Vec::new();
+    for k in 0..secs.len() {
+        samples.push((secs[k].s, k, k));
+        if k + 1 < secs.len() {
+            for f in [0.25, 0.5, 0.75] {
+                samples.push((secs[k].s + f * (secs[k + 1].s - secs[k].s), k, k + 1));
             }
-            let inward = unit(if d >= 0.0 { sub(c, q) } else { sub(q, c) });
-            c = axpy(c, (need + 0.05).min(AXIS_STEP), inward);
-        }
-        let (d1, _, m1) = depth(c);
-        if c != c0 && m1 - d1 < m0 - d0 {
-            let shift = sub(c, c0);
-            for p in ring.iter_mut() {
-                *p = add(*p, shift);
-            }
-            moved = true;
         }
     }
-    if !moved {
+    let shifts: Vec<Option<[f64; 3]>> = samples
+        .iter()
+        .map(|&(sv, _, _)| {
+            let c0 = s.frame(sv).0;
+            let (d0, _, m0) = depth(c0);
+            let mut c = c0;
+            for _ in 0..AXIS_STEPS {
+                let (d, q, m) = depth(c);
+                let need = m + RADIUS_FLOOR - d;
+                if need <= 0.0 {
+                    break;
+                }
+                let inward = unit(if d >= 0.0 { sub(c, q) } else { sub(q, c) });
+                c = axpy(c, (need + 0.05).min(AXIS_STEP), inward);
+            }
+            let (d1, _, m1) = depth(c);
+            (c != c0 && m1 - d1 < m0 - d0).then(|| sub(c, c0))
+        })
+        .collect();
+    // each ring moved by the largest shift of the samples it carries
+    let mut shift = vec![[0.0f64; 3]; secs.len()];
+    for (&(_, a, b), sh) in samples.iter().zip(&shifts) {
+        if let Some(sh) = sh {
+            for k in [a, b] {
+                if norm(*sh) > norm(shift[k]) {
+                    shift[k] = *sh;
+                }
+            }
+        }
+    }
+    if shift.iter().all(|v| *v == [0.0; 3]) {
         return Ok(s.clone());
+    }
+    let mut rings = s.rings();
+    for (ring, sh) in rings.iter_mut().zip(&shift) {
+        for p in ring.iter_mut() {
+            *p = add(*p, *sh);
+        }
     }
     Sweep::from_rings(&rings, s.up, s.angles()).map_err(|e| e.to_string())
 }
@@ -771,18 +798,23 @@ fn axis_inside(
 fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep, String> {
     let mut sections = s.sections.clone();
     let m = s.angles();
-    for _ in 0..8 {
+    // four samples between sections until none lacks, then one pass at eight (the radii
+    // are a spline: between two sections far apart in radius it can bulge between the
+    // samples)
+    let mut fine = false;
+    for _ in 0..9 {
         let cur =
             Sweep::new(s.control.clone(), sections.clone(), s.up).map_err(|e| e.to_string())?;
         let mut shrink = vec![vec![0.0f64; m]; sections.len()];
         let n = sections.len();
+        let per = if fine { 8 } else { 4 };
         for k in 0..n {
-            let steps: &[f64] = if k + 1 < n {
-                &[0.0, 0.25, 0.5, 0.75]
+            let steps: Vec<f64> = if k + 1 < n {
+                (0..per).map(|i| i as f64 / per as f64).collect()
             } else {
-                &[0.0]
+                vec![0.0]
             };
-            for &f in steps {
+            for &f in &steps {
                 let sv = if k + 1 < n {
                     sections[k].s + f * (sections[k + 1].s - sections[k].s)
                 } else {
@@ -818,7 +850,10 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
             }
         }
         if !any {
-            break;
+            if fine {
+                break;
+            }
+            fine = true;
         }
     }
     let mut out = Sweep::new(s.control.clone(), sections, s.up).map_err(|e| e.to_string())?;
