@@ -86,9 +86,9 @@ pub struct FitParams {
     /// medio-lateral and antero-posterior axes; [`crate::deform::CalfMap`]). Empirical, as
     /// the paper says of its own.
     pub calf_gain: [f64; 2],
-    /// Keep the bones above the sole by the literature's plantar minima ([`tissue`]); off:
-    /// `min_fat` everywhere. Off by default: the VHF phantom's own plantar tissue is far
-    /// thinner than the literature's under the metatarsal heads (docs/pipeline.md).
+    /// Keep the bones above the sole by the literature's plantar minima ([`tissue`]; on by
+    /// default); off: `min_fat` everywhere. (Absent from a record written before it was
+    /// on by default: off.)
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub tissue_priors: bool,
 }
@@ -99,7 +99,7 @@ impl Default for FitParams {
             min_fat: 2.0,
             iterations: 40,
             calf_gain: [0.25, 0.15],
-            tissue_priors: false,
+            tissue_priors: true,
         }
     }
 }
@@ -1126,17 +1126,24 @@ pub fn fit_with(
         toe: dot(lm.toe, lm.fwd),
         mtp: [0, 1, 2, 3, 4].map(mtp),
     };
-    let minimum = |b: [f64; 3], q: [f64; 3]| {
+    // each bone's minimum tissue and the largest it can be
+    let minimum_of = |bone: &str| {
+        let bone = bone.to_string();
+        let (regions, p) = (&regions, p);
+        move |b: [f64; 3], q: [f64; 3]| {
+            if p.tissue_priors {
+                regions.minimum(&bone, b, q, p.min_fat)
+            } else {
+                p.min_fat
+            }
+        }
+    };
+    let most_of = |bone: &str| {
         if p.tissue_priors {
-            regions.minimum(b, q, p.min_fat)
+            regions.most_for(bone, p.min_fat)
         } else {
             p.min_fat
         }
-    };
-    let most = if p.tissue_priors {
-        regions.most(p.min_fat)
-    } else {
-        p.min_fat
     };
     // each bone fitted, and whether the scan's top cut it
     let fitted: Vec<Result<(Part, bool), String>> = template
@@ -1161,6 +1168,7 @@ pub fn fit_with(
                 )
             })?;
             let cut = s.sections.len() < rings;
+            let (minimum, most) = (minimum_of(&b.name), most_of(&b.name));
             let s = axis_inside(&s, skin, nodes, &minimum, most)?;
             let s = keep_inside_by(&s, skin, &minimum)?;
             let s = keep_clear(&s, nodes, &minimum, most)?;

@@ -85,7 +85,7 @@ fn tissue_shortfall(
             let (q, inside) = env.project(p);
             let d = dist(p, q) * if inside { 1.0 } else { -1.0 };
             let min = if an.params.tissue_priors {
-                regions.minimum(p, q, an.params.min_fat)
+                regions.minimum(&b.name, p, q, an.params.min_fat)
             } else {
                 an.params.min_fat
             };

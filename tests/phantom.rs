@@ -217,34 +217,94 @@ fn analytic_phantom_is_small_closed_and_manifold() {
     }
 }
 
+/// The stood foot rests on its heel and its ball, and the tissue under them is what the
+/// fit's priors ask for (anatomy::tissue): the heel pad and the pads under the metatarsal
+/// heads at least their minima, the dorsum and the malleoli in 2–5 mm.
 #[test]
-fn vhf_foot_stands_on_heel_and_forefoot() {
+fn vhf_foot_stands_on_heel_and_ball_on_its_pads() {
+    use rangebody::anatomy::tissue::{at_landmarks, Priors};
     let ph = vhf(
         &common::data().join("vhf-lower-limb"),
         &PhantomParams::default(),
     )
     .unwrap();
-    let low = |n: &str| {
-        ph.parts
-            .iter()
-            .find(|p| p.name == n)
-            .unwrap()
-            .mesh
-            .points
-            .positions
-            .iter()
-            .map(|v| v[2])
-            .fold(f32::MAX, f32::min)
+    let joint = |n: &str| ph.joints.iter().find(|j| j.name == n).map(|j| j.centre);
+    let mtp = [1, 2, 3, 4, 5].map(|k| joint(&format!("mtp{k}")));
+    let skin: Vec<[f64; 3]> = ph
+        .skin
+        .points
+        .positions
+        .iter()
+        .map(|v| v.map(f64::from))
+        .collect();
+    // the foot's axis: from the calcaneus's lowest point to the MTP joints' mean
+    let calc = ph
+        .parts
+        .iter()
+        .find(|p| p.name == "bone_calcaneus")
+        .unwrap();
+    let heel_bone = calc
+        .mesh
+        .points
+        .positions
+        .iter()
+        .min_by(|a, b| a[2].total_cmp(&b[2]))
+        .unwrap()
+        .map(f64::from);
+    let ball = [0, 1, 2].map(|a| mtp.iter().map(|m| m.unwrap()[a]).sum::<f64>() / 5.0);
+    let horiz = |p: [f64; 3], q: [f64; 3]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+    let lowest = |c: [f64; 3], r: f64| {
+        skin.iter()
+            .filter(|p| horiz(**p, c) < r)
+            .map(|p| p[2])
+            .fold(f64::MAX, f64::min)
     };
-    let (heel, toes) = (low("bone_calcaneus"), low("bone_phalanges"));
+    let (under_heel, under_ball) = (lowest(heel_bone, 20.0), lowest(ball, 30.0));
     eprintln!(
-        "dorsiflexion {:.1}°, calcaneus {heel:.1} mm, toes {toes:.1} mm above the floor",
+        "dorsiflexion {:.1}°; lowest skin under the heel {under_heel:.2} mm, under the ball {under_ball:.2} mm",
         ph.dorsiflexion.to_degrees()
     );
-    assert!((heel - toes - 11.5).abs() < 0.5);
+    assert!(
+        under_heel < 1.0 && under_ball < 1.0,
+        "stands on heel and ball"
+    );
     assert!(
         ph.dorsiflexion.abs() > 10f64.to_radians() && ph.dorsiflexion.abs() < 45f64.to_radians()
     );
+    let fwd = {
+        let d = [ball[0] - heel_bone[0], ball[1] - heel_bone[1], 0.0];
+        let l = (d[0] * d[0] + d[1] * d[1]).sqrt();
+        d.map(|v| v / l)
+    };
+    let along = |p: &[f64; 3]| p[0] * fwd[0] + p[1] * fwd[1];
+    let heel = skin.iter().map(along).fold(f64::MAX, f64::min);
+    let toe = skin
+        .iter()
+        .filter(|p| p[2] < 40.0)
+        .map(along)
+        .fold(f64::MIN, f64::max);
+    let query =
+        rangebody::anatomy::SkinQuery::from_f32(&ph.skin.points.positions, &ph.skin.triangles)
+            .unwrap();
+    let bones: Vec<[f64; 3]> = ph
+        .parts
+        .iter()
+        .filter(|p| p.name.starts_with("bone_"))
+        .flat_map(|p| p.mesh.points.positions.iter().map(|v| v.map(f64::from)))
+        .collect();
+    let t = at_landmarks(&query, &bones, joint("ankle"), &mtp, fwd, heel, toe);
+    eprintln!("{t:?}");
+    let pri = Priors::default();
+    let get = |n: &str| t.iter().find(|(m, _)| m == n).map(|x| x.1).unwrap();
+    assert!((pri.heel..=26.0).contains(&get("heel pad")), "{t:?}");
+    for k in 0..5 {
+        assert!(get(&format!("MTH{}", k + 1)) >= pri.mth[k], "{t:?}");
+    }
+    for (n, v) in &t {
+        if n.starts_with("dorsum") || n.starts_with("malleolus") {
+            assert!((2.0..=5.0).contains(v), "{n}: {v:.1} mm; {t:?}");
+        }
+    }
 }
 
 /// The thinnest tissue (mm) over any part vertex; panics if a vertex is outside the skin.

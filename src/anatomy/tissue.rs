@@ -4,8 +4,8 @@
 //! reports them (heel pad under the calcaneus on lateral radiographs and ultrasound; the
 //! pads under the metatarsal heads by ultrasound): heel pad 14–26 mm; under the 1st
 //! metatarsal head about 8.5 mm, under the 2nd about 15 mm, under the 5th about 5.5 mm;
-//! the dorsum and the malleoli 2–5 mm. See docs/anatomy.md for the sources and for the
-//! Visible Human phantom's own values at these places.
+//! the dorsum and the malleoli 2–5 mm. See docs/pipeline.md ("Tissue priors") for the
+//! sources and for the Visible Human phantom's own values at these places.
 //!
 //! The fit's minimum for a region ([`Priors`]) is the low end of a range where the
 //! literature gives a range (heel 14, dorsum and malleoli 2), and 70 % of the typical
@@ -47,6 +47,23 @@ pub struct Regions {
     pub mtp: [Option<[f64; 3]>; 5],
 }
 
+/// Which plantar prior a template bone carries.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Prior {
+    Heel,
+    /// Under metatarsal head k (0 = the big toe's).
+    Head(usize),
+}
+
+fn prior_of(bone: &str) -> Option<Prior> {
+    if bone == "foot" {
+        return Some(Prior::Heel);
+    }
+    let k = bone.strip_prefix("toe")?.strip_suffix("_rear")?;
+    let k: usize = k.parse().ok()?;
+    (1..=5).contains(&k).then(|| Prior::Head(k - 1))
+}
+
 /// A skin point counts as sole within this height of the floor (mm).
 const SOLE_BAND: f64 = 15.0;
 /// A sole point is under a metatarsal head within this horizontal distance of its MTP
@@ -54,37 +71,45 @@ const SOLE_BAND: f64 = 15.0;
 const HEAD_REACH: f64 = 12.0;
 
 impl Regions {
-    /// The largest minimum anywhere.
-    pub fn most(&self, base: f64) -> f64 {
+    /// The largest minimum bone `bone` can be held to ([`Regions::minimum`]).
+    pub fn most_for(&self, bone: &str, base: f64) -> f64 {
         let p = &self.priors;
-        p.mth
-            .iter()
-            .fold(base.max(p.heel).max(p.dorsum), |a, b| a.max(*b))
+        let own = match prior_of(bone) {
+            Some(Prior::Heel) => p.heel,
+            Some(Prior::Head(k)) => p.mth[k],
+            None => 0.0,
+        };
+        base.max(p.dorsum).max(own)
     }
 
-    /// The minimum tissue between a bone's surface point `b` and its nearest skin point
-    /// `q`; `base` (the fit's `min_fat`) where no prior is larger.
-    pub fn minimum(&self, b: [f64; 3], q: [f64; 3], base: f64) -> f64 {
+    /// The minimum tissue between bone `bone`'s surface point `b` and its nearest skin
+    /// point `q`; `base` (the fit's `min_fat`) where no prior is larger. The heel pad's
+    /// prior holds for the tarsal block (`foot`: the calcaneus), each metatarsal head's for
+    /// its ray's metatarsal (`toek_rear`), only: the pads are under those bones, and the
+    /// toes' phalanges beside and before the heads have thin tissue under them.
+    pub fn minimum(&self, bone: &str, b: [f64; 3], q: [f64; 3], base: f64) -> f64 {
+        let general = base.max(self.priors.dorsum);
+        let Some(prior) = prior_of(bone) else {
+            return general;
+        };
         let d = sub(q, b);
         let len = dot(d, d).sqrt().max(1e-9);
         let under = q[2] < self.floor + SOLE_BAND && d[2] < -0.6 * len;
         if !under {
-            return base.max(self.priors.dorsum);
+            return general;
         }
         let x = dot(q, self.fwd) - self.heel;
-        if x < 0.3 * (self.toe - self.heel) {
-            return base.max(self.priors.heel);
-        }
-        let mut best = (HEAD_REACH, base);
-        for (k, m) in self.mtp.iter().enumerate() {
-            if let Some(m) = m {
-                let h = ((q[0] - m[0]).powi(2) + (q[1] - m[1]).powi(2)).sqrt();
-                if h < best.0 {
-                    best = (h, base.max(self.priors.mth[k]));
+        let heel = x < 0.3 * (self.toe - self.heel);
+        match prior {
+            Prior::Heel if heel => base.max(self.priors.heel),
+            Prior::Head(k) if !heel => match self.mtp[k] {
+                Some(m) if ((q[0] - m[0]).powi(2) + (q[1] - m[1]).powi(2)).sqrt() < HEAD_REACH => {
+                    base.max(self.priors.mth[k])
                 }
-            }
+                _ => general,
+            },
+            _ => general,
         }
-        best.1
     }
 }
 

@@ -4,8 +4,10 @@
 //! foot (Visible Human Female, University of Denver, CC BY 4.0, see [`VHF_ATTRIBUTION`])
 //! wrapped in a soft-tissue envelope. The envelope is the level set `F = 0` of a smooth
 //! minimum over tissue groups of (distance to the group − the group's tissue thickness):
-//! thin (3 mm) over the tibia, fibula and patella, 3.5 mm over the foot bones, 5 mm over
-//! the muscles, and under the calcaneus a heel pad growing to 15 mm. Distances are exact
+//! thin (3 mm) over the tibia, fibula and patella (6 mm at the malleoli), 3.5 mm over the
+//! foot bones, 5 mm over the muscles, under the calcaneus a heel pad growing to 17 mm and
+//! under the metatarsal heads the ball's pads (11, 15, 14.5, 12, 9.5 mm, big toe first):
+//! the plantar tissue the literature reports ([`crate::anatomy::tissue`]). Distances are exact
 //! Euclidean distance transforms of the voxelised solids; the level set is meshed by
 //! marching tetrahedra, so the skin is closed, manifold and free of self-intersections.
 
@@ -72,6 +74,14 @@ pub struct PhantomParams {
     pub toe_web: f64,
     /// Tissue never thinner than this over the toe bones beside a cleft (mm).
     pub toe_tissue: f64,
+    /// The heel pad: tissue under the calcaneus's plantar-posterior side (mm; growing
+    /// from 5 mm on its other sides).
+    pub heel_pad: f64,
+    /// The ball's pads: tissue straight under the 1st … 5th metatarsal heads (mm; fading
+    /// to the foot bones' 3.5 mm away from straight below).
+    pub ball_pad: [f64; 5],
+    /// Tissue over the malleoli (mm; the tibia's and fibula's 3 mm elsewhere).
+    pub malleolus: f64,
 }
 
 impl Default for PhantomParams {
@@ -85,6 +95,9 @@ impl Default for PhantomParams {
             toe_cleft: 1.5,
             toe_web: 15.0,
             toe_tissue: 2.0,
+            heel_pad: HEEL_PAD,
+            ball_pad: BALL_PAD,
+            malleolus: MALLEOLUS,
         }
     }
 }
@@ -149,7 +162,7 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
             ),
         ));
     }
-    let dorsiflexion = stand_foot(&mut parts)?;
+    let dorsiflexion = stand_foot(&mut parts, stand_gap(p))?;
     let rays = toe_rays(&parts)?;
     let meshes: Vec<&TriMesh> = parts.iter().map(|x| &x.mesh).collect();
     let (lo, hi) = bounds(&meshes);
@@ -226,6 +239,30 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
         }
         _ => None,
     };
+    // the ball's pads: under each metatarsal head, fading as cos² of the angle from
+    // straight below its centre (the nearest head's)
+    let ball = |q: [f64; 3]| -> f64 {
+        (0..5)
+            .map(|k| {
+                let c = rays.heads[k];
+                let below = c[2] - q[2];
+                if below <= 0.0 {
+                    return 0.0;
+                }
+                let d2: f64 = (0..3).map(|a| (q[a] - c[a]).powi(2)).sum();
+                (p.ball_pad[k] - 3.5).max(0.0) * below * below / d2.max(1e-9)
+            })
+            .fold(0.0, f64::max)
+    };
+    // the malleoli: thicker tissue over the tibia and fibula within 25 mm of the ankle's
+    // height, fading linearly
+    let ankle_z = joints(&parts)?
+        .iter()
+        .find(|j| j.name == "ankle")
+        .map(|j| j.centre[2])
+        .expect("ankle");
+    let malleoli =
+        |q: [f64; 3]| 3.0 + (p.malleolus - 3.0) * (1.0 - (q[2] - ankle_z).abs() / 25.0).max(0.0);
     let [nx, ny, _] = grid.dims;
     let k = p.blend;
     let field_groups: Vec<f32> = (0..grid.len())
@@ -235,8 +272,8 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
             let d = [q[0] - centroid[0], q[1] - centroid[1], q[2] - centroid[2]];
             let dn = (d.iter().map(|v| v * v).sum::<f64>()).sqrt().max(1e-9);
             let cos = (d[0] * plantar[0] + d[1] * plantar[1] + d[2] * plantar[2]) / dn;
-            let heel = 5.0 + 10.0 * cos.max(0.0).powi(2);
-            let t = [5.0, 3.0, 3.5, heel];
+            let heel = 5.0 + (p.heel_pad - 5.0) * cos.max(0.0).powi(2);
+            let t = [5.0, malleoli(q), 3.5 + ball(q), heel];
             // smooth minimum of (distance − thickness) over the groups
             let mut vals: Vec<f64> = (0..4).map(|g| fields[g][i] as f64 - t[g]).collect();
             if let Some((a, b)) = ligament {
@@ -512,6 +549,22 @@ fn toe_clefts(
 
 /// The foot bones (everything but the tibia, fibula, patella and the muscles), turned
 /// about the ankle axis: the seven tarsals, then the Phalanges (metatarsals and toes).
+/// The heel pad's default (mm): unloaded heel pads are 14–26 mm thick (docs/pipeline.md,
+/// "Tissue priors").
+pub const HEEL_PAD: f64 = 17.0;
+/// The ball's pads' defaults under the 1st … 5th metatarsal heads (mm): about 8.5, 15 and
+/// 5.5 under the 1st, 2nd and 5th in the literature (docs/pipeline.md, "Tissue priors");
+/// the 3rd and 4th between.
+pub const BALL_PAD: [f64; 5] = [11.0, 15.0, 14.5, 12.0, 9.5];
+/// Tissue over the malleoli (mm): 2–5 in the literature.
+pub const MALLEOLUS: f64 = 6.0;
+
+/// How far the calcaneus's lowest point stands above the toe bones' (mm) for the phantom
+/// to stand on heel and ball: the heel pad against the ball's pads' mean.
+fn stand_gap(p: &PhantomParams) -> f64 {
+    p.heel_pad - p.ball_pad.iter().sum::<f64>() / 5.0
+}
+
 pub(crate) const FOOT_BONES: [&str; 8] = [
     "bone_calcaneus",
     "bone_talus",
@@ -524,10 +577,10 @@ pub(crate) const FOOT_BONES: [&str; 8] = [
 ];
 
 /// The cadaver's foot is plantarflexed (the heel about 85 mm above the toes). Turns the
-/// foot bones about the ankle axis until the calcaneus's lowest point stands 11.5 mm above
-/// the toes' lowest point (the 15 mm heel pad against the 3.5 mm under the forefoot), so
-/// the phantom stands on heel and forefoot. Returns the angle (radians).
-fn stand_foot(parts: &mut [Part]) -> Result<f64> {
+/// foot bones about the ankle axis until the calcaneus's lowest point stands `target` mm
+/// above the toe bones' lowest point ([`stand_gap`]), so the phantom stands on heel and
+/// ball. Returns the angle (radians).
+fn stand_foot(parts: &mut [Part], target: f64) -> Result<f64> {
     let ankle = joints(parts)?
         .into_iter()
         .find(|j| j.name == "ankle")
@@ -551,7 +604,7 @@ fn stand_foot(parts: &mut [Part]) -> Result<f64> {
             .fold(f64::INFINITY, f64::min)
     };
     let gap = |theta: f64| {
-        min_z(parts, &["bone_calcaneus"], theta) - min_z(parts, &["bone_phalanges"], theta) - 11.5
+        min_z(parts, &["bone_calcaneus"], theta) - min_z(parts, &["bone_phalanges"], theta) - target
     };
     // the sign of the turn that lowers the heel
     let sign = if gap(0.1) < gap(0.0) { 1.0 } else { -1.0 };

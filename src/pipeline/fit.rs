@@ -105,7 +105,7 @@ impl Stage for Fit {
         Key::new(
             "tissue_priors",
             Kind::Bool,
-            "keep the bones above the sole by the literature's plantar tissue minima (anatomy::tissue; off: min_fat everywhere)",
+            "keep the bones above the sole by the literature's plantar tissue minima (anatomy::tissue; on by default; off: min_fat everywhere)",
         ),
     ];
     type Options = Options;
