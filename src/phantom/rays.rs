@@ -14,10 +14,11 @@
 //!    centre lines are interpolated, and a component containing one interpolated centre
 //!    line is that ray's (three passes). A component holding several rays is split at
 //!    the midpoints between their centre lines.
-//! 4. The metatarsal head of a ray is the first prominent peak (≥ 0.4 mm) of the radius
-//!    of the largest inscribed ball (the inside distance transform) along the ray, distal
-//!    of the shafts; its centre is the MTP joint centre, and the joint's axis is
-//!    medio-lateral, perpendicular to the ray.
+//! 4. The metatarsal head of a ray is the place of the largest inscribed ball (the
+//!    inside distance transform) along the ray from the shafts to 60 % of the way to its
+//!    tip: the head is wider than the shaft before it and the phalanges after it. Its
+//!    centre is the MTP joint centre, and the joint's axis is medio-lateral,
+//!    perpendicular to the ray.
 
 use crate::error::{Error, Result};
 use crate::geometry::vec3::{cross, dot, sub, unit};
@@ -32,7 +33,9 @@ const SLAB: f64 = 2.0;
 const CRUMB: f64 = 4.0;
 /// Minimum persistence of a toe tip (mm).
 const TIP_PERSISTENCE: f64 = 5.0;
-/// Minimum prominence of the metatarsal head's peak (mm).
+/// Share of the way from the shafts to a ray's tip where its metatarsal head is sought.
+const HEAD_SPAN: f64 = 0.6;
+/// How much wider than the ray's narrowest place after it the head must be (mm).
 const HEAD_PROMINENCE: f64 = 0.4;
 
 /// A labelled segmentation of the rays.
@@ -395,38 +398,20 @@ pub fn segment(mesh: &TriMesh, towards_toes: [f64; 3], lateral: [f64; 3]) -> Res
             }
         }
         let v: Vec<f64> = best.iter().map(|b| b.0).collect();
-        let peak = (1..bins.saturating_sub(1)).find(|&i| {
-            if !(v[i] > v[i - 1] && v[i] >= v[i + 1]) {
-                return false;
-            }
-            let left = {
-                let mut m = v[i];
-                for j in (0..i).rev() {
-                    if v[j] > v[i] {
-                        break;
-                    }
-                    m = m.min(v[j]);
-                }
-                m
-            };
-            let right = {
-                let mut m = v[i];
-                for &x in &v[i + 1..] {
-                    if x > v[i] {
-                        break;
-                    }
-                    m = m.min(x);
-                }
-                m
-            };
-            v[i] - left.max(right) >= HEAD_PROMINENCE
-        });
-        let Some(p) = peak else {
+        // the widest place of the ray's first HEAD_SPAN (a head is wider than the shaft
+        // before it and the phalanges after it; the first prominent peak was not robust:
+        // the fifth ray's shaft slab can already be at its head, whose rise then lies
+        // before the profile, and the base of its proximal phalanx was taken)
+        let span = ((HEAD_SPAN * bins as f64).ceil() as usize).clamp(1, bins);
+        let p = (0..span).fold(0, |m, i| if v[i] > v[m] { i } else { m });
+        if p + 1 >= span || v[p] - v[p..].iter().copied().fold(f64::MAX, f64::min) < HEAD_PROMINENCE
+        {
             return Err(fail(format!(
-                "no metatarsal head (a peak of the inscribed radius) along ray {}",
+                "no metatarsal head (a widest place of the inscribed radius before {:.0} % of the way to the tip) along ray {}",
+                100.0 * HEAD_SPAN,
                 k + 1
             )));
-        };
+        }
         heads[k] = point(best[p].1);
         head_radius[k] = best[p].0;
     }
