@@ -1323,7 +1323,12 @@ pub enum PictureStyle {
     Surface,
     /// Wireframes of the bones, the calf and the fat springs (its figure 16).
     Anatomy,
+    /// The bones and the calf shaded, seen through the translucent skin.
+    Xray,
 }
+
+/// How much of the skin shows over the bones in [`PictureStyle::Xray`].
+const XRAY_SKIN: f64 = 0.45;
 
 /// The rest shape and the pose's last step side by side, seen from the lateral side along
 /// the ankle's axis.
@@ -1365,6 +1370,25 @@ pub fn pose_picture(
         let mut cv = Canvas::new(w, h, &view, [255, 255, 255]);
         match style {
             PictureStyle::Surface => cv.mesh(&step.nodes, &net.faces, [0.93, 0.78, 0.66]),
+            PictureStyle::Xray => {
+                let posed = crate::deform::posed_anatomy(an, step)?;
+                for (i, (name, s)) in posed.surfaces().iter().enumerate() {
+                    if *name == "groove" {
+                        continue;
+                    }
+                    let (v, t) = s.mesh(((s.length() / 2.0).ceil() as usize).max(8), 32);
+                    let v: Vec<[f64; 3]> = v.iter().map(|p| p.map(f64::from)).collect();
+                    let colour = if i < posed.bones.len() {
+                        [0.62, 0.58, 0.50]
+                    } else {
+                        [0.75, 0.22, 0.20]
+                    };
+                    cv.mesh(&v, &t, colour);
+                }
+                let mut skin = Canvas::new(w, h, &view, [255, 255, 255]);
+                skin.mesh(&step.nodes, &net.faces, [0.93, 0.78, 0.66]);
+                cv.overlay(&skin, XRAY_SKIN);
+            }
             PictureStyle::Anatomy => {
                 let posed = crate::deform::posed_anatomy(an, step)?;
                 for (i, (name, s)) in posed.surfaces().iter().enumerate() {

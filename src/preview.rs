@@ -491,9 +491,10 @@ pub fn picture(archive: &Path, pose: &str, out: &Path, style: &str, q: bool) -> 
     let style = match style {
         "surface" => export::PictureStyle::Surface,
         "anatomy" => export::PictureStyle::Anatomy,
+        "xray" => export::PictureStyle::Xray,
         _ => {
             return Err(Error::Param(format!(
-                "--style {style}: expected surface or anatomy"
+                "--style {style}: expected surface, anatomy or xray"
             )))
         }
     };

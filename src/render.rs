@@ -183,6 +183,21 @@ impl Canvas {
         }
     }
 
+    /// Lays `top` over this picture wherever it drew something, `opacity` of it showing (0:
+    /// none, 1: all): a translucent layer over whatever lies behind it or in front of it.
+    pub fn overlay(&mut self, top: &Canvas, opacity: f64) {
+        assert_eq!((self.width, self.height), (top.width, top.height));
+        for k in 0..self.width * self.height {
+            if top.depth[k].is_finite() {
+                for c in 3 * k..3 * k + 3 {
+                    let (a, b) = (f64::from(self.rgb[c]), f64::from(top.rgb[c]));
+                    self.rgb[c] = ((1.0 - opacity) * a + opacity * b).round() as u8;
+                }
+                self.depth[k] = self.depth[k].min(top.depth[k]);
+            }
+        }
+    }
+
     /// Places `other` to the right of this picture (same height).
     pub fn beside(&self, other: &Canvas) -> (usize, usize, Vec<u8>) {
         let w = self.width + other.width;
@@ -203,6 +218,35 @@ impl Canvas {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A translucent layer blends its colour into the pixels it covers and no others.
+    #[test]
+    fn an_overlay_blends_only_where_it_drew() {
+        let view = View {
+            eye: [0.0, 0.0, -10.0],
+            target: [0.0; 3],
+            up: [0.0, 1.0, 0.0],
+            fov: 0.5,
+        };
+        let mut base = Canvas::new(40, 40, &view, [0, 0, 0]);
+        let mut top = Canvas::new(40, 40, &view, [9, 9, 9]);
+        let sq = [
+            [-1.0, -1.0, 0.0],
+            [1.0, -1.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [-1.0, 1.0, 0.0],
+        ];
+        top.mesh(&sq, &[[0, 1, 2], [0, 2, 3]], [1.0, 1.0, 1.0]);
+        let lit = top.rgb[3 * (20 * 40 + 20)];
+        assert!(lit > 100, "the square is lit ({lit})");
+        base.overlay(&top, 0.25);
+        let centre = base.rgb[3 * (20 * 40 + 20)];
+        assert_eq!(centre, (0.25 * f64::from(lit)).round() as u8);
+        assert_eq!(
+            base.rgb[0], 0,
+            "a corner the square does not cover keeps its colour"
+        );
+    }
 
     /// A unit square facing the camera fills the pixels it should, nearer surfaces win.
     #[test]

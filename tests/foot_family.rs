@@ -259,7 +259,7 @@ fn check(
             pc.inside
         ));
     }
-    ok(&[&"picture", &a, &"bend", &png, &"--style", &"anatomy"]);
+    ok(&[&"picture", &a, &"bend", &png, &"--style", &"xray"]);
     format!(
         "{head}; bend {bend_s:.1} s: volume {:+.2} %, inverted {}, inside {}; back {back:.4} mm; {} missing",
         100.0 * pc.volume_change,

@@ -153,7 +153,8 @@ pub enum Command {
         data: Option<PathBuf>,
     },
     /// Draw a pose's start and last step side by side (PNG): the skin shaded (surface),
-    /// or wireframes of bones, calf and about 2 500 fat springs (anatomy).
+    /// wireframes of bones, calf and about 2 500 fat springs (anatomy), or the bones and
+    /// the calf shaded through the translucent skin (xray).
     Picture {
         archive: PathBuf,
         /// The pose (/poses/NAME).
