@@ -422,15 +422,7 @@ mod tests {
         let mut c = crop_above(&s, h, true);
         let clean = coverage(&c);
         // a small closed tetrahedron floating 0.3–1.5 mm above the cap
-        let b = c.vertices.len() as u32;
-        c.vertices.extend([
-            [0.0, 0.0, h + 0.3],
-            [1.5, 0.0, h + 0.3],
-            [0.0, 1.5, h + 0.3],
-            [0.3, 0.3, h + 1.5],
-        ]);
-        c.triangles
-            .extend([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]].map(|t| t.map(|i| b + i)));
+        tetrahedron(&mut c, 1.5, [0.3, 0.3], h + 0.3, h + 1.5);
         let spur = coverage(&c);
         assert_eq!(spur.ends, Top::Cap, "{spur:?}");
         assert_eq!(spur.top, clean.top);
@@ -445,16 +437,7 @@ mod tests {
         for k in 1..=4 {
             disc(&mut terraced, 40.0 - 8.0 * k as f64, h + k as f64);
         }
-        let b = terraced.vertices.len() as u32;
-        terraced.vertices.extend([
-            [0.0, 0.0, h + 4.3],
-            [7.0, 0.0, h + 4.3],
-            [0.0, 7.0, h + 4.3],
-            [1.0, 1.0, h + 9.0],
-        ]);
-        terraced
-            .triangles
-            .extend([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]].map(|t| t.map(|i| b + i)));
+        tetrahedron(&mut terraced, 7.0, [1.0, 1.0], h + 4.3, h + 9.0);
         let t = coverage(&terraced);
         assert_eq!(t.ends, Top::Cap, "{t:?}");
         assert!((t.top - (h + 4.0)).abs() < 1e-9, "{t:?}");
@@ -480,6 +463,20 @@ mod tests {
 
     /// A flat disc of radius `r` at height `z` facing up (its underside 0.01 mm below,
     /// facing down).
+    /// A closed tetrahedron: a right triangle of legs `leg` at height `z`, its apex at
+    /// `apex` (x, y) and height `top`.
+    fn tetrahedron(m: &mut Mesh, leg: f64, apex: [f64; 2], z: f64, top: f64) {
+        let b = m.vertices.len() as u32;
+        m.vertices.extend([
+            [0.0, 0.0, z],
+            [leg, 0.0, z],
+            [0.0, leg, z],
+            [apex[0], apex[1], top],
+        ]);
+        m.triangles
+            .extend([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]].map(|t| t.map(|i| b + i)));
+    }
+
     fn disc(m: &mut Mesh, r: f64, z: f64) {
         let b = m.vertices.len() as u32;
         let n = 48u32;
