@@ -1160,14 +1160,12 @@ pub fn fit_with(
             let sim = register::similarity_fit(&x, &y)
                 .ok_or_else(|| format!("bone {}: no similarity fits its warped surface", b.name))?;
             let s = transform_sweep(&s, &sim)?;
-            let rings = s.sections.len();
-            let s = cut_below(&s, top - p.min_fat).ok_or_else(|| {
+            let (s, cut) = cut_below(&s, top - p.min_fat).ok_or_else(|| {
                 ends(
                     &b.name,
                     s.axis.point(0.0)[2].min(s.axis.point(s.length())[2]),
                 )
             })?;
-            let cut = s.sections.len() < rings;
             let (minimum, most) = (minimum_of(&b.name), most_of(&b.name));
             let s = axis_inside(&s, skin, nodes, &minimum, most)?;
             let s = keep_inside_by(&s, skin, &minimum)?;
@@ -1281,23 +1279,58 @@ fn into_bones(c: [f64; 3], homes: &[&Sweep]) -> [f64; 3] {
         .unwrap_or(a)
 }
 
-/// The sweep without its rings that reach above `z` (`None` when fewer than two are
-/// left); the sweep itself when none do.
-fn cut_below(s: &Sweep, z: f64) -> Option<Sweep> {
+/// The sweep without its rings that reach above `z`, ended by a ring interpolated between
+/// the last ring kept and the first one dropped, as high as it can be while wholly below
+/// `z` (the template's tibia has a ring every 27 mm: without it the bone ended up to that
+/// far below a scan's top); `None` when fewer than two rings are left. The flag says
+/// whether anything was cut.
+fn cut_below(s: &Sweep, z: f64) -> Option<(Sweep, bool)> {
     let rings = s.rings();
-    let keep: Vec<Vec<[f64; 3]>> = rings
-        .iter()
-        .filter(|r| r.iter().all(|p| p[2] < z))
-        .cloned()
-        .collect();
-    if keep.len() == rings.len() {
-        return Some(s.clone());
+    let below = |r: &[[f64; 3]]| r.iter().all(|p| p[2] < z);
+    if rings.iter().all(|r| below(r)) {
+        return Some((s.clone(), false));
+    }
+    let mut keep: Vec<Vec<[f64; 3]>> = Vec::new();
+    for (i, r) in rings.iter().enumerate() {
+        let lerp = |a: &[[f64; 3]], b: &[[f64; 3]], t: f64| -> Vec<[f64; 3]> {
+            a.iter()
+                .zip(b)
+                .map(|(p, q)| [0, 1, 2].map(|k| p[k] + t * (q[k] - p[k])))
+                .collect()
+        };
+        // the highest ring between a kept ring `a` and a dropped one `b` wholly below z
+        let between = |a: &[[f64; 3]], b: &[[f64; 3]]| -> Option<Vec<[f64; 3]>> {
+            let (mut lo, mut hi) = (0.0, 1.0);
+            for _ in 0..40 {
+                let t = 0.5 * (lo + hi);
+                if below(&lerp(a, b, t)) {
+                    lo = t;
+                } else {
+                    hi = t;
+                }
+            }
+            // a ring within a tenth of the spacing of the kept one adds nothing
+            (lo > CUT_MIN_STEP).then(|| lerp(a, b, lo))
+        };
+        if below(r) {
+            if i > 0 && !below(&rings[i - 1]) {
+                keep.extend(between(r, &rings[i - 1]));
+            }
+            keep.push(r.clone());
+            if i + 1 < rings.len() && !below(&rings[i + 1]) {
+                keep.extend(between(r, &rings[i + 1]));
+            }
+        }
     }
     if keep.len() < 2 {
         return None;
     }
-    Sweep::from_rings(&keep, s.up, s.angles()).ok()
+    Some((Sweep::from_rings(&keep, s.up, s.angles()).ok()?, true))
 }
+
+/// A ring interpolated at a cut nearer its kept neighbour than this share of their spacing
+/// is left out.
+const CUT_MIN_STEP: f64 = 0.1;
 
 /// Fat: for every skin node, the nearest point on a bone, the muscle or the groove that
 /// is not buried in another of them; rest length = that distance.
