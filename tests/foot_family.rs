@@ -57,7 +57,11 @@ fn out_dir() -> std::path::PathBuf {
 }
 
 /// The largest shortfall of a bone's surface below its region's minimum tissue (mm; ≤ 0
-/// when every sampled point has its minimum), measured on the skin `env`, and where.
+/// when every sampled point has its minimum), measured on the skin `env` (inside or outside
+/// by its nearest face), and where. On a simulated capture's surface-nets net a bone point
+/// whose nearest face is a folded sliver (issue 30; one of 0.09 mm², its normal into the
+/// foot) counts as outside a skin 8.6 mm away; an area-weighted normal over 2 mm instead
+/// mistook the sides of two touching toes for each other.
 fn tissue_shortfall(
     an: &rangebody::anatomy::Anatomy,
     env: &SkinQuery,
@@ -128,8 +132,10 @@ fn archive(tmp: &std::path::Path, name: &str) -> std::path::PathBuf {
 /// Checks a case's fitted archive `a` against its truth's joints: every joint fitted
 /// within its limit and inside its bones, nothing above the cut, no calf on a cut; then
 /// (cut cases) bends it 20° at the ankle and the MTPs and back: volume within ±3 %, no
-/// skin node inside a bone, back within 0.1 mm, and, when `folds` is false, no inverted
-/// face; a picture `png`. Pushes what fails to `bad` and returns the table's row.
+/// skin node inside a bone, back within 0.1 mm, and, unless `surface_nets` (a simulated
+/// capture's net, issue 30: its folds and pits are counted, not asserted), no inverted face
+/// and every bone its region's minimum tissue inside the skin to within 0.25 mm (the
+/// sampling's own error); a picture `png`. Pushes what fails to `bad` and returns the table's row.
 #[allow(clippy::too_many_arguments)]
 fn check(
     label: &str,
@@ -138,7 +144,7 @@ fn check(
     cut: Option<f64>,
     fit_s: f64,
     png: &std::path::Path,
-    folds: bool,
+    surface_nets: bool,
     bad: &mut Vec<String>,
 ) -> String {
     use common::ok;
@@ -220,9 +226,15 @@ fn check(
             "{label}: a calf muscle on a scan that ends below the knee"
         ));
     }
-    // measured, not yet asserted (issue 29 open): the toes' phalanges up to 1 mm short
-    // of min_fat on the cut imports, up to 5.4 mm on the simulated captures
+    // on a simulated capture the net lies up to several mm inside the fused surface the
+    // fit keeps the bones in, and holds a few folded slivers (issue 30): tabulated there,
+    // asserted on the imports
     let (short, at) = tissue_shortfall(&an, &env, &net.nodes);
+    if short > 0.25 && !surface_nets {
+        bad.push(format!(
+            "{label}: {at} {short:.2} mm short of its region's minimum tissue"
+        ));
+    }
     let head = format!(
         "{label:<60} {} nodes, fit {fit_s:.1} s; {}; tissue shortfall {short:.2} mm ({at})",
         net.nodes.len(),
@@ -251,7 +263,11 @@ fn check(
         &"--joint", &"mtp:0",
     ]);
     let back = common::deform::distance_from_rest(a, "back");
-    if pc.volume_change.abs() > 0.03 || (pc.inverted > 0 && !folds) || pc.inside > 0 || back > 0.1 {
+    if pc.volume_change.abs() > 0.03
+        || (pc.inverted > 0 && !surface_nets)
+        || pc.inside > 0
+        || back > 0.1
+    {
         bad.push(format!(
             "{label}: bent: volume {:+.2} %, {} inverted faces, {} skin nodes inside a bone; back {back:.3} mm",
             100.0 * pc.volume_change,
