@@ -1118,14 +1118,7 @@ pub fn fit_with(
             .find(|j| j.name == format!("mtp{}", k + 1))
             .map(|j| j.centre)
     };
-    let regions = tissue::Regions {
-        priors: tissue::Priors::default(),
-        floor: lm.floor,
-        fwd: lm.fwd,
-        heel: dot(lm.heel, lm.fwd),
-        toe: dot(lm.toe, lm.fwd),
-        mtp: [0, 1, 2, 3, 4].map(mtp),
-    };
+    let regions = tissue::Regions::new(&lm, [0, 1, 2, 3, 4].map(mtp));
     // each bone's minimum tissue and the largest it can be
     let minimum_of = |bone: &str| {
         let bone = bone.to_string();

@@ -68,18 +68,13 @@ fn tissue_shortfall(
     skin: &[[f64; 3]],
 ) -> (f64, String) {
     use rangebody::anatomy::register::FootLandmarks;
-    use rangebody::anatomy::tissue::{Priors, Regions};
+    use rangebody::anatomy::tissue::Regions;
     let top = skin.iter().map(|p| p[2]).fold(f64::MIN, f64::max);
     let lm = FootLandmarks::find(skin, top).unwrap();
-    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    let regions = Regions {
-        priors: Priors::default(),
-        floor: lm.floor,
-        fwd: lm.fwd,
-        heel: dot(lm.heel, lm.fwd),
-        toe: dot(lm.toe, lm.fwd),
-        mtp: [1, 2, 3, 4, 5].map(|k| an.joint(&format!("mtp{k}")).map(|j| j.centre)),
-    };
+    let regions = Regions::new(
+        &lm,
+        [1, 2, 3, 4, 5].map(|k| an.joint(&format!("mtp{k}")).map(|j| j.centre)),
+    );
     let mut worst = f64::NEG_INFINITY;
     let mut at = String::new();
     for b in &an.bones {
@@ -384,19 +379,7 @@ fn phantom_tissue_at_the_priors_places() {
     use rangebody::anatomy::register::FootLandmarks;
     let ph = vhf();
     let skin = SkinQuery::from_f32(&ph.skin.points.positions, &ph.skin.triangles).unwrap();
-    let bones: Vec<[f64; 3]> = ph
-        .parts
-        .iter()
-        .filter(|p| p.name.starts_with("bone_"))
-        .flat_map(|p| p.mesh.points.positions.iter().map(|v| v.map(f64::from)))
-        .collect();
-    let pts: Vec<[f64; 3]> = ph
-        .skin
-        .points
-        .positions
-        .iter()
-        .map(|v| v.map(f64::from))
-        .collect();
+    let (pts, bones) = common::skin_and_bone_points(&ph);
     let top = pts.iter().map(|p| p[2]).fold(f64::MIN, f64::max);
     let lm = FootLandmarks::find(&pts, top).unwrap();
     let joint = |n: &str| ph.joints.iter().find(|j| j.name == n).map(|j| j.centre);

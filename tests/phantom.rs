@@ -230,13 +230,7 @@ fn vhf_foot_stands_on_heel_and_ball_on_its_pads() {
     .unwrap();
     let joint = |n: &str| ph.joints.iter().find(|j| j.name == n).map(|j| j.centre);
     let mtp = [1, 2, 3, 4, 5].map(|k| joint(&format!("mtp{k}")));
-    let skin: Vec<[f64; 3]> = ph
-        .skin
-        .points
-        .positions
-        .iter()
-        .map(|v| v.map(f64::from))
-        .collect();
+    let (skin, bones) = common::skin_and_bone_points(&ph);
     // the foot's axis: from the calcaneus's lowest point to the MTP joints' mean
     let calc = ph
         .parts
@@ -286,12 +280,6 @@ fn vhf_foot_stands_on_heel_and_ball_on_its_pads() {
     let query =
         rangebody::anatomy::SkinQuery::from_f32(&ph.skin.points.positions, &ph.skin.triangles)
             .unwrap();
-    let bones: Vec<[f64; 3]> = ph
-        .parts
-        .iter()
-        .filter(|p| p.name.starts_with("bone_"))
-        .flat_map(|p| p.mesh.points.positions.iter().map(|v| v.map(f64::from)))
-        .collect();
     let t = at_landmarks(&query, &bones, joint("ankle"), &mtp, fwd, heel, toe);
     eprintln!("{t:?}");
     let pri = Priors::default();

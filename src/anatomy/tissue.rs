@@ -71,6 +71,19 @@ const SOLE_BAND: f64 = 15.0;
 const HEAD_REACH: f64 = 12.0;
 
 impl Regions {
+    /// The regions of a foot with landmarks `lm` and MTP1…MTP5 centres `mtp`, under the
+    /// default priors.
+    pub fn new(lm: &super::register::FootLandmarks, mtp: [Option<[f64; 3]>; 5]) -> Regions {
+        Regions {
+            priors: Priors::default(),
+            floor: lm.floor,
+            fwd: lm.fwd,
+            heel: dot(lm.heel, lm.fwd),
+            toe: dot(lm.toe, lm.fwd),
+            mtp,
+        }
+    }
+
     /// The largest minimum bone `bone` can be held to ([`Regions::minimum`]).
     pub fn most_for(&self, bone: &str, base: f64) -> f64 {
         let p = &self.priors;

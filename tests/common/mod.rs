@@ -417,3 +417,15 @@ pub fn pack_in_place(a: &Path) {
     rangebody::archive::remove(a);
     std::fs::rename(&packed, a).unwrap();
 }
+
+/// A phantom's skin vertices and the vertices of all its bones (`bone_*` parts), in f64.
+pub fn skin_and_bone_points(ph: &rangebody::phantom::Phantom) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+    let f64s = |v: &[[f32; 3]]| -> Vec<[f64; 3]> { v.iter().map(|p| p.map(f64::from)).collect() };
+    let bones = ph
+        .parts
+        .iter()
+        .filter(|p| p.name.starts_with("bone_"))
+        .flat_map(|p| f64s(&p.mesh.points.positions))
+        .collect();
+    (f64s(&ph.skin.points.positions), bones)
+}
