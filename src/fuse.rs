@@ -857,11 +857,22 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
 }
 
 /// The surface of the fused solid as a closed triangle mesh: marching tetrahedra over the
-/// voxel centres of a signed field. Within two voxels of a surface voxel the field is the
-/// signed distance from the nearest measured point's tangent plane (its point and normal:
-/// the mesh passes through the measured points, not the voxel faces); elsewhere −2 voxels
-/// in object voxels and +2 voxels in space and unseen ones. The largest component is kept:
-/// closed and manifold wherever the labels enclose the object.
+/// voxel centres of a signed field. Within two voxels (in x, y and z) of a surface voxel
+/// the field is a moving-least-squares distance from the measured points: at a grid point
+/// x, with p its nearest measured point,
+///
+/// f(x) = Σᵢ wᵢ nᵢ·(x − pᵢ) / Σᵢ wᵢ,  wᵢ = exp(−|x − pᵢ|² / h²),
+///
+/// over the points pᵢ within reach whose normals nᵢ agree with p's (nᵢ·n_p ≥ 0.5, so the
+/// two sides of a cleft are not averaged), h the voxel size: the mesh passes through the
+/// measured points, not the voxel faces, and the field is continuous where the nearest
+/// point changes (the nearest point's plane alone left steps, pits and ridges there).
+/// Elsewhere the field is −2 voxels in object voxels and +2 voxels in space and unseen
+/// ones. The largest component is kept: closed and manifold wherever the labels enclose
+/// the object. Where no view saw (toe clefts, the sole on the floor, a scan's cut top) it
+/// follows the labels' voxel staircase; [`observed`] tells those vertices apart. (Fairing
+/// them into a membrane was tried: it rounded a cut scan's flat top, which is how the
+/// anatomy fit tells where a scan ends.)
 pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     let n = f.blocks.map(|b| b * B);
     let h = f.voxel as f32;
@@ -892,29 +903,83 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
             }
         }
     }
-    let mut best = vec![f32::INFINITY; field.len()];
-    for s in &f.surface {
-        for dz in -2..=2i32 {
-            for dy in -2..=2i32 {
-                for dx in -2..=2i32 {
-                    let v = [s.voxel[0] + dx, s.voxel[1] + dy, s.voxel[2] + dz];
-                    if (0..3).any(|k| v[k] < 0 || v[k] as usize >= n[k]) {
-                        continue;
-                    }
-                    let c = f.centre(v);
-                    let d: [f32; 3] = [0, 1, 2].map(|k| (c[k] - s.point[k] as f64) as f32);
-                    let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                    let i = at(v[0] as usize, v[1] as usize, v[2] as usize);
-                    if d2 < best[i] {
-                        best[i] = d2;
-                        let sd = d[0] * s.normal[0] + d[1] * s.normal[1] + d[2] * s.normal[2];
-                        let sd = sd.clamp(-far, far);
-                        field[i] = if sd == 0.0 { 1e-6 } else { sd };
-                    }
-                }
-            }
+    // the field near the measured points, slab by slab of grid planes (each slab writes
+    // only its own planes, and sums its points in their stored order: the same field on
+    // any number of threads)
+    let plane = n[0] * n[1];
+    let mut by_z: Vec<Vec<u32>> = vec![Vec::new(); n[2]];
+    for (j, s) in f.surface.iter().enumerate() {
+        if (0..n[2] as i32).contains(&s.voxel[2]) {
+            by_z[s.voxel[2] as usize].push(j as u32);
         }
     }
+    const SLAB: usize = 4;
+    let sigma2 = h * h;
+    field
+        .par_chunks_mut(plane * SLAB)
+        .enumerate()
+        .for_each(|(c, chunk)| {
+            let z0 = c * SLAB;
+            let z1 = z0 + chunk.len() / plane;
+            let points: Vec<u32> = (z0.saturating_sub(2)..(z1 + 2).min(n[2]))
+                .flat_map(|z| by_z[z].iter().copied())
+                .collect();
+            // each grid point's offsets from the points within two voxels (in x, y, z)
+            let around = |j: u32, visit: &mut dyn FnMut(usize, [f32; 3])| {
+                let s = &f.surface[j as usize];
+                for dz in -2..=2i32 {
+                    let z = s.voxel[2] + dz;
+                    if z < z0 as i32 || z >= z1 as i32 {
+                        continue;
+                    }
+                    for dy in -2..=2i32 {
+                        for dx in -2..=2i32 {
+                            let v = [s.voxel[0] + dx, s.voxel[1] + dy, z];
+                            if (0..2).any(|k| v[k] < 0 || v[k] as usize >= n[k]) {
+                                continue;
+                            }
+                            let c = f.centre(v);
+                            let d = [0, 1, 2].map(|k| (c[k] - s.point[k] as f64) as f32);
+                            let i = v[0] as usize + n[0] * (v[1] as usize + n[1] * (z as usize - z0));
+                            visit(i, d);
+                        }
+                    }
+                }
+            };
+            let d2 = |d: [f32; 3]| d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            // the nearest measured point of each grid point
+            let mut best = vec![(f32::INFINITY, u32::MAX); chunk.len()];
+            for &j in &points {
+                around(j, &mut |i, d| {
+                    if d2(d) < best[i].0 {
+                        best[i] = (d2(d), j);
+                    }
+                });
+            }
+            // the Gaussian-weighted mean of the signed distances from the tangent planes of
+            // the points whose normals agree with the nearest one's (the two sides of a
+            // thin part or a cleft are not averaged): continuous where the nearest point
+            // changes, so no step, pit or ridge where two points' planes disagree
+            let mut acc = vec![[0f32; 2]; chunk.len()];
+            for &j in &points {
+                let sn = f.surface[j as usize].normal;
+                around(j, &mut |i, d| {
+                    let m = f.surface[best[i].1 as usize].normal;
+                    if m[0] * sn[0] + m[1] * sn[1] + m[2] * sn[2] < 0.5 {
+                        return;
+                    }
+                    let w = (-d2(d) / sigma2).exp();
+                    acc[i][0] += w * (d[0] * sn[0] + d[1] * sn[1] + d[2] * sn[2]);
+                    acc[i][1] += w;
+                });
+            }
+            for (v, a) in chunk.iter_mut().zip(&acc) {
+                if a[1] > 0.0 {
+                    let sd = (a[0] / a[1]).clamp(-far, far);
+                    *v = if sd == 0.0 { 1e-6 } else { sd };
+                }
+            }
+        });
     let grid = crate::geometry::Grid {
         origin: [0, 1, 2].map(|k| f.origin[k] + 0.5 * f.voxel),
         h: f.voxel,
@@ -923,4 +988,17 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     let (v, t) = crate::geometry::iso_surface(&grid, &field);
     // the outer skin: the level set also rings small pockets of unlabelled voxels
     crate::geometry::largest_component(&v, &t)
+}
+
+/// Whether each of `vertices` lies within one and a half voxels of a measured surface
+/// point: the part of the fused surface a view saw; the rest closes what no view saw.
+pub fn observed(f: &Fused, vertices: &[[f32; 3]]) -> Vec<bool> {
+    let near = crate::geometry::quality::Near::new(
+        f.surface.iter().map(|s| s.point.map(f64::from)),
+        1.5 * f.voxel,
+    );
+    vertices
+        .par_iter()
+        .map(|v| near.any(v.map(f64::from)))
+        .collect()
 }

@@ -1,17 +1,18 @@
 //! The skin: a spring net sampled from the fused surface (the paper's "elastic net"), and
 //! its upgrade, the "elastic cloth".
 //!
-//! **Sampling** (surface nets). The corners of a grid of `spacing` mm aligned with the
-//! fusion are inside or outside the fused solid (object voxels, and surface voxels behind
-//! their measured point's tangent plane); checkerboard squares (two diagonal corners
-//! inside, two outside) are filled until none is left, since a mesh edge would be shared
-//! by four faces there. Every grid edge whose ends differ gives a quad of the four cells
-//! around it (two triangles, split along the shorter diagonal); the cells are the nodes,
-//! each at the mean of the measured (smoothed) surface points in it (sub-voxel accuracy),
-//! else at the mean of its crossing edges' midpoints; the largest edge-connected component
-//! is kept. **Springs**: each node to the nodes of its 26 neighbouring cells whose normals
-//! agree with its own (n·n' > 0, so the two sides of a cleft are not tied together), and
-//! every face edge; rest length the initial distance.
+//! **Sampling** (remeshing). The fused solid's closed surface
+//! ([`crate::fuse::surface_mesh`]: through the measured points, faired where no view saw)
+//! is remeshed to near-equilateral triangles of edge `spacing`
+//! ([`crate::geometry::remesh::isotropic`], each vertex projected back onto that surface);
+//! its vertices are the nodes, its triangles the faces. **Springs** ([`net_from_mesh`]):
+//! every face edge, and across every edge the two opposite nodes (the diagonal of the
+//! quad the two faces make): the ring of six neighbours of a regular node and the six
+//! beyond them, where the paper's voxel sampling tied a node to the nodes of its 26
+//! neighbouring cells; rest length the initial distance. (The net was first built by
+//! surface nets over the fusion's labels: its nodes lay on the measured points, p50
+//! 0.05 mm, but its faces followed the voxel staircase, a third of them more than 30° off
+//! the true skin's normal, and its slivers folded when the model was bent.)
 //!
 //! **Elastic net**: those springs (force: the paper's equation 1). **Elastic cloth**: a
 //! node whose neighbours in the faces form one closed ring gets, instead of its springs,
@@ -218,296 +219,28 @@ pub fn net_from_mesh(
     ))
 }
 
-/// Samples the fused surface into a skin net (see the module docs).
+/// Samples the fused surface into a skin net (see the module docs): the fused solid's
+/// closed surface ([`crate::fuse::surface_mesh`]) remeshed to `spacing`, its vertices the
+/// nodes, its edges and across-edge diagonals the springs ([`net_from_mesh`]).
 pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
-    use crate::fuse::Label;
-    use rayon::prelude::*;
     if !(spacing.is_finite() && spacing > 0.0) {
         return Err(format!("spacing {spacing} mm: must be positive"));
     }
     if f.surface.is_empty() {
         return Err("the fusion holds no surface points".into());
     }
-    let index = f.index();
-    let surf: HashMap<[i32; 3], usize> = f
-        .surface
-        .iter()
-        .enumerate()
-        .map(|(i, s)| (s.voxel, i))
-        .collect();
-    let h = f.voxel;
-    // inside the fused solid: object voxels, and surface voxels behind their point's
-    // tangent plane
-    let inside = |q: [f64; 3]| -> bool {
-        let v = [0, 1, 2].map(|k| ((q[k] - f.origin[k]) / h).floor() as i32);
-        match index.label(v) {
-            Label::Object => true,
-            Label::Surface => surf.get(&v).is_some_and(|&i| {
-                let s = &f.surface[i];
-                (0..3)
-                    .map(|k| (q[k] - s.point[k] as f64) * s.normal[k] as f64)
-                    .sum::<f64>()
-                    < 0.0
-            }),
-            _ => false,
-        }
+    let (v, t) = crate::fuse::surface_mesh(f);
+    if t.is_empty() {
+        return Err("the fusion encloses no solid".into());
+    }
+    let mesh = crate::geometry::crop::Mesh {
+        vertices: v.iter().map(|p| p.map(f64::from)).collect(),
+        triangles: t,
     };
-    // corner grid over the fusion's extent
-    let n = [0, 1, 2]
-        .map(|k| ((f.blocks[k] * crate::fuse::B) as f64 * h / spacing).ceil() as usize + 2);
-    let corner = |i: usize, j: usize, k: usize| {
-        [
-            f.origin[0] + i as f64 * spacing,
-            f.origin[1] + j as f64 * spacing,
-            f.origin[2] + k as f64 * spacing,
-        ]
-    };
-    let mut occ: Vec<bool> = (0..n[0] * n[1] * n[2])
-        .into_par_iter()
-        .map(|c| inside(corner(c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1]))))
-        .collect();
-    // no checkerboard squares (two diagonal corners inside, the other two outside): a
-    // mesh edge would be shared by four faces there. Fill them, until none is left.
-    let strides = [1usize, n[0], n[0] * n[1]];
-    for _ in 0..100 {
-        let fill: Vec<usize> = (0..occ.len())
-            .into_par_iter()
-            .flat_map_iter(|c| {
-                let xyz = [c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1])];
-                let occ = &occ;
-                (0..3)
-                    .filter_map(move |plane| {
-                        let (u, w) = (plane, (plane + 1) % 3);
-                        if xyz[u] + 1 >= n[u] || xyz[w] + 1 >= n[w] {
-                            return None;
-                        }
-                        let (a, b, d, e) = (
-                            c,
-                            c + strides[u],
-                            c + strides[w],
-                            c + strides[u] + strides[w],
-                        );
-                        let (oa, ob, od, oe) = (occ[a], occ[b], occ[d], occ[e]);
-                        if oa == oe && ob == od && oa != ob {
-                            Some(if oa { [b, d] } else { [a, e] })
-                        } else {
-                            None
-                        }
-                    })
-                    .flatten()
-            })
-            .collect();
-        if fill.is_empty() {
-            break;
-        }
-        for c in fill {
-            occ[c] = true;
-        }
-    }
-    let at = |i: usize, j: usize, k: usize| occ[i + n[0] * (j + n[1] * k)];
-    // quads: every grid edge whose ends differ joins the four cells around it
-    let mut quads: Vec<[[i32; 3]; 4]> = Vec::new();
-    let mut mids: Vec<[f64; 3]> = Vec::new();
-    for k in 1..n[2] - 1 {
-        for j in 1..n[1] - 1 {
-            for i in 1..n[0] - 1 {
-                let a = at(i, j, k);
-                for axis in 0..3 {
-                    let (ii, jj, kk) = match axis {
-                        0 => (i + 1, j, k),
-                        1 => (i, j + 1, k),
-                        _ => (i, j, k + 1),
-                    };
-                    if ii >= n[0] || jj >= n[1] || kk >= n[2] {
-                        continue;
-                    }
-                    let b = at(ii, jj, kk);
-                    if a == b {
-                        continue;
-                    }
-                    // the four cells (by their lower corner) sharing the edge
-                    let c = [i as i32, j as i32, k as i32];
-                    let (u, w) = ((axis + 1) % 3, (axis + 2) % 3);
-                    let cell = |du: i32, dw: i32| {
-                        let mut q = c;
-                        q[u] += du;
-                        q[w] += dw;
-                        q
-                    };
-                    let mut quad = [cell(-1, -1), cell(0, -1), cell(0, 0), cell(-1, 0)];
-                    if !a {
-                        quad.reverse(); // outward: from inside to outside
-                    }
-                    quads.push(quad);
-                    let mut mid = corner(i, j, k);
-                    mid[axis] += 0.5 * spacing;
-                    mids.push(mid);
-                }
-            }
-        }
-    }
-    if quads.is_empty() {
-        return Err("the fused solid has no surface at this spacing".into());
-    }
-    let mut cells: Vec<[i32; 3]> = quads.iter().flatten().copied().collect();
-    cells.sort_unstable();
-    cells.dedup();
-    let id: HashMap<[i32; 3], u32> = cells
-        .iter()
-        .enumerate()
-        .map(|(i, c)| (*c, i as u32))
-        .collect();
-    // node positions: the mean of the measured points in the cell
-    let mut sums = vec![([0.0f64; 3], [0.0f64; 3], 0u32); cells.len()];
-    for s in &f.surface {
-        let p = s.point.map(|c| c as f64);
-        let c = [0, 1, 2].map(|k| ((p[k] - f.origin[k]) / spacing).floor() as i32);
-        if let Some(&i) = id.get(&c) {
-            let e = &mut sums[i as usize];
-            for k in 0..3 {
-                e.0[k] += p[k];
-                e.1[k] += s.normal[k] as f64;
-            }
-            e.2 += 1;
-        }
-    }
-    // unmeasured cells: the mean of their crossing edges' midpoints (naive surface nets)
-    let mut mass = vec![([0.0f64; 3], 0u32); cells.len()];
-    for (q, m) in quads.iter().zip(&mids) {
-        for c in q {
-            let e = &mut mass[id[c] as usize];
-            for k in 0..3 {
-                e.0[k] += m[k];
-            }
-            e.1 += 1;
-        }
-    }
-    let mut nodes_all = Vec::with_capacity(cells.len());
-    for ((sum, _, cnt), (ms, mc)) in sums.iter().zip(&mass) {
-        nodes_all.push(if *cnt > 0 {
-            sum.map(|v| v / *cnt as f64)
-        } else {
-            ms.map(|v| v / (*mc).max(1) as f64)
-        });
-    }
-    // triangles: each quad split along its shorter diagonal
-    let mut faces_all = Vec::with_capacity(2 * quads.len());
-    for q in &quads {
-        let v = q.map(|c| id[&c]);
-        let p = v.map(|i| nodes_all[i as usize]);
-        if dist(p[0], p[2]) <= dist(p[1], p[3]) {
-            faces_all.push([v[0], v[1], v[2]]);
-            faces_all.push([v[0], v[2], v[3]]);
-        } else {
-            faces_all.push([v[0], v[1], v[3]]);
-            faces_all.push([v[1], v[2], v[3]]);
-        }
-    }
-    let faces = largest_face_component(&faces_all);
-    let mut used = vec![u32::MAX; cells.len()];
-    let mut order: Vec<u32> = faces.iter().flatten().copied().collect();
-    order.sort_unstable();
-    order.dedup();
-    for (i, &c) in order.iter().enumerate() {
-        used[c as usize] = i as u32;
-    }
-    let faces: Vec<[u32; 3]> = faces.iter().map(|t| t.map(|c| used[c as usize])).collect();
-    let nodes: Vec<[f64; 3]> = order.iter().map(|&c| nodes_all[c as usize]).collect();
-    // normals: the measured ones, else from the faces
-    let fnorm = face_normal_sums(&nodes, &faces);
-    let normals: Vec<[f32; 3]> = order
-        .iter()
-        .zip(&fnorm)
-        .map(|(&c, fv)| {
-            let (_, ns, cnt) = sums[c as usize];
-            let v = if cnt > 0 { ns } else { *fv };
-            let l = (v.iter().map(|x| x * x).sum::<f64>()).sqrt().max(1e-12);
-            v.map(|x| (x / l) as f32)
-        })
-        .collect();
-    let nodes = tangential_relax(nodes, &normals, &faces, spacing);
-    // springs: 26-neighbour cells with agreeing normals, and every face edge
-    let node_of: HashMap<[i32; 3], u32> = order
-        .iter()
-        .enumerate()
-        .map(|(i, &c)| (cells[c as usize], i as u32))
-        .collect();
-    let mut springs = Vec::new();
-    for (i, &c) in order.iter().enumerate() {
-        let k = cells[c as usize];
-        for t in 0..27 {
-            if t == 13 {
-                continue;
-            }
-            let d = [t % 3, (t / 3) % 3, t / 9].map(|v| v - 1);
-            if let Some(&j) = node_of.get(&[k[0] + d[0], k[1] + d[1], k[2] + d[2]]) {
-                let (ni, nj) = (normals[i], normals[j as usize]);
-                if (i as u32) < j && ni[0] * nj[0] + ni[1] * nj[1] + ni[2] * nj[2] > 0.0 {
-                    springs.push([i as u32, j]);
-                }
-            }
-        }
-    }
-    for t in &faces {
-        for e in 0..3 {
-            let (a, b) = (t[e], t[(e + 1) % 3]);
-            springs.push([a.min(b), a.max(b)]);
-        }
-    }
-    let (springs, rest) = sorted_springs(springs, &nodes);
-    Ok(SkinNet {
-        nodes,
-        normals,
-        springs,
-        rest,
-        faces,
-        spacing,
-    })
-}
-
-/// Evens out slivers: a node with a face edge shorter than `SLIVER` × the spacing moves
-/// half way towards the mean of its face neighbours, within its tangent plane (so it stays
-/// on the surface to second order), in Jacobi sweeps (the result does not depend on the
-/// order). Two cells' means can lie arbitrarily close across their shared face; such an
-/// edge (0.24 mm in a 2 mm net) made faces that folded over under the smallest
-/// differential motion when the model was bent. Moving every node instead made other
-/// edges short (on the demo's skin 20 → 54 edges under 0.3 mm) and the cloth's solve
-/// four times slower.
-fn tangential_relax(
-    mut x: Vec<[f64; 3]>,
-    normals: &[[f32; 3]],
-    faces: &[[u32; 3]],
-    spacing: f64,
-) -> Vec<[f64; 3]> {
-    let n = x.len();
-    let (off, nbr) = adjacency(n, &face_edges(faces));
-    let short = SLIVER * spacing;
-    for _ in 0..TANGENTIAL_SWEEPS {
-        let prev = x.clone();
-        for i in 0..n {
-            let ring = &nbr[off[i] as usize..off[i + 1] as usize];
-            if ring.is_empty()
-                || ring
-                    .iter()
-                    .all(|&j| dist(prev[i], prev[j as usize]) >= short)
-            {
-                continue;
-            }
-            let mut c = [0.0; 3];
-            for &j in ring {
-                for k in 0..3 {
-                    c[k] += prev[j as usize][k];
-                }
-            }
-            let d = [0, 1, 2].map(|k| c[k] / ring.len() as f64 - prev[i][k]);
-            let nn = normals[i].map(|v| v as f64);
-            let along = d[0] * nn[0] + d[1] * nn[1] + d[2] * nn[2];
-            for k in 0..3 {
-                x[i][k] = prev[i][k] + 0.5 * (d[k] - along * nn[k]);
-            }
-        }
-    }
-    x
+    let mesh = crate::geometry::remesh::isotropic(&mesh, spacing)?;
+    let (mut net, _) = net_from_mesh(&mesh.vertices, None, &mesh.triangles)?;
+    net.spacing = spacing;
+    Ok(net)
 }
 
 /// The faces' edges, each once, as (smaller, larger) index pairs, sorted.
@@ -520,12 +253,6 @@ pub fn face_edges(faces: &[[u32; 3]]) -> Vec<[u32; 2]> {
     e.dedup();
     e
 }
-
-/// A face edge shorter than this fraction of the spacing marks a sliver.
-const SLIVER: f64 = 0.25;
-
-/// Sweeps of [`tangential_relax`].
-const TANGENTIAL_SWEEPS: usize = 2;
 
 /// Springs sorted and deduplicated, with their rest lengths (the current distances).
 fn sorted_springs(mut springs: Vec<[u32; 2]>, nodes: &[[f64; 3]]) -> (Vec<[u32; 2]>, Vec<f64>) {
@@ -558,54 +285,6 @@ fn face_normal_sums(nodes: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f64; 3]> {
         }
     }
     acc
-}
-
-/// The largest set of faces connected through shared edges.
-fn largest_face_component(faces: &[[u32; 3]]) -> Vec<[u32; 3]> {
-    let mut by_edge: HashMap<[u32; 2], Vec<u32>> = HashMap::default();
-    for (i, t) in faces.iter().enumerate() {
-        for e in 0..3 {
-            let (a, b) = (t[e], t[(e + 1) % 3]);
-            by_edge
-                .entry([a.min(b), a.max(b)])
-                .or_default()
-                .push(i as u32);
-        }
-    }
-    let mut comp = vec![u32::MAX; faces.len()];
-    let mut best = (0usize, 0u32);
-    let mut next = 0u32;
-    for s in 0..faces.len() {
-        if comp[s] != u32::MAX {
-            continue;
-        }
-        let mut stack = vec![s as u32];
-        comp[s] = next;
-        let mut n = 0;
-        while let Some(f) = stack.pop() {
-            n += 1;
-            let t = faces[f as usize];
-            for e in 0..3 {
-                let (a, b) = (t[e], t[(e + 1) % 3]);
-                for &g in &by_edge[&[a.min(b), a.max(b)]] {
-                    if comp[g as usize] == u32::MAX {
-                        comp[g as usize] = next;
-                        stack.push(g);
-                    }
-                }
-            }
-        }
-        if n > best.0 {
-            best = (n, next);
-        }
-        next += 1;
-    }
-    faces
-        .iter()
-        .zip(&comp)
-        .filter(|(_, &c)| c == best.1)
-        .map(|(t, _)| *t)
-        .collect()
 }
 
 /// Each node's spring neighbours as CSR (offsets, neighbours), ascending: the

@@ -107,6 +107,7 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
     fused_against_truth(&a);
     // the anatomy fitted to the skin net at 2 mm, read back from the archive
     ok(&[&"run", &"skin", &a, &"--spacing", &"2"]);
+    common::surface::assert_smooth_skin(&a, "vhf phantom");
     ok(&[&"run", &"fit", &a]);
     ok(&[&"validate", &a]);
     common::anatomy::anatomy_against_truth(&a);
@@ -178,6 +179,42 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
         &["/poses/nope"],
     );
     preview_shows_every_artifact(&a);
+}
+
+/// A foot-shaped subject (the phantom reshaped and cut 150 mm above the floor, as a foot
+/// scanner delivers it) through the simulated capture, `run fuse --voxel 1` and the 2 mm
+/// cloth: the fused mesh and the net against the true skin (issue 30's targets), and the
+/// model fitted and bent 20° at the ankle and the MTPs on that net.
+#[test]
+#[ignore = "heavy: a reshaped, cut foot through the simulated capture, 2 minutes"]
+fn foot_shaped_subject_gets_a_smooth_skin() {
+    use common::ok;
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("foot.h5");
+    ok(&[
+        &"simulate",
+        &a,
+        &"--phantom",
+        &"vhf",
+        &"--warp",
+        &"length=1.05,width=1.05,arch=4,splay=3,hallux=5",
+        &"--crop",
+        &"150",
+        &"--data",
+        &common::data(),
+    ]);
+    for stage in ["decode", "triangulate"] {
+        ok(&[&"run", &stage, &a]);
+    }
+    ok(&[&"run", &"fuse", &a, &"--voxel", &"1"]);
+    ok(&[&"run", &"skin", &a]);
+    common::surface::assert_smooth_skin(&a, "foot-shaped subject");
+    ok(&[&"run", &"fit", &a]);
+    ok(&[
+        &"run", &"deform", &a, &"--pose", &"bend", &"--joint", &"ankle:20", &"--joint", &"mtp:20",
+    ]);
+    let c = common::deform::check_pose(&a, "bend");
+    common::deform::assert_pose_properties(&c);
 }
 
 /// `rangebody preview`: a PNG per capture, decode map, range image, the fused surface,
@@ -332,8 +369,8 @@ fn fused_against_truth(a: &std::path::Path) {
         sparse * 8 <= dense,
         "octree {sparse} bytes vs dense {dense}"
     );
-    // the skin net sampled at 2 mm: on the true skin, 3 to 26 springs per node, a
-    // manifold triangulation
+    // the skin net sampled at 2 mm: on the true skin, 3 to 32 springs per node (twice a
+    // node's valence: its edges and the diagonals across them), a manifold triangulation
     let net = rangebody::skin::net_from_fusion(&f, 2.0).unwrap();
     let mut nerr: Vec<f64> = net
         .nodes
@@ -357,7 +394,7 @@ fn fused_against_truth(a: &std::path::Path) {
         100.0 * two as f64 / edges as f64
     );
     assert!(nmed <= 0.3, "skin nodes median {nmed} mm");
-    assert!(deg.iter().all(|&d| (3..=26).contains(&d)));
+    assert!(deg.iter().all(|&d| (3..=32).contains(&d)));
     assert!(two as f64 >= 0.995 * edges as f64);
     // the solid as octree hexahedra: the same voxels as the dense labels, each an
     // axis-aligned cube of its stated size

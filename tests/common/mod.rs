@@ -2,6 +2,7 @@
 #![allow(dead_code)]
 
 pub mod anatomy;
+pub mod surface;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

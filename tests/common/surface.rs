@@ -1,0 +1,69 @@
+//! Issue 30's check: how faithfully and smoothly the fused mesh and the skin net follow the
+//! true skin over the part the cameras saw ([`rangebody::geometry::quality`]).
+
+use rangebody::geometry::quality::{measure, Near, Quality, Reference};
+use std::path::Path;
+
+/// The fused mesh's and the stored skin net's measures against `/truth/skin`. A vertex
+/// counts where its nearest true-skin point is more than 3 mm above the subject's lowest
+/// point (the floor contact) and 3 mm below its highest (a cut top), a measured point lies
+/// within 1.5 mm of that true point (the cameras saw it) and the vertex itself is observed
+/// (`fuse::observed`: within a voxel and a half of a measured point; what closes unseen
+/// clefts is not a measurement). Also returns the share of the fused mesh's vertices over
+/// seen true skin that are not observed (a pit deeper than the 1.5 voxels would hide there,
+/// so it is reported beside).
+pub fn surface_quality(a: &Path) -> (Quality, Quality, f64) {
+    let ar = rangebody::archive::Archive::open(a).unwrap();
+    let truth = ar.read_truth_mesh("skin").unwrap();
+    let tv: Vec<[f64; 3]> = truth
+        .points
+        .positions
+        .iter()
+        .map(|p| p.map(f64::from))
+        .collect();
+    let r = Reference::new(&tv, &truth.triangles).unwrap();
+    let f = ar.read_fusion().unwrap();
+    let seen = Near::new(f.surface.iter().map(|s| s.point.map(f64::from)), 1.5);
+    let (lo, hi) = tv
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(l, h), p| (l.min(p[2]), h.max(p[2])));
+    let keep = |q: [f64; 3]| q[2] > lo + 3.0 && q[2] < hi - 3.0 && seen.any(q);
+    let (mv, mt) = rangebody::fuse::surface_mesh(&f);
+    let obs = rangebody::fuse::observed(&f, &mv);
+    let mv: Vec<[f64; 3]> = mv.iter().map(|p| p.map(f64::from)).collect();
+    let over_seen = std::sync::atomic::AtomicUsize::new(0);
+    let fused = measure(&mv, &mt, &r, |i, q| {
+        let k = keep(q);
+        if k {
+            over_seen.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+        k && obs[i]
+    });
+    let unobserved = 1.0 - fused.vertices as f64 / over_seen.into_inner().max(1) as f64;
+    let (net, _) = ar.read_skin().unwrap();
+    let nv: Vec<[f32; 3]> = net.nodes.iter().map(|p| p.map(|c| c as f32)).collect();
+    let nobs = rangebody::fuse::observed(&f, &nv);
+    let skin = measure(&net.nodes, &net.faces, &r, |i, q| keep(q) && nobs[i]);
+    (fused, skin, unobserved)
+}
+
+/// Issue 30's targets, asserted; `what` names the subject in the messages.
+pub fn assert_smooth_skin(a: &Path, what: &str) {
+    let (fused, skin, unobserved) = surface_quality(a);
+    eprintln!("{what}: fused mesh {fused}; {:.2} % of its vertices over seen skin unobserved", 100.0 * unobserved);
+    eprintln!("{what}: skin net {skin}");
+    for (name, q) in [("fused mesh", fused), ("skin net", skin)] {
+        assert!(q.nodes_p50 <= 0.1 && q.nodes_p99 <= 1.0, "{what} {name}: {q}");
+        assert!(q.normal_p50 <= 3.0 && q.normal_p95 <= 15.0, "{what} {name}: {q}");
+        assert!(q.dihedral_p95 <= 25.0, "{what} {name}: {q}");
+    }
+    assert!(skin.normal_over_30 <= 0.01, "{what} skin net: {skin}");
+    assert!(skin.min_angle_20 >= 0.99, "{what} skin net: {skin}");
+    assert!(unobserved <= 0.05, "{what}: {:.2} % unobserved", 100.0 * unobserved);
+    let ar = rangebody::archive::Archive::open(a).unwrap();
+    let (net, _) = ar.read_skin().unwrap();
+    let (two, other) = rangebody::geometry::edge_sharing(&net.faces);
+    assert_eq!(other, 0, "{what}: {other} edges not shared by two faces");
+    assert!(two > 0);
+    assert_eq!(rangebody::geometry::components(net.nodes.len(), &net.faces), 1, "{what}");
+}
