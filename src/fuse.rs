@@ -940,7 +940,8 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
                             }
                             let c = f.centre(v);
                             let d = [0, 1, 2].map(|k| (c[k] - s.point[k] as f64) as f32);
-                            let i = v[0] as usize + n[0] * (v[1] as usize + n[1] * (z as usize - z0));
+                            let i =
+                                v[0] as usize + n[0] * (v[1] as usize + n[1] * (z as usize - z0));
                             visit(i, d);
                         }
                     }

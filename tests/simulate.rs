@@ -211,7 +211,15 @@ fn foot_shaped_subject_gets_a_smooth_skin() {
     common::surface::assert_smooth_skin(&a, "foot-shaped subject");
     ok(&[&"run", &"fit", &a]);
     ok(&[
-        &"run", &"deform", &a, &"--pose", &"bend", &"--joint", &"ankle:20", &"--joint", &"mtp:20",
+        &"run",
+        &"deform",
+        &a,
+        &"--pose",
+        &"bend",
+        &"--joint",
+        &"ankle:20",
+        &"--joint",
+        &"mtp:20",
     ]);
     let c = common::deform::check_pose(&a, "bend");
     common::deform::assert_pose_properties(&c);

@@ -14,6 +14,7 @@
 //! A vertex counts when the predicate keeps it (given its nearest point of *T*); a face when its three vertices
 //! count; an edge when both its faces do.
 
+use super::remesh::min_angle;
 use super::vec3::{cross, dot, norm, sub, unit};
 
 /// The measures (angles in degrees, distances in mm).
@@ -94,16 +95,6 @@ fn face_normal(v: &[[f64; 3]], t: &[u32; 3]) -> [f64; 3] {
     unit(cross(sub(b, a), sub(c, a)))
 }
 
-/// The smallest angle of a triangle (degrees).
-pub fn min_angle(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> f64 {
-    let angle = |p: [f64; 3], q: [f64; 3], r: [f64; 3]| {
-        let (u, w) = (sub(q, p), sub(r, p));
-        let d = (norm(u) * norm(w)).max(1e-300);
-        (dot(u, w) / d).clamp(-1.0, 1.0).acos().to_degrees()
-    };
-    angle(a, b, c).min(angle(b, c, a)).min(angle(c, a, b))
-}
-
 fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
     dot(a, b).clamp(-1.0, 1.0).acos().to_degrees()
 }
@@ -146,7 +137,8 @@ pub fn measure(
         .zip(&counted)
         .filter(|(_, &c)| c)
         .filter_map(|((t, &n), _)| {
-            let c = [0, 1, 2].map(|k| t.iter().map(|&i| vertices[i as usize][k]).sum::<f64>() / 3.0);
+            let c =
+                [0, 1, 2].map(|k| t.iter().map(|&i| vertices[i as usize][k]).sum::<f64>() / 3.0);
             Some(angle_deg(n, reference.nearest(c).1))
         })
         .collect();

@@ -118,6 +118,17 @@ pub fn share_below(mesh: &Mesh, deg: f64) -> f64 {
 
 /// Each triangle's smallest angle (degrees; 0 for a degenerate one).
 pub fn min_angles(mesh: &Mesh) -> Vec<f64> {
+    mesh.triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
+            min_angle(a, b, c)
+        })
+        .collect()
+}
+
+/// The smallest angle of triangle a b c (degrees; 0 for a degenerate one).
+pub fn min_angle(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> f64 {
     let angle = |p: [f64; 3], q: [f64; 3], r: [f64; 3]| {
         let (u, v) = (sub(q, p), sub(r, p));
         let d = norm(u) * norm(v);
@@ -127,13 +138,7 @@ pub fn min_angles(mesh: &Mesh) -> Vec<f64> {
             0.0
         }
     };
-    mesh.triangles
-        .iter()
-        .map(|t| {
-            let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
-            angle(a, b, c).min(angle(b, c, a)).min(angle(c, a, b))
-        })
-        .collect()
+    angle(a, b, c).min(angle(b, c, a)).min(angle(c, a, b))
 }
 
 #[cfg(test)]

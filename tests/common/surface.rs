@@ -50,20 +50,37 @@ pub fn surface_quality(a: &Path) -> (Quality, Quality, f64) {
 /// Issue 30's targets, asserted; `what` names the subject in the messages.
 pub fn assert_smooth_skin(a: &Path, what: &str) {
     let (fused, skin, unobserved) = surface_quality(a);
-    eprintln!("{what}: fused mesh {fused}; {:.2} % of its vertices over seen skin unobserved", 100.0 * unobserved);
+    eprintln!(
+        "{what}: fused mesh {fused}; {:.2} % of its vertices over seen skin unobserved",
+        100.0 * unobserved
+    );
     eprintln!("{what}: skin net {skin}");
     for (name, q) in [("fused mesh", fused), ("skin net", skin)] {
-        assert!(q.nodes_p50 <= 0.1 && q.nodes_p99 <= 1.0, "{what} {name}: {q}");
-        assert!(q.normal_p50 <= 3.0 && q.normal_p95 <= 15.0, "{what} {name}: {q}");
+        assert!(
+            q.nodes_p50 <= 0.1 && q.nodes_p99 <= 1.0,
+            "{what} {name}: {q}"
+        );
+        assert!(
+            q.normal_p50 <= 3.0 && q.normal_p95 <= 15.0,
+            "{what} {name}: {q}"
+        );
         assert!(q.dihedral_p95 <= 25.0, "{what} {name}: {q}");
     }
     assert!(skin.normal_over_30 <= 0.01, "{what} skin net: {skin}");
     assert!(skin.min_angle_20 >= 0.99, "{what} skin net: {skin}");
-    assert!(unobserved <= 0.05, "{what}: {:.2} % unobserved", 100.0 * unobserved);
+    assert!(
+        unobserved <= 0.05,
+        "{what}: {:.2} % unobserved",
+        100.0 * unobserved
+    );
     let ar = rangebody::archive::Archive::open(a).unwrap();
     let (net, _) = ar.read_skin().unwrap();
     let (two, other) = rangebody::geometry::edge_sharing(&net.faces);
     assert_eq!(other, 0, "{what}: {other} edges not shared by two faces");
     assert!(two > 0);
-    assert_eq!(rangebody::geometry::components(net.nodes.len(), &net.faces), 1, "{what}");
+    assert_eq!(
+        rangebody::geometry::components(net.nodes.len(), &net.faces),
+        1,
+        "{what}"
+    );
 }
