@@ -598,12 +598,15 @@ pub fn fusion_cloud(f: &crate::fuse::Fused) -> PointCloud {
 /// The labels as ImageData cell data (0 unseen, 1 space, 2 surface, 3 object): one cell
 /// per voxel, or per block (`blocks`: a split block shows as surface when it holds
 /// surface voxels, else as its most common label).
-/// The fused solid's closed surface mesh (`fuse::surface_mesh`).
+/// The fused solid's closed surface mesh (`fuse::surface_mesh`), with point data
+/// `observed` (`fuse::observed`: 1 where a view measured it, 0 where it closes the unseen).
 pub fn fusion_mesh(f: &crate::fuse::Fused) -> converters::TriMesh {
     let (v, t) = crate::fuse::surface_mesh(f);
+    let obs = crate::fuse::observed(f, &v);
     converters::TriMesh {
         points: PointCloud {
             positions: v,
+            scalars: vec![observed(&obs)],
             ..Default::default()
         },
         triangles: t,
@@ -760,14 +763,22 @@ pub fn fusion_hexahedra(f: &crate::fuse::Fused, blocks: bool) -> UnstructuredGri
     }
 }
 
-/// The skin's surface: its nodes and faces, with the node's normal and `degree`.
+/// Point data `observed`: 1 where a view measured the surface, 0 where it was closed over.
+fn observed(o: &[bool]) -> Attribute {
+    Attribute::scalars("observed", Values::U8(o.iter().map(|&b| b as u8).collect()))
+}
+
+/// The skin's surface: its nodes and faces, with the node's normal, `degree` and, for a
+/// sampled skin, `observed`.
 pub fn skin_mesh(net: &crate::skin::SkinNet) -> converters::TriMesh {
     converters::TriMesh {
         points: PointCloud {
             positions: net.nodes.iter().map(|p| p.map(|c| c as f32)).collect(),
             normals: Some(net.normals.clone()),
             colors: None,
-            scalars: vec![Attribute::scalars("degree", Values::U32(net.degrees()))],
+            scalars: std::iter::once(Attribute::scalars("degree", Values::U32(net.degrees())))
+                .chain((!net.observed.is_empty()).then(|| observed(&net.observed)))
+                .collect(),
         },
         triangles: net.faces.clone(),
         cell_data: vec![],

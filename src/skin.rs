@@ -90,6 +90,9 @@ pub struct SkinNet {
     pub rest: Vec<f64>,
     pub faces: Vec<[u32; 3]>,
     pub spacing: f64,
+    /// Whether a view measured each node's place (within a voxel and a half of a fused
+    /// surface point, `fuse::observed`); empty when not known (a skin imported from a mesh).
+    pub observed: Vec<bool>,
 }
 
 impl SkinNet {
@@ -214,6 +217,7 @@ pub fn net_from_mesh(
             rest,
             faces,
             spacing,
+            observed: Vec::new(),
         },
         [n - kept.len(), slivers],
     ))
@@ -240,6 +244,8 @@ pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
     let mesh = crate::geometry::remesh::isotropic(&mesh, spacing)?;
     let (mut net, _) = net_from_mesh(&mesh.vertices, None, &mesh.triangles)?;
     net.spacing = spacing;
+    let nodes: Vec<[f32; 3]> = net.nodes.iter().map(|p| p.map(|c| c as f32)).collect();
+    net.observed = crate::fuse::observed(f, &nodes);
     Ok(net)
 }
 

@@ -41,8 +41,9 @@ pub fn surface_quality(a: &Path) -> (Quality, Quality, f64) {
     });
     let unobserved = 1.0 - fused.vertices as f64 / over_seen.into_inner().max(1) as f64;
     let (net, _) = ar.read_skin().unwrap();
-    let nv: Vec<[f32; 3]> = net.nodes.iter().map(|p| p.map(|c| c as f32)).collect();
-    let nobs = rangebody::fuse::observed(&f, &nv);
+    // the net's own flags, as stored in /skin/net/observed
+    let nobs = &net.observed;
+    assert_eq!(nobs.len(), net.nodes.len(), "/skin/net/observed");
     let skin = measure(&net.nodes, &net.faces, &r, |i, q| keep(q) && nobs[i]);
     (fused, skin, unobserved)
 }

@@ -46,6 +46,10 @@ impl Archive {
         let fc = Array2::from_shape_fn((net.faces.len(), 3), |(i, j)| net.faces[i][j]);
         self.write_array(g, "faces", fc.view(), None)?;
         self.write_array(g, "degree", Array1::from(net.degrees()).view(), None)?;
+        if !net.observed.is_empty() {
+            let o: Vec<u8> = net.observed.iter().map(|&b| b as u8).collect();
+            self.write_array(g, "observed", Array1::from(o).view(), None)?;
+        }
         self.write_array(g, "spacing", Array1::from(vec![net.spacing]).view(), None)
     }
 
@@ -61,6 +65,18 @@ impl Archive {
         let rest: Array1<f64> = self.read_checked(g, k, "rest", &mut sy)?;
         let faces: Array2<u32> = self.read_checked(g, k, "faces", &mut sy)?;
         let spacing: Array1<f64> = self.read_checked(g, k, "spacing", &mut sy)?;
+        let observed: Vec<bool> = if self.exists(&format!("{g}/observed")) {
+            let o: Array1<u8> = self.read_checked(g, k, "observed", &mut sy)?;
+            if o.len() != nodes.nrows() {
+                return Err(self.err(
+                    format!("/{g}/observed"),
+                    format!("{} values for {} nodes", o.len(), nodes.nrows()),
+                ));
+            }
+            o.iter().map(|&v| v != 0).collect()
+        } else {
+            Vec::new()
+        };
         let n = nodes.nrows() as u32;
         if let Some(bad) = springs.iter().chain(faces.iter()).find(|&&i| i >= n) {
             return Err(self.err(
@@ -78,6 +94,7 @@ impl Archive {
                 rest: rest.to_vec(),
                 faces: faces.outer_iter().map(|r| [r[0], r[1], r[2]]).collect(),
                 spacing: spacing.first().copied().unwrap_or(params.spacing),
+                observed,
             },
             params,
         ))
