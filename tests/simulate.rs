@@ -108,6 +108,7 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
     // the anatomy fitted to the skin net at 2 mm, read back from the archive
     ok(&[&"run", &"skin", &a, &"--spacing", &"2"]);
     common::surface::assert_smooth_skin(&a, "vhf phantom");
+    common::surface::picture_side_by_side(&a, "phantom");
     ok(&[&"run", &"fit", &a]);
     ok(&[&"validate", &a]);
     common::anatomy::anatomy_against_truth(&a);
@@ -209,6 +210,7 @@ fn foot_shaped_subject_gets_a_smooth_skin() {
     ok(&[&"run", &"fuse", &a, &"--voxel", &"1"]);
     ok(&[&"run", &"skin", &a]);
     common::surface::assert_smooth_skin(&a, "foot-shaped subject");
+    common::surface::picture_side_by_side(&a, "foot");
     ok(&[&"run", &"fit", &a]);
     ok(&[
         &"run",

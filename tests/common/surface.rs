@@ -85,3 +85,73 @@ pub fn assert_smooth_skin(a: &Path, what: &str) {
         "{what}"
     );
 }
+
+/// The true skin, the fused mesh and the skin net side by side, flat-shaded (every
+/// triangle drawn with its own normal, so a pit or a pyramid shows as it is), the forefoot
+/// seen from above and the side; written as target/skin-surfaces/NAME.png.
+pub fn picture_side_by_side(a: &Path, name: &str) {
+    use rangebody::render::{Canvas, View};
+    let ar = rangebody::archive::Archive::open(a).unwrap();
+    let truth = ar.read_truth_mesh("skin").unwrap();
+    let tv: Vec<[f64; 3]> = truth
+        .points
+        .positions
+        .iter()
+        .map(|p| p.map(f64::from))
+        .collect();
+    let f = ar.read_fusion().unwrap();
+    let (mv, mt) = rangebody::fuse::surface_mesh(&f);
+    let mv: Vec<[f64; 3]> = mv.iter().map(|p| p.map(f64::from)).collect();
+    let (net, _) = ar.read_skin().unwrap();
+    let (lo, hi) = tv.iter().fold(([f64::MAX; 3], [f64::MIN; 3]), |(l, h), p| {
+        (
+            [0, 1, 2].map(|k| l[k].min(p[k])),
+            [0, 1, 2].map(|k| h[k].max(p[k])),
+        )
+    });
+    // the forefoot: the front 40 % along the foot's longer horizontal axis
+    let ax = if hi[0] - lo[0] > hi[1] - lo[1] { 0 } else { 1 };
+    let mut target = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), lo[2] + 25.0];
+    target[ax] = lo[ax] + 0.75 * (hi[ax] - lo[ax]);
+    let side = 1 - ax;
+    let mut eye = target;
+    eye[side] += 170.0;
+    eye[ax] -= 60.0;
+    eye[2] += 150.0;
+    let view = View {
+        eye,
+        target,
+        up: [0.0, 0.0, 1.0],
+        fov: 0.75,
+    };
+    let flat = |v: &[[f64; 3]], t: &[[u32; 3]]| {
+        let pts: Vec<[f64; 3]> = t.iter().flat_map(|t| t.map(|i| v[i as usize])).collect();
+        let tris: Vec<[u32; 3]> = (0..t.len() as u32)
+            .map(|i| [3 * i, 3 * i + 1, 3 * i + 2])
+            .collect();
+        (pts, tris)
+    };
+    let draw = |v: &[[f64; 3]], t: &[[u32; 3]]| {
+        let mut c = Canvas::new(520, 440, &view, [255, 255, 255]);
+        let (p, q) = flat(v, t);
+        c.mesh(&p, &q, [0.86, 0.72, 0.60]);
+        c
+    };
+    let a = draw(&tv, &truth.triangles);
+    let b = draw(&mv, &mt);
+    let c = draw(&net.nodes, &net.faces);
+    let (w1, h, ab) = a.beside(&b);
+    let w = w1 + c.width;
+    let mut out = vec![255u8; 3 * w * h];
+    for y in 0..h {
+        out[3 * y * w..3 * (y * w + w1)].copy_from_slice(&ab[3 * y * w1..3 * (y + 1) * w1]);
+        out[3 * (y * w + w1)..3 * (y + 1) * w]
+            .copy_from_slice(&c.rgb[3 * y * c.width..3 * (y + 1) * c.width]);
+    }
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/skin-surfaces");
+    std::fs::create_dir_all(&dir).unwrap();
+    image::RgbImage::from_raw(w as u32, h as u32, out)
+        .unwrap()
+        .save(dir.join(format!("{name}.png")))
+        .unwrap();
+}
