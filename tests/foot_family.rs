@@ -57,11 +57,12 @@ fn out_dir() -> std::path::PathBuf {
 }
 
 /// The largest shortfall of a bone's surface below its region's minimum tissue (mm; ≤ 0
-/// when every sampled point has its minimum), measured on the skin `env` (inside or outside
-/// by its nearest face), and where. On a simulated capture's surface-nets net a bone point
-/// whose nearest face is a folded sliver (issue 30; one of 0.09 mm², its normal into the
-/// foot) counts as outside a skin 8.6 mm away; an area-weighted normal over 2 mm instead
-/// mistook the sides of two touching toes for each other.
+/// when every sampled point has its minimum), measured on the skin `env`, and where: the
+/// distance to the nearest skin point, inside or outside by [`inside_by_rays`]. (By the
+/// nearest face's side alone, a bone point whose nearest face is a crumpled one, where a
+/// net crosses an unseen toe web, or was a folded sliver of the surface-nets net, 0.09 mm²
+/// with its normal into the foot, counted as outside a skin 5–17 mm away; an area-weighted
+/// normal over 2 mm instead mistook the sides of two touching toes for each other.)
 fn tissue_shortfall(
     an: &rangebody::anatomy::Anatomy,
     env: &SkinQuery,
@@ -81,8 +82,8 @@ fn tissue_shortfall(
         let (v, _) = b.sweep.mesh(40, 64);
         for p in v {
             let p = p.map(f64::from);
-            let (q, inside) = env.project(p);
-            let d = dist(p, q) * if inside { 1.0 } else { -1.0 };
+            let (q, _) = env.project(p);
+            let d = dist(p, q) * if inside_by_rays(env, p) { 1.0 } else { -1.0 };
             let min = if an.params.tissue_priors {
                 regions.minimum(&b.name, p, q, an.params.min_fat)
             } else {
@@ -95,6 +96,29 @@ fn tissue_shortfall(
         }
     }
     (worst, at)
+}
+
+/// Whether `p` is inside the closed skin `env`: the parity of the skin's crossings along a
+/// ray, by the majority of three rays (along +x, +y, +z turned a little off the axes, so
+/// none runs along the grid the faces come from).
+fn inside_by_rays(env: &SkinQuery, p: [f64; 3]) -> bool {
+    let dirs = [[1.0, 0.13, 0.07], [0.11, 1.0, -0.09], [-0.08, 0.12, 1.0]];
+    let odd = dirs
+        .iter()
+        .filter(|d| {
+            let d = rangebody::geometry::unit(**d);
+            let (mut o, mut crossings) = (p, 0);
+            while let Some(t) = env.ray(o, d, 2000.0) {
+                crossings += 1;
+                o = [0, 1, 2].map(|k| o[k] + (t + 1e-3) * d[k]);
+                if crossings > 200 {
+                    break;
+                }
+            }
+            crossings % 2 == 1
+        })
+        .count();
+    odd >= 2
 }
 
 /// The cases `RB_FAMILY` picks (ids "warp index, crop index", e.g. `00,40`; all without it),
@@ -127,8 +151,9 @@ fn archive(tmp: &std::path::Path, name: &str) -> std::path::PathBuf {
 /// Checks a case's fitted archive `a` against its truth's joints: every joint fitted
 /// within its limit and inside its bones, nothing above the cut, no calf on a cut; then
 /// (cut cases) bends it 20° at the ankle and the MTPs and back: volume within ±3 %, no
-/// skin node inside a bone, back within 0.1 mm, and, unless `surface_nets` (a simulated
-/// capture's net, issue 30: its folds and pits are counted, not asserted), no inverted face
+/// skin node inside a bone, back within 0.1 mm, and, unless `simulated` (a simulated
+/// capture's net, which crumples over the toe webs no view saw: issue 30; counted, not
+/// asserted), no inverted face
 /// and every bone its region's minimum tissue inside the skin to within 0.25 mm (the
 /// sampling's own error); a picture `png`. Pushes what fails to `bad` and returns the table's row.
 #[allow(clippy::too_many_arguments)]
@@ -139,7 +164,7 @@ fn check(
     cut: Option<f64>,
     fit_s: f64,
     png: &std::path::Path,
-    surface_nets: bool,
+    simulated: bool,
     bad: &mut Vec<String>,
 ) -> String {
     use common::ok;
@@ -221,11 +246,11 @@ fn check(
             "{label}: a calf muscle on a scan that ends below the knee"
         ));
     }
-    // on a simulated capture the net lies up to several mm inside the fused surface the
-    // fit keeps the bones in, and holds a few folded slivers (issue 30): tabulated there,
-    // asserted on the imports
+    // on a simulated capture the net crumples over the unseen toe webs, and the fit keeps
+    // the bones inside the fused surface, not the net (issue 30): tabulated there, asserted
+    // on the imports
     let (short, at) = tissue_shortfall(&an, &env, &net.nodes);
-    if short > 0.25 && !surface_nets {
+    if short > 0.25 && !simulated {
         bad.push(format!(
             "{label}: {at} {short:.2} mm short of its region's minimum tissue"
         ));
@@ -259,7 +284,7 @@ fn check(
     ]);
     let back = common::deform::distance_from_rest(a, "back");
     if pc.volume_change.abs() > 0.03
-        || (pc.inverted > 0 && !surface_nets)
+        || (pc.inverted > 0 && !simulated)
         || pc.inside > 0
         || back > 0.1
     {
@@ -361,8 +386,8 @@ fn family_through_the_simulated_capture() {
             .read_truth_joints()
             .unwrap();
         let png = out_dir().join(format!("sim{id}.png"));
-        // the surface-nets cloth folds in a few faces where bent (measured, not asserted:
-        // issue 30 rebuilds that net)
+        // the cloth crumples over the unseen toe webs and a few faces there turn over when
+        // bent (measured, not asserted: issue 30)
         let row = check(&label, &a, &truth, c, fit_s, &png, true, &mut bad);
         eprintln!("{row}");
         rows.push(row);
