@@ -265,17 +265,7 @@ fn check(
         return format!("{head}; {} missing", an.missing.len());
     }
     let clock = std::time::Instant::now();
-    ok(&[
-        &"run",
-        &"deform",
-        &a,
-        &"--pose",
-        &"bend",
-        &"--joint",
-        &"ankle:20",
-        &"--joint",
-        &"mtp:20",
-    ]);
+    common::bend_fig15(a, "bend");
     let bend_s = clock.elapsed().as_secs_f64();
     let pc = common::deform::check_pose(a, "bend");
     ok(&[
@@ -360,24 +350,7 @@ fn family_through_the_simulated_capture() {
         let label = format!("{w} crop {cut} (simulated capture)");
         let d = tempfile::tempdir().unwrap();
         let a = archive(d.path(), &format!("sim{id}"));
-        let crop = format!("{cut}");
-        ok(&[
-            &"simulate",
-            &a,
-            &"--phantom",
-            &"vhf",
-            &"--warp",
-            &w,
-            &"--crop",
-            &crop,
-            &"--data",
-            &common::data(),
-        ]);
-        for stage in ["decode", "triangulate"] {
-            ok(&[&"run", &stage, &a]);
-        }
-        ok(&[&"run", &"fuse", &a, &"--voxel", &"1"]);
-        ok(&[&"run", &"skin", &a]);
+        common::simulated_cut_foot(&a, w, cut);
         let clock = std::time::Instant::now();
         ok(&[&"run", &"fit", &a]);
         let fit_s = clock.elapsed().as_secs_f64();

@@ -192,37 +192,11 @@ fn foot_shaped_subject_gets_a_smooth_skin() {
     use common::ok;
     let d = tempfile::tempdir().unwrap();
     let a = d.path().join("foot.h5");
-    ok(&[
-        &"simulate",
-        &a,
-        &"--phantom",
-        &"vhf",
-        &"--warp",
-        &"length=1.05,width=1.05,arch=4,splay=3,hallux=5",
-        &"--crop",
-        &"150",
-        &"--data",
-        &common::data(),
-    ]);
-    for stage in ["decode", "triangulate"] {
-        ok(&[&"run", &stage, &a]);
-    }
-    ok(&[&"run", &"fuse", &a, &"--voxel", &"1"]);
-    ok(&[&"run", &"skin", &a]);
+    common::simulated_cut_foot(&a, "length=1.05,width=1.05,arch=4,splay=3,hallux=5", 150.0);
     common::surface::assert_smooth_skin(&a, "foot-shaped subject");
     common::surface::picture_side_by_side(&a, "foot");
     ok(&[&"run", &"fit", &a]);
-    ok(&[
-        &"run",
-        &"deform",
-        &a,
-        &"--pose",
-        &"bend",
-        &"--joint",
-        &"ankle:20",
-        &"--joint",
-        &"mtp:20",
-    ]);
+    common::bend_fig15(&a, "bend");
     let c = common::deform::check_pose(&a, "bend");
     common::deform::assert_pose_properties(&c);
 }

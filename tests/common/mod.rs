@@ -430,3 +430,42 @@ pub fn skin_and_bone_points(ph: &rangebody::phantom::Phantom) -> (Vec<[f64; 3]>,
         .collect();
     (f64s(&ph.skin.points.positions), bones)
 }
+
+/// `simulate --phantom vhf --warp WARP --crop MM` (the default rig: four stations, Gray-code
+/// stacks with noise), then decode, triangulate, `run fuse --voxel 1` and `run skin` (the
+/// 2 mm cloth): a reshaped foot scanned as a foot scanner cuts it.
+pub fn simulated_cut_foot(a: &Path, warp: &str, crop: f64) {
+    let crop = format!("{crop}");
+    ok(&[
+        &"simulate",
+        &a,
+        &"--phantom",
+        &"vhf",
+        &"--warp",
+        &warp,
+        &"--crop",
+        &crop,
+        &"--data",
+        &data(),
+    ]);
+    for stage in ["decode", "triangulate"] {
+        ok(&[&"run", &stage, &a]);
+    }
+    ok(&[&"run", &"fuse", &a, &"--voxel", &"1"]);
+    ok(&[&"run", &"skin", &a]);
+}
+
+/// `run deform --pose POSE --joint ankle:20 --joint mtp:20`: the paper's figure 15 bend.
+pub fn bend_fig15(a: &Path, pose: &str) {
+    ok(&[
+        &"run",
+        &"deform",
+        &a,
+        &"--pose",
+        &pose,
+        &"--joint",
+        &"ankle:20",
+        &"--joint",
+        &"mtp:20",
+    ]);
+}

@@ -14,14 +14,8 @@ use std::path::Path;
 /// so it is reported beside).
 pub fn surface_quality(a: &Path) -> (Quality, Quality, f64) {
     let ar = rangebody::archive::Archive::open(a).unwrap();
-    let truth = ar.read_truth_mesh("skin").unwrap();
-    let tv: Vec<[f64; 3]> = truth
-        .points
-        .positions
-        .iter()
-        .map(|p| p.map(f64::from))
-        .collect();
-    let r = Reference::new(&tv, &truth.triangles).unwrap();
+    let (tv, tt) = truth_skin(&ar);
+    let r = Reference::new(&tv, &tt).unwrap();
     let f = ar.read_fusion().unwrap();
     let seen = Near::new(f.surface.iter().map(|s| s.point.map(f64::from)), 1.5);
     let (lo, hi) = tv
@@ -46,6 +40,18 @@ pub fn surface_quality(a: &Path) -> (Quality, Quality, f64) {
     assert_eq!(nobs.len(), net.nodes.len(), "/skin/net/observed");
     let skin = measure(&net.nodes, &net.faces, &r, |i, q| keep(q) && nobs[i]);
     (fused, skin, unobserved)
+}
+
+/// `/truth/skin`'s vertices (f64) and triangles.
+fn truth_skin(ar: &rangebody::archive::Archive) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
+    let truth = ar.read_truth_mesh("skin").unwrap();
+    let v = truth
+        .points
+        .positions
+        .iter()
+        .map(|p| p.map(f64::from))
+        .collect();
+    (v, truth.triangles)
 }
 
 /// Issue 30's targets, asserted; `what` names the subject in the messages.
@@ -92,13 +98,7 @@ pub fn assert_smooth_skin(a: &Path, what: &str) {
 pub fn picture_side_by_side(a: &Path, name: &str) {
     use rangebody::render::{Canvas, View};
     let ar = rangebody::archive::Archive::open(a).unwrap();
-    let truth = ar.read_truth_mesh("skin").unwrap();
-    let tv: Vec<[f64; 3]> = truth
-        .points
-        .positions
-        .iter()
-        .map(|p| p.map(f64::from))
-        .collect();
+    let (tv, tt) = truth_skin(&ar);
     let f = ar.read_fusion().unwrap();
     let (mv, mt) = rangebody::fuse::surface_mesh(&f);
     let mv: Vec<[f64; 3]> = mv.iter().map(|p| p.map(f64::from)).collect();
@@ -137,7 +137,7 @@ pub fn picture_side_by_side(a: &Path, name: &str) {
         c.mesh(&p, &q, [0.86, 0.72, 0.60]);
         c
     };
-    let a = draw(&tv, &truth.triangles);
+    let a = draw(&tv, &tt);
     let b = draw(&mv, &mt);
     let c = draw(&net.nodes, &net.faces);
     let (w1, h, ab) = a.beside(&b);
