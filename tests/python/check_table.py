@@ -185,6 +185,11 @@ def check_artifact(d, arc, table, cells, paraview):
             nodes = h["skin/net/nodes"][()] if row == "skin" else h[f"{name}/nodes"][-1]
             assert np.array_equal(f32(read["ply"].points), f32(nodes))
             assert np.array_equal(as_triangles(read["ply"]), h["skin/net/faces"][()].astype(np.int64))
+            if row == "skin" and "skin/net/observed" in h:
+                # a sampled net's flags, as pyvista sees them on the PLY and the VTP
+                want = h["skin/net/observed"][()]
+                for f in ("ply", "vtp"):
+                    assert np.array_equal(np.asarray(read[f].point_data["observed"]), want), f
         elif row == "skin/springs":
             assert np.array_equal(f32(read["vtp"].points), f32(h["skin/net/nodes"][()]))
             assert np.array_equal(as_pairs(read["vtp"]), h["skin/net/springs"][()].astype(np.int64))
