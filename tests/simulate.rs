@@ -112,7 +112,7 @@ fn vhf_phantom_eight_range_images_against_the_true_skin() {
     ok(&[&"run", &"fit", &a]);
     ok(&[&"validate", &a]);
     common::anatomy::anatomy_against_truth(&a);
-    // bent as the paper's figure 15 (ankle 20°, the five toe joints 20°) on the ~20k-node
+    // bent as the paper's figure 15 (ankle 20°, the five toe joints 20°) on the ~16k-node
     // skin (the solver benchmark's: the net at 3.5 mm, refitted), and bent back
     ok(&[
         &"run",
