@@ -200,15 +200,22 @@ impl Canvas {
 
     /// Places `other` to the right of this picture (same height).
     pub fn beside(&self, other: &Canvas) -> (usize, usize, Vec<u8>) {
-        let w = self.width + other.width;
-        let h = self.height.max(other.height);
+        Canvas::row(&[self, other])
+    }
+
+    /// The pictures side by side, left to right, on white (width, height, RGB).
+    pub fn row(pictures: &[&Canvas]) -> (usize, usize, Vec<u8>) {
+        let w: usize = pictures.iter().map(|c| c.width).sum();
+        let h = pictures.iter().map(|c| c.height).max().unwrap_or(0);
         let mut out = vec![255u8; 3 * w * h];
         for y in 0..h {
-            for (c, x0) in [(self, 0), (other, self.width)] {
+            let mut x0 = 0;
+            for c in pictures {
                 if y < c.height {
                     let row = &c.rgb[3 * y * c.width..3 * (y + 1) * c.width];
                     out[3 * (y * w + x0)..3 * (y * w + x0 + c.width)].copy_from_slice(row);
                 }
+                x0 += c.width;
             }
         }
         (w, h, out)

@@ -352,10 +352,12 @@ pub fn thin_plate(
         let x: Vec<[f64; 3]> = c.iter().map(|p| f.apply(*p)).collect();
         let fwd = matches(&x, skin, cov);
         // the reverse matches: each measured sample to its nearest control point
-        let grid = Grid::new(&x, 20.0);
+        let grid = crate::geometry::quality::Bins::new(x.iter().copied(), 20.0);
         let mut sum = vec![([0.0; 3], 0usize); x.len()];
-        let nearest: Vec<Option<usize>> =
-            measured.par_iter().map(|q| grid.nearest(&x, *q)).collect();
+        let nearest: Vec<Option<usize>> = measured
+            .par_iter()
+            .map(|q| grid.nearest(*q).map(|n| n.0))
+            .collect();
         for (q, n) in measured.iter().zip(&nearest) {
             if let Some(i) = n {
                 if norm(sub(*q, x[*i])) < 15.0 {
@@ -386,45 +388,6 @@ pub fn thin_plate(
         }
     }
     f
-}
-
-/// Points bucketed in cubic cells, for nearest-point queries.
-struct Grid {
-    cell: f64,
-    map: std::collections::HashMap<[i64; 3], Vec<usize>>,
-}
-
-impl Grid {
-    fn new(p: &[[f64; 3]], cell: f64) -> Grid {
-        let mut map: std::collections::HashMap<[i64; 3], Vec<usize>> = Default::default();
-        for (i, q) in p.iter().enumerate() {
-            map.entry(q.map(|c| (c / cell).floor() as i64))
-                .or_default()
-                .push(i);
-        }
-        Grid { cell, map }
-    }
-
-    /// The nearest point within the 27 cells about `q`.
-    fn nearest(&self, p: &[[f64; 3]], q: [f64; 3]) -> Option<usize> {
-        let k = q.map(|c| (c / self.cell).floor() as i64);
-        let mut best = (f64::INFINITY, None);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some(v) = self.map.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
-                        for &i in v {
-                            let d = norm(sub(p[i], q));
-                            if d < best.0 {
-                                best = (d, Some(i));
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        best.1
-    }
 }
 
 /// Least-squares similarity (Umeyama): `y ≈ s R x + t`; returns it as an affine map.

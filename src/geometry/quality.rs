@@ -179,40 +179,59 @@ pub fn measure(
     }
 }
 
-/// Points binned in cubes, to ask whether any lies within `r` of a place.
-pub struct Near {
-    r: f64,
-    cells: std::collections::HashMap<[i64; 3], Vec<[f64; 3]>>,
+/// Points binned in cubes of edge `cell`, for nearest-point queries within reach.
+pub struct Bins {
+    cell: f64,
+    points: Vec<[f64; 3]>,
+    map: std::collections::HashMap<[i64; 3], Vec<usize>>,
 }
 
-impl Near {
-    pub fn new(points: impl IntoIterator<Item = [f64; 3]>, r: f64) -> Near {
-        let mut cells: std::collections::HashMap<[i64; 3], Vec<[f64; 3]>> =
-            std::collections::HashMap::new();
-        for p in points {
-            cells
-                .entry(p.map(|c| (c / r).floor() as i64))
+impl Bins {
+    pub fn new(points: impl IntoIterator<Item = [f64; 3]>, cell: f64) -> Bins {
+        let points: Vec<[f64; 3]> = points.into_iter().collect();
+        let mut map: std::collections::HashMap<[i64; 3], Vec<usize>> = Default::default();
+        for (i, q) in points.iter().enumerate() {
+            map.entry(q.map(|c| (c / cell).floor() as i64))
                 .or_default()
-                .push(p);
+                .push(i);
         }
-        Near { r, cells }
+        Bins { cell, points, map }
     }
 
-    /// Whether a point lies within `r` of `p`.
-    pub fn any(&self, p: [f64; 3]) -> bool {
-        let c = p.map(|x| (x / self.r).floor() as i64);
-        for dz in -1..=1 {
+    /// The nearest point among the 27 cells about `q` (its index and distance; the first
+    /// in index order within a cell, cells in x, y, z order, on a tie).
+    pub fn nearest(&self, q: [f64; 3]) -> Option<(usize, f64)> {
+        let k = q.map(|c| (c / self.cell).floor() as i64);
+        let mut best: Option<(usize, f64)> = None;
+        for dx in -1..=1 {
             for dy in -1..=1 {
-                for dx in -1..=1 {
-                    if let Some(v) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        if v.iter().any(|q| norm(sub(*q, p)) <= self.r) {
-                            return true;
+                for dz in -1..=1 {
+                    if let Some(v) = self.map.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                        for &i in v {
+                            let d = norm(sub(self.points[i], q));
+                            if best.is_none_or(|b| d < b.1) {
+                                best = Some((i, d));
+                            }
                         }
                     }
                 }
             }
         }
-        false
+        best
+    }
+}
+
+/// Points binned in cubes, to ask whether any lies within `r` of a place.
+pub struct Near(Bins);
+
+impl Near {
+    pub fn new(points: impl IntoIterator<Item = [f64; 3]>, r: f64) -> Near {
+        Near(Bins::new(points, r))
+    }
+
+    /// Whether a point lies within `r` of `p`.
+    pub fn any(&self, p: [f64; 3]) -> bool {
+        self.0.nearest(p).is_some_and(|(_, d)| d <= self.0.cell)
     }
 }
 

@@ -323,8 +323,7 @@ pub fn compare_to_truth(archive: &std::path::Path) -> (f64, f64, f64, usize) {
 }
 
 pub fn percentile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    v[((v.len() - 1) as f64 * q).round() as usize]
+    rangebody::geometry::quality::quantile(v, q)
 }
 pub mod deform;
 

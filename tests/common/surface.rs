@@ -140,14 +140,7 @@ pub fn picture_side_by_side(a: &Path, name: &str) {
     let a = draw(&tv, &tt);
     let b = draw(&mv, &mt);
     let c = draw(&net.nodes, &net.faces);
-    let (w1, h, ab) = a.beside(&b);
-    let w = w1 + c.width;
-    let mut out = vec![255u8; 3 * w * h];
-    for y in 0..h {
-        out[3 * y * w..3 * (y * w + w1)].copy_from_slice(&ab[3 * y * w1..3 * (y + 1) * w1]);
-        out[3 * (y * w + w1)..3 * (y + 1) * w]
-            .copy_from_slice(&c.rgb[3 * y * c.width..3 * (y + 1) * c.width]);
-    }
+    let (w, h, out) = Canvas::row(&[&a, &b, &c]);
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/skin-surfaces");
     std::fs::create_dir_all(&dir).unwrap();
     image::RgbImage::from_raw(w as u32, h as u32, out)
