@@ -186,10 +186,12 @@ def check_artifact(d, arc, table, cells, paraview):
             assert np.array_equal(f32(read["ply"].points), f32(nodes))
             assert np.array_equal(as_triangles(read["ply"]), h["skin/net/faces"][()].astype(np.int64))
             if row == "skin" and "skin/net/observed" in h:
-                # a sampled net's flags, as pyvista sees them on the PLY and the VTP
+                # a sampled net's flags: the VTP as pyvista reads it, the PLY as meshio does
+                # (VTK's PLY reader keeps only positions, normals, colours and texture)
                 want = h["skin/net/observed"][()]
-                for f in ("ply", "vtp"):
-                    assert np.array_equal(np.asarray(read[f].point_data["observed"]), want), f
+                assert np.array_equal(np.asarray(read["vtp"].point_data["observed"]), want)
+                ply = meshio.read(files["ply"][0]).point_data["observed"]
+                assert np.array_equal(np.asarray(ply).astype(np.uint8), want)
         elif row == "skin/springs":
             assert np.array_equal(f32(read["vtp"].points), f32(h["skin/net/nodes"][()]))
             assert np.array_equal(as_pairs(read["vtp"]), h["skin/net/springs"][()].astype(np.int64))
