@@ -18,8 +18,9 @@
 //!   inverse Hessian (prefactored once by a sparse Cholesky: faer's factor, our solves,
 //!   [`factor`]; Liu et al. 2017), scaled at each iteration by the last step's ratio of
 //!   rest to actual curvature `sᵀK₀s / sᵀy` (Oren–Luenberger, in the preconditioner's
-//!   metric), and a backtracking line search that steps back to the minimum of the cubic
-//!   through the energy and its slope at both ends.
+//!   metric) times a factor learnt from the line search (`∏ t/t₀` over the cut steps,
+//!   regrown by 1.25 per uncut one, at most 1), and a backtracking line search that steps
+//!   back to the minimum of the cubic through the energy and its slope at both ends.
 //!
 //! Both stop when the largest force on a free node is below `tol · k̄ · h̄` (mean spring
 //! constant times mean rest length), and report iterations and that residual.
@@ -806,6 +807,7 @@ impl SpringSystem {
         let mut stalls = 0;
         // the initial inverse Hessian is gamma K0⁻¹
         let mut gamma = 1.0;
+        let mut learnt = 1.0f64;
         while res > p.tol && it < p.max_iterations {
             // descent direction d = −q; fall back to the preconditioned gradient
             let mut slope = -two_loop(&hist, &gv, gamma, &mut q, |v| factor.solve(v));
@@ -827,6 +829,7 @@ impl SpringSystem {
                 })
                 .reduce(|| 0.0, f64::max);
             let mut t = (0.5 * h_mean / longest.max(1e-300)).min(1.0);
+            let t_first = t;
             let mut e_new;
             loop {
                 x_new
@@ -879,10 +882,18 @@ impl SpringSystem {
             let ss: Vec<&[f32]> = hist.iter().map(|h| &h.s[..]).collect();
             let (sy, sy_older) = new_pair(&mut sv, &mut yv, t, &q, &gv_new, &gv, &ss);
             drop(ss);
+            // what the line search learnt: a step cut to t of its first trial says the
+            // scale overshoots in directions the last step did not probe
+            learnt = if t < t_first {
+                learnt * (t / t_first).max(0.1)
+            } else {
+                (learnt * 1.25).min(1.0)
+            };
             if sy > 1e-300 {
                 // the rest stiffness's curvature along the step against the actual one
-                // (the former from the accepted point's evaluation)
-                gamma = work.curvature / sy;
+                // (the former from the accepted point's evaluation), times what the
+                // line search learnt
+                gamma = learnt * work.curvature / sy;
                 hist.push_back(Pair {
                     s: sv,
                     y: yv,
