@@ -868,10 +868,12 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
 /// measured points, not the voxel faces, and the field is continuous where the nearest
 /// point changes (the nearest point's plane alone left steps, pits and ridges there).
 /// Elsewhere the field is −2 voxels in object voxels and +2 voxels in space and unseen
-/// ones. The largest component is kept: closed and manifold wherever the labels enclose
-/// the object. Where no view saw (toe clefts, the sole on the floor, a scan's cut top) it
-/// follows the labels' voxel staircase; [`observed`] tells those vertices apart. (Fairing
-/// them into a membrane was tried: it rounded a cut scan's flat top, which is how the
+/// ones, and smoothed where the measured points do not hold it (`smooth_unmeasured`):
+/// where no view saw (toe clefts, the sole on the floor, a scan's cut top) the surface is
+/// the labels' voxel staircase blurred by about 1.6 voxels, which keeps a cut top flat;
+/// [`observed`] tells those vertices apart. The largest component is kept: closed and
+/// manifold wherever the labels enclose the object. (Fairing the mesh's unobserved
+/// vertices into a membrane was tried: it domed a cut scan's flat top, which is how the
 /// anatomy fit tells where a scan ends.)
 pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     let n = f.blocks.map(|b| b * B);
@@ -915,10 +917,13 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     }
     const SLAB: usize = 4;
     let sigma2 = h * h;
+    // the grid points the measured points hold (the rest are smoothed)
+    let mut measured = vec![false; field.len()];
     field
         .par_chunks_mut(plane * SLAB)
+        .zip(measured.par_chunks_mut(plane * SLAB))
         .enumerate()
-        .for_each(|(c, chunk)| {
+        .for_each(|(c, (chunk, set))| {
             let z0 = c * SLAB;
             let z1 = z0 + chunk.len() / plane;
             let points: Vec<u32> = (z0.saturating_sub(2)..(z1 + 2).min(n[2]))
@@ -974,13 +979,15 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
                     acc[i][1] += w;
                 });
             }
-            for (v, a) in chunk.iter_mut().zip(&acc) {
+            for ((v, a), m) in chunk.iter_mut().zip(&acc).zip(set.iter_mut()) {
                 if a[1] > 0.0 {
                     let sd = (a[0] / a[1]).clamp(-far, far);
                     *v = if sd == 0.0 { 1e-6 } else { sd };
+                    *m = a[1] >= HELD_SUPPORT;
                 }
             }
         });
+    smooth_unmeasured(&mut field, &measured, n);
     let grid = crate::geometry::Grid {
         origin: [0, 1, 2].map(|k| f.origin[k] + 0.5 * f.voxel),
         h: f.voxel,
@@ -989,6 +996,104 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     let (v, t) = crate::geometry::iso_surface(&grid, &field);
     // the outer skin: the level set also rings small pockets of unlabelled voxels
     crate::geometry::largest_component(&v, &t)
+}
+
+/// The measured points' summed weight `Σ wᵢ` at which a grid point's field is held: a
+/// surface sampled once per voxel gives `Σ ≈ π e^{−d²/h²}`, so 1 holds the points within
+/// about a voxel of it, the corners of the cells its zero level crosses. Farther, at the
+/// edge of what the views saw, the field extrapolates a few grazing points' planes, and
+/// there it is smoothed with the unseen part (on the foot-shaped subject: the fused
+/// mesh's faces > 30° off the true skin from 1.13 to 0.69 %, the sole's flakes gone).
+const HELD_SUPPORT: f32 = 1.0;
+/// Grid points within this many of a sign change the labels made are smoothed.
+const SMOOTH_REACH: i64 = 3;
+/// Jacobi sweeps of the six-neighbour mean: a Gaussian blur of σ ≈ √(sweeps / 3) voxels.
+const SMOOTH_SWEEPS: usize = 8;
+
+/// Smooths where the measured points do not hold the field (`measured`, see
+/// [`HELD_SUPPORT`]; what the views did not see: toe clefts, the sole on the floor, a cut
+/// top): there the field is the labels' ±2h, whose zero level is a voxel staircase. The
+/// grid points within [`SMOOTH_REACH`] of a sign change with an end not held take
+/// [`SMOOTH_SWEEPS`] Jacobi sweeps of the mean of their six neighbours, the held ones
+/// fixed: the staircase becomes a surface blurred by about 1.6 voxels that meets the
+/// measured one where the views stop; a flat cap stays flat (its rim rounded by about as
+/// much). Double-buffered over a fixed list, so the same field on any number of threads.
+fn smooth_unmeasured(field: &mut [f32], measured: &[bool], n: [usize; 3]) {
+    let at = |x: usize, y: usize, z: usize| x + n[0] * (y + n[1] * z);
+    let plane = n[0] * n[1];
+    // the points next to a sign change along x, y or z with an unmeasured end
+    let seeds: Vec<usize> = (0..field.len())
+        .into_par_iter()
+        .with_min_len(1 << 14)
+        .filter(|&i| {
+            let (x, y, z) = (i % n[0], (i / n[0]) % n[1], i / plane);
+            let step =
+                |j: usize| (field[i] < 0.0) != (field[j] < 0.0) && !(measured[i] && measured[j]);
+            (x + 1 < n[0] && step(i + 1))
+                || (y + 1 < n[1] && step(i + n[0]))
+                || (z + 1 < n[2] && step(i + plane))
+        })
+        .collect();
+    if seeds.is_empty() {
+        return;
+    }
+    let mut near = vec![false; field.len()];
+    let r = SMOOTH_REACH;
+    for &i in &seeds {
+        let (x, y, z) = (
+            (i % n[0]) as i64,
+            ((i / n[0]) % n[1]) as i64,
+            (i / plane) as i64,
+        );
+        for dz in -r..=r {
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (a, b, c) = (x + dx, y + dy, z + dz);
+                    if a >= 0
+                        && b >= 0
+                        && c >= 0
+                        && (a as usize) < n[0]
+                        && (b as usize) < n[1]
+                        && (c as usize) < n[2]
+                    {
+                        near[at(a as usize, b as usize, c as usize)] = true;
+                    }
+                }
+            }
+        }
+    }
+    // the free points: near a seed, not measured, not on the grid's faces
+    let free: Vec<usize> = (0..field.len())
+        .into_par_iter()
+        .with_min_len(1 << 14)
+        .filter(|&i| {
+            let (x, y, z) = (i % n[0], (i / n[0]) % n[1], i / plane);
+            near[i]
+                && !measured[i]
+                && x > 0
+                && y > 0
+                && z > 0
+                && x + 1 < n[0]
+                && y + 1 < n[1]
+                && z + 1 < n[2]
+        })
+        .collect();
+    let mut next = vec![0f32; free.len()];
+    for _ in 0..SMOOTH_SWEEPS {
+        next.par_iter_mut()
+            .zip(free.par_iter())
+            .with_min_len(4096)
+            .for_each(|(v, &i)| {
+                let f = &*field;
+                *v =
+                    (f[i - 1] + f[i + 1] + f[i - n[0]] + f[i + n[0]] + f[i - plane] + f[i + plane])
+                        / 6.0;
+            });
+        for (&i, &v) in free.iter().zip(&next) {
+            // a zero would sit exactly on a grid point
+            field[i] = if v == 0.0 { 1e-6 } else { v };
+        }
+    }
 }
 
 /// Whether each of `vertices` lies within one and a half voxels of a measured surface
