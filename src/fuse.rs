@@ -987,7 +987,9 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
                 }
             }
         });
-    smooth_unmeasured(&mut field, &measured, n);
+    // (the grid planes above the highest measured point keep the labels' terraces)
+    let top = f.surface.iter().map(|s| s.voxel[2]).max().unwrap_or(-1);
+    smooth_unmeasured(&mut field, &measured, n, top);
     let grid = crate::geometry::Grid {
         origin: [0, 1, 2].map(|k| f.origin[k] + 0.5 * f.voxel),
         h: f.voxel,
@@ -1017,8 +1019,13 @@ const SMOOTH_SWEEPS: usize = 8;
 /// [`SMOOTH_SWEEPS`] Jacobi sweeps of the mean of their six neighbours, the held ones
 /// fixed: the staircase becomes a surface blurred by about 1.6 voxels that meets the
 /// measured one where the views stop; a flat cap stays flat (its rim rounded by about as
-/// much). Double-buffered over a fixed list, so the same field on any number of threads.
-fn smooth_unmeasured(field: &mut [f32], measured: &[bool], n: [usize; 3]) {
+/// much). Grid planes less than [`SMOOTH_REACH`] below `top` (the highest measured
+/// point's plane), and above it, are left as they are: nothing there was seen, and the
+/// labels' flat terraces are how [`crate::geometry::crop::coverage`] tells a scan's cut
+/// top from a rounded end (blurred, the reshaped foot cut at 150 mm kept 37 % of its top
+/// 6 mm flat against the 40 % it asks, and a foot cut there was fitted with a knee).
+/// Double-buffered over a fixed list, so the same field on any number of threads.
+fn smooth_unmeasured(field: &mut [f32], measured: &[bool], n: [usize; 3], top: i32) {
     let at = |x: usize, y: usize, z: usize| x + n[0] * (y + n[1] * z);
     let plane = n[0] * n[1];
     // the points next to a sign change along x, y or z with an unmeasured end
@@ -1070,6 +1077,7 @@ fn smooth_unmeasured(field: &mut [f32], measured: &[bool], n: [usize; 3]) {
             let (x, y, z) = (i % n[0], (i / n[0]) % n[1], i / plane);
             near[i]
                 && !measured[i]
+                && (z as i64) + SMOOTH_REACH <= top as i64
                 && x > 0
                 && y > 0
                 && z > 0
