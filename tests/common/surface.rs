@@ -72,8 +72,8 @@ pub fn assert_smooth_skin(a: &Path, what: &str) {
             "{what} {name}: {q}"
         );
         assert!(q.dihedral_p95 <= 25.0, "{what} {name}: {q}");
+        assert!(q.normal_over_30 <= 0.01, "{what} {name}: {q}");
     }
-    assert!(skin.normal_over_30 <= 0.01, "{what} skin net: {skin}");
     assert!(skin.min_angle_20 >= 0.99, "{what} skin net: {skin}");
     assert!(
         unobserved <= 0.05,
