@@ -981,8 +981,7 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
             }
             for ((v, a), m) in chunk.iter_mut().zip(&acc).zip(set.iter_mut()) {
                 if a[1] > 0.0 {
-                    let sd = (a[0] / a[1]).clamp(-far, far);
-                    *v = if sd == 0.0 { 1e-6 } else { sd };
+                    *v = (a[0] / a[1]).clamp(-far, far);
                     *m = a[1] >= HELD_SUPPORT;
                 }
             }
@@ -990,6 +989,16 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     // (the grid planes above the highest measured point keep the labels' terraces)
     let top = f.surface.iter().map(|s| s.voxel[2]).max().unwrap_or(-1);
     smooth_unmeasured(&mut field, &measured, n, top);
+    // no zero level within SNAP of a grid point: the vertices of all the edges at such a
+    // point would be one point, and their zero-area triangles outlast the remesher (the
+    // smoothing's means hit exactly 0 where the labels split evenly: 12 such faces on a
+    // reshaped foot's toe web, five of them turned over when it was bent)
+    let snap = SNAP * h;
+    field.par_iter_mut().with_min_len(1 << 16).for_each(|v| {
+        if v.abs() < snap {
+            *v = if *v < 0.0 { -snap } else { snap };
+        }
+    });
     let grid = crate::geometry::Grid {
         origin: [0, 1, 2].map(|k| f.origin[k] + 0.5 * f.voxel),
         h: f.voxel,
@@ -1007,6 +1016,9 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
 /// there it is smoothed with the unseen part (on the foot-shaped subject: the fused
 /// mesh's faces > 30° off the true skin from 1.13 to 0.69 %, the sole's flakes gone).
 const HELD_SUPPORT: f32 = 1.0;
+/// The field's least magnitude, in voxels (see `surface_mesh`): a zero level crosses an
+/// edge of the grid no nearer than 1 % of it to either end.
+const SNAP: f32 = 0.02;
 /// Grid points within this many of a sign change the labels made are smoothed.
 const SMOOTH_REACH: i64 = 3;
 /// Jacobi sweeps of the six-neighbour mean: a Gaussian blur of σ ≈ √(sweeps / 3) voxels.
@@ -1098,8 +1110,7 @@ fn smooth_unmeasured(field: &mut [f32], measured: &[bool], n: [usize; 3], top: i
                         / 6.0;
             });
         for (&i, &v) in free.iter().zip(&next) {
-            // a zero would sit exactly on a grid point
-            field[i] = if v == 0.0 { 1e-6 } else { v };
+            field[i] = v;
         }
     }
 }
