@@ -152,8 +152,8 @@ fn archive(tmp: &std::path::Path, name: &str) -> std::path::PathBuf {
 /// within its limit and inside its bones, nothing above the cut, no calf on a cut; then
 /// (cut cases) bends it 20° at the ankle and the MTPs and back: volume within ±3 %, no
 /// skin node inside a bone, back within 0.1 mm, and, unless `simulated` (a simulated
-/// capture's net, which crumples over the toe webs no view saw: issue 30; counted, not
-/// asserted), no inverted face
+/// capture's net over the toe webs no view saw: one inverted face on the 18, a cap the
+/// remesher left; counted, not asserted, issue 29), no inverted face
 /// and every bone its region's minimum tissue inside the skin to within 0.25 mm (the
 /// sampling's own error); a picture `png`. Pushes what fails to `bad` and returns the table's row.
 #[allow(clippy::too_many_arguments)]
@@ -246,9 +246,8 @@ fn check(
             "{label}: a calf muscle on a scan that ends below the knee"
         ));
     }
-    // on a simulated capture the net crumples over the unseen toe webs, and the fit keeps
-    // the bones inside the fused surface, not the net (issue 30): tabulated there, asserted
-    // on the imports
+    // on a simulated capture the fit keeps the bones inside the fused surface, not the net
+    // (0.05–0.25 mm short on the 18 cuts): tabulated there, asserted on the imports
     let (short, at) = tissue_shortfall(&an, &env, &net.nodes);
     if short > 0.25 && !simulated {
         bad.push(format!(
@@ -359,8 +358,8 @@ fn family_through_the_simulated_capture() {
             .read_truth_joints()
             .unwrap();
         let png = out_dir().join(format!("sim{id}.png"));
-        // the cloth crumples over the unseen toe webs and a few faces there turn over when
-        // bent (measured, not asserted: issue 30)
+        // one face over an unseen toe web turns over on one of the 18 (a cap the remesher
+        // left: measured, not asserted; issue 29)
         let row = check(&label, &a, &truth, c, fit_s, &png, true, &mut bad);
         eprintln!("{row}");
         rows.push(row);
