@@ -1056,28 +1056,16 @@ fn smooth_unmeasured(field: &mut [f32], measured: &[bool], n: [usize; 3], top: i
     if seeds.is_empty() {
         return;
     }
+    // every grid point within SMOOTH_REACH (a box) of a seed
     let mut near = vec![false; field.len()];
-    let r = SMOOTH_REACH;
+    let r = SMOOTH_REACH as usize;
+    let span = |c: usize, k: usize| c.saturating_sub(r)..=(c + r).min(n[k] - 1);
     for &i in &seeds {
-        let (x, y, z) = (
-            (i % n[0]) as i64,
-            ((i / n[0]) % n[1]) as i64,
-            (i / plane) as i64,
-        );
-        for dz in -r..=r {
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let (a, b, c) = (x + dx, y + dy, z + dz);
-                    if a >= 0
-                        && b >= 0
-                        && c >= 0
-                        && (a as usize) < n[0]
-                        && (b as usize) < n[1]
-                        && (c as usize) < n[2]
-                    {
-                        near[at(a as usize, b as usize, c as usize)] = true;
-                    }
-                }
+        let (x, y, z) = (i % n[0], (i / n[0]) % n[1], i / plane);
+        for c in span(z, 2) {
+            for b in span(y, 1) {
+                near[at(0, b, c) + x.saturating_sub(r)..=at(0, b, c) + (x + r).min(n[0] - 1)]
+                    .fill(true);
             }
         }
     }
