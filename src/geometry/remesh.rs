@@ -12,6 +12,13 @@
 //! vertex tangentially towards its neighbours' centroid and projects it back onto the
 //! input surface (so the result stays on it). Boundary edges (an open rim) are kept.
 //! Single-threaded and free of hashing order: the same input gives the same mesh.
+//!
+//! The remesher flips for valence only, so a *cap* can outlast it: a triangle whose
+//! apex lies on its opposite edge (one seen at a simulated toe web: angles 1°, 1.1°,
+//! 177.9°, 0.018 mm²), whose normal is the noise of that apex's height and turns over
+//! at the first push. [`flip_caps`] then flips each cap's long edge, as a Delaunay
+//! flip would: the cap `a b c` (apex `a`) and its neighbour `c b d` across `b c`
+//! become `a b d` and `a d c`.
 
 use super::crop::Mesh;
 use super::vec3::{cross, dot, norm, sub};
@@ -27,6 +34,9 @@ pub const EDGE_GAIN: f64 = 1.13;
 
 /// Rounds of split, collapse, flip, relax and project.
 pub const ROUNDS: u16 = 10;
+
+/// A triangle with an angle above this (degrees) is a cap that [`flip_caps`] flips away.
+pub const CAP_ANGLE: f64 = 150.0;
 
 /// The most triangles a remesh may make (about 1 GB of working memory in the remesher).
 pub const MAX_TRIANGLES: f64 = 8.0e6;
@@ -93,10 +103,90 @@ pub fn isotropic(mesh: &Mesh, spacing: f64) -> Result<Mesh, String> {
         .collect();
     let vertices = used.iter().map(|&v| table.position(v)).collect();
     let triangles = faces.iter().map(|f| f.map(|v| index[&v])).collect();
-    Ok(Mesh {
+    let mut out = Mesh {
         vertices,
         triangles,
-    })
+    };
+    flip_caps(&mut out, CAP_ANGLE);
+    Ok(out)
+}
+
+/// Flips away the caps of `mesh`: each triangle `a b c` with an angle above `max_deg`
+/// at `a` and its neighbour `c b d` across the opposite edge become `a b d` and `a d c`,
+/// when the edge `a d` is not already in the mesh, both new triangles face the old
+/// pair's way (their normals' dot with the old pair's area vector is positive) and the
+/// pair's smallest angle grows. Passes in triangle order until none flips (at most 8);
+/// returns the number of flips. The surface moves by at most the cap's height.
+pub fn flip_caps(mesh: &mut Mesh, max_deg: f64) -> usize {
+    let cos_max = max_deg.to_radians().cos();
+    let mut flips = 0;
+    for _ in 0..8 {
+        // each directed edge → its triangle (a manifold mesh has each at most once)
+        let mut edge: std::collections::HashMap<(u32, u32), usize> =
+            std::collections::HashMap::with_capacity(3 * mesh.triangles.len());
+        let mut undirected: std::collections::HashSet<(u32, u32)> =
+            std::collections::HashSet::with_capacity(3 * mesh.triangles.len());
+        for (f, t) in mesh.triangles.iter().enumerate() {
+            for k in 0..3 {
+                let (u, v) = (t[k], t[(k + 1) % 3]);
+                edge.insert((u, v), f);
+                undirected.insert((u.min(v), u.max(v)));
+            }
+        }
+        let mut touched = vec![false; mesh.triangles.len()];
+        let mut this_pass = 0;
+        for f in 0..mesh.triangles.len() {
+            if touched[f] {
+                continue;
+            }
+            let t = mesh.triangles[f];
+            let p = t.map(|i| mesh.vertices[i as usize]);
+            // the apex: the corner whose two edges point most apart
+            let Some(k) = (0..3).find(|&k| {
+                let (u, v) = (sub(p[(k + 1) % 3], p[k]), sub(p[(k + 2) % 3], p[k]));
+                let d = norm(u) * norm(v);
+                d > 0.0 && dot(u, v) < cos_max * d
+            }) else {
+                continue;
+            };
+            let (a, b, c) = (t[k], t[(k + 1) % 3], t[(k + 2) % 3]);
+            let Some(&g) = edge.get(&(c, b)) else {
+                continue; // a rim edge
+            };
+            if touched[g] || g == f {
+                continue;
+            }
+            let tg = mesh.triangles[g];
+            let Some(&d) = tg.iter().find(|&&x| x != b && x != c) else {
+                continue;
+            };
+            if d == a || undirected.contains(&(a.min(d), a.max(d))) {
+                continue;
+            }
+            let x = |i: u32| mesh.vertices[i as usize];
+            let area = |i: u32, j: u32, l: u32| cross(sub(x(j), x(i)), sub(x(l), x(i)));
+            let old = crate::geometry::vec3::add(area(a, b, c), area(c, b, d));
+            let (n1, n2) = (area(a, b, d), area(a, d, c));
+            if dot(n1, old) <= 0.0 || dot(n2, old) <= 0.0 {
+                continue;
+            }
+            let before = min_angle(x(a), x(b), x(c)).min(min_angle(x(c), x(b), x(d)));
+            let after = min_angle(x(a), x(b), x(d)).min(min_angle(x(a), x(d), x(c)));
+            if after <= before {
+                continue;
+            }
+            mesh.triangles[f] = [a, b, d];
+            mesh.triangles[g] = [a, d, c];
+            touched[f] = true;
+            touched[g] = true;
+            this_pass += 1;
+        }
+        flips += this_pass;
+        if this_pass == 0 {
+            break;
+        }
+    }
+    flips
 }
 
 /// The mesh's surface area (mm²).
@@ -185,6 +275,64 @@ mod tests {
         assert!((vol / want - 1.0).abs() < 0.01, "{vol} vs {want}");
         // deterministic
         assert_eq!(isotropic(&m, 3.0).unwrap(), r);
+    }
+
+    /// The largest angle of any triangle (degrees).
+    fn max_angle(m: &Mesh) -> f64 {
+        m.triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|i| m.vertices[i as usize]);
+                let ang = |p: [f64; 3], q: [f64; 3], r: [f64; 3]| {
+                    let (u, v) = (sub(q, p), sub(r, p));
+                    (dot(u, v) / (norm(u) * norm(v)))
+                        .clamp(-1.0, 1.0)
+                        .acos()
+                        .to_degrees()
+                };
+                ang(a, b, c).max(ang(b, c, a)).max(ang(c, a, b))
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn a_cap_is_flipped_away_and_the_solid_kept() {
+        // a closed sphere; one face p q r split at a point just inside it beside q r's
+        // middle: the face q r a is a cap (≈ 179.8° at a)
+        let mut m = Mesh::icosphere([0.0; 3], 10.0, 1);
+        let [p, q, r] = m.triangles[0];
+        let x = |i: u32| m.vertices[i as usize];
+        let at = (0..3)
+            .map(|k| 0.001 * x(p)[k] + 0.4995 * x(q)[k] + 0.4995 * x(r)[k])
+            .collect::<Vec<_>>();
+        let a = m.vertices.len() as u32;
+        m.vertices.push([at[0], at[1], at[2]]);
+        m.triangles[0] = [p, q, a];
+        m.triangles.push([q, r, a]);
+        m.triangles.push([r, p, a]);
+        let vol = crate::deform::volume(&m.vertices, &m.triangles);
+        assert!(max_angle(&m) > 179.0);
+        let mut fixed = m.clone();
+        assert_eq!(flip_caps(&mut fixed, CAP_ANGLE), 1);
+        assert!(max_angle(&fixed) < CAP_ANGLE, "{}", max_angle(&fixed));
+        // still closed and oriented: every directed edge once, its reverse once
+        let mut e: Vec<(u32, u32)> = fixed
+            .triangles
+            .iter()
+            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+            .collect();
+        e.sort_unstable();
+        assert!(e.windows(2).all(|w| w[0] != w[1]));
+        assert!(e.iter().all(|&(u, v)| e.binary_search(&(v, u)).is_ok()));
+        // the solid moves by the cap's height only
+        let v2 = crate::deform::volume(&fixed.vertices, &fixed.triangles);
+        assert!((v2 / vol - 1.0).abs() < 1e-3, "{vol} → {v2}");
+        // nothing left to flip; a sphere without caps is left alone
+        assert_eq!(flip_caps(&mut fixed, CAP_ANGLE), 0);
+        let mut s = Mesh::icosphere([0.0; 3], 10.0, 2);
+        let before = s.clone();
+        assert_eq!(flip_caps(&mut s, CAP_ANGLE), 0);
+        assert_eq!(s, before);
     }
 
     #[test]
