@@ -627,7 +627,7 @@ pub fn groove(tibia: &Sweep, sweep: &Sweep) -> Result<Sweep, String> {
             pts2.push(proj(tibia.surface_point(st, phi)));
             pts2.push(proj(sweep.surface_point(sec.s, phi)));
         }
-        let hull = convex_hull(&pts2);
+        let hull = crate::geometry::plane::convex_hull(&pts2);
         rings.push(
             hull.iter()
                 .map(|h| axpy(axpy(o, h[0], n), h[1], b))
@@ -646,24 +646,6 @@ pub fn parent_joint(name: &str) -> Option<&'static str> {
         n if n.starts_with("mtp") => Some("ankle"),
         _ => None,
     }
-}
-
-/// Andrew's monotone chain, anticlockwise.
-fn convex_hull(p: &[[f64; 2]]) -> Vec<[f64; 2]> {
-    let mut p = p.to_vec();
-    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
-    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
-        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    };
-    let mut h: Vec<[f64; 2]> = Vec::new();
-    for &q in p.iter().chain(p.iter().rev().skip(1)) {
-        while h.len() >= 2 && cross(h[h.len() - 2], h[h.len() - 1], q) <= 0.0 {
-            h.pop();
-        }
-        h.push(q);
-    }
-    h.pop();
-    h
 }
 
 /// Carries a sweep through an affine map: its rings mapped, the sweep rebuilt through them.
@@ -889,6 +871,57 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
     Ok(out)
 }
 
+/// How far the end ring (and the tip) of one end of `s` (`at_end`: the axis' end, else its
+/// start) lacks of its minimum tissue inside `skin` (mm; ≤ 0 when none lacks): its ring's
+/// points at twice the sweep's angles and its axis point.
+fn end_lack(s: &Sweep, skin: &SkinQuery, min_fat: Minimum, at_end: bool) -> f64 {
+    let m = s.angles();
+    let sv = if at_end { s.length() } else { 0.0 };
+    (0..2 * m)
+        .map(|j| s.surface_point(sv, std::f64::consts::PI * j as f64 / m as f64))
+        .chain([s.axis.point(sv)])
+        .map(|b| {
+            let (depth, q) = skin.depth_from(b);
+            min_fat(b, q) - depth
+        })
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// A standing bone (its axis within 45° of vertical at its upper end: the tibia, the
+/// fibula) cut lower ([`cut_below`]) while its top ring lacks of its minimum tissue under
+/// the skins given (the fused surface and the net): no shrinking of radii takes a ring
+/// away from a skin across the bone's end, such as a scan's top cap (on the simulated
+/// length=1.1 whole leg the tibia's top ring, tilted over 6 mm, came within 1.65 mm of the
+/// leg's top for 2). Up to four cuts, each by the lack; the bone is kept as it is where a
+/// cut would leave fewer than two rings.
+fn lower_top_end(mut s: Sweep, skins: &[Option<&SkinQuery>], min_fat: Minimum) -> Sweep {
+    let at_end = s.axis.point(s.length())[2] > s.axis.point(0.0)[2];
+    let (_, t, _, _) = s.frame(if at_end { s.length() } else { 0.0 });
+    if t[2].abs() < std::f64::consts::FRAC_1_SQRT_2 {
+        return s;
+    }
+    for _ in 0..4 {
+        let need = skins
+            .iter()
+            .flatten()
+            .map(|k| end_lack(&s, k, min_fat, at_end))
+            .fold(f64::NEG_INFINITY, f64::max);
+        if need <= 0.0 {
+            break;
+        }
+        let rings = s.rings();
+        let Some(ring) = (if at_end { rings.last() } else { rings.first() }) else {
+            break;
+        };
+        let top = ring.iter().map(|p| p[2]).fold(f64::MIN, f64::max);
+        match cut_below(&s, top - need - 0.05) {
+            Some((t, _)) => s = t,
+            None => break,
+        }
+    }
+    s
+}
+
 /// The most of a bone's length [`keep_inside_by`] takes off its tips (per end), as a
 /// share of its length and in mm: a tip lacks a millimetre or two where the similarity
 /// carried a phalanx into a toe's tip; more is a bone running along the skin (bounded by
@@ -1055,13 +1088,17 @@ pub fn fit(
     template: &Template,
     p: &FitParams,
 ) -> Result<Anatomy, String> {
-    fit_with(nodes, envelope, template, p, &Landmarks::default())
+    fit_with(nodes, envelope, None, template, p, &Landmarks::default())
 }
 
-/// [`fit`] with a user's landmarks.
+/// [`fit`] with a user's landmarks, and the skin net's own faces `net` where the envelope
+/// is another surface (the fused one): the bones are then kept inside both by their
+/// region's minimum. The net's faces are chords of the envelope and lie inside it (by up
+/// to 0.25 mm on the simulated family's toes at 2 mm), and the net is the skin that bends.
 pub fn fit_with(
     nodes: &[[f64; 3]],
     envelope: &SkinQuery,
+    net: Option<&SkinQuery>,
     template: &Template,
     p: &FitParams,
     landmarks: &Landmarks,
@@ -1162,6 +1199,11 @@ pub fn fit_with(
             let (minimum, most) = (minimum_of(&b.name), most_of(&b.name));
             let s = axis_inside(&s, skin, nodes, &minimum, most)?;
             let s = keep_inside_by(&s, skin, &minimum)?;
+            let s = match net {
+                Some(net) => keep_inside_by(&s, net, &minimum)?,
+                None => s,
+            };
+            let s = lower_top_end(s, &[Some(skin), net], &minimum);
             let s = keep_clear(&s, nodes, &minimum, most)?;
             let part = Part {
                 name: b.name.clone(),

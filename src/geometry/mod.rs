@@ -5,6 +5,7 @@
 
 pub mod crop;
 pub mod cylinder;
+pub mod plane;
 pub mod quality;
 pub mod remesh;
 pub mod sweep;

@@ -143,18 +143,32 @@ impl Stage for Fit {
     }
 
     fn compute(i: Input, _: &Options, p: &Params, cx: &Ctx) -> Result<Self::Work> {
+        let net = SkinQuery::new(&i.net.nodes, &i.net.faces).map_err(cx.fail())?;
         let (envelope, source) = match i.fused {
             Some(fused) => {
                 let (ev, et) = crate::fuse::surface_mesh(&fused);
                 drop(fused);
-                (SkinQuery::from_f32(&ev, &et), "/skin/net, /fusion")
+                (
+                    Some(SkinQuery::from_f32(&ev, &et).map_err(cx.fail())?),
+                    "/skin/net, /fusion",
+                )
             }
-            None => (SkinQuery::new(&i.net.nodes, &i.net.faces), "/skin/net"),
+            None => (None, "/skin/net"),
         };
-        let envelope = envelope.map_err(cx.fail())?;
-        let an =
-            crate::anatomy::fit_with(&i.net.nodes, &envelope, &i.template, &p.fit(), &i.landmarks)
-                .map_err(cx.fail())?;
+        // the bones kept inside the fused surface and the net, or the net alone
+        let (envelope, inner) = match &envelope {
+            Some(e) => (e, Some(&net)),
+            None => (&net, None),
+        };
+        let an = crate::anatomy::fit_with(
+            &i.net.nodes,
+            envelope,
+            inner,
+            &i.template,
+            &p.fit(),
+            &i.landmarks,
+        )
+        .map_err(cx.fail())?;
         cx.bar.inc(1);
         Ok((an, source))
     }
