@@ -150,13 +150,10 @@ fn archive(tmp: &std::path::Path, name: &str) -> std::path::PathBuf {
 
 /// Checks a case's fitted archive `a` against its truth's joints: every joint fitted
 /// within its limit and inside its bones, nothing above the cut, no calf on a cut; then
-/// (cut cases) bends it 20° at the ankle and the MTPs and back: volume within ±3 %, no
-/// skin node inside a bone, back within 0.1 mm, and, unless `simulated` (a simulated
-/// capture's net over the toe webs no view saw: one inverted face on the 18, a cap the
-/// remesher left; counted, not asserted, issue 29), no inverted face
-/// and every bone its region's minimum tissue inside the skin to within 0.25 mm (the
-/// sampling's own error); a picture `png`. Pushes what fails to `bad` and returns the table's row.
-#[allow(clippy::too_many_arguments)]
+/// bends it 20° at the ankle and the MTPs and back: volume within ±3 %, no
+/// skin node inside a bone, back within 0.1 mm, no inverted face, and every bone its
+/// region's minimum tissue inside the skin net to within 0.25 mm (the sampling's own
+/// error); a picture `png`. Pushes what fails to `bad` and returns the table's row.
 fn check(
     label: &str,
     a: &std::path::Path,
@@ -164,7 +161,6 @@ fn check(
     cut: Option<f64>,
     fit_s: f64,
     png: &std::path::Path,
-    simulated: bool,
     bad: &mut Vec<String>,
 ) -> String {
     use common::ok;
@@ -246,10 +242,8 @@ fn check(
             "{label}: a calf muscle on a scan that ends below the knee"
         ));
     }
-    // on a simulated capture the fit keeps the bones inside the fused surface, not the net
-    // (0.05–0.25 mm short on the 18 cuts): tabulated there, asserted on the imports
     let (short, at) = tissue_shortfall(&an, &env, &net.nodes);
-    if short > 0.25 && !simulated {
+    if short > 0.25 {
         bad.push(format!(
             "{label}: {at} {short:.2} mm short of its region's minimum tissue"
         ));
@@ -259,10 +253,6 @@ fn check(
         net.nodes.len(),
         errs.join(" ")
     );
-    if cut.is_none() {
-        // the whole leg: its bend is the VHF pipeline's test (tests/simulate.rs)
-        return format!("{head}; {} missing", an.missing.len());
-    }
     let clock = std::time::Instant::now();
     common::bend_fig15(a, "bend");
     let bend_s = clock.elapsed().as_secs_f64();
@@ -272,11 +262,7 @@ fn check(
         &"--joint", &"mtp:0",
     ]);
     let back = common::deform::distance_from_rest(a, "back");
-    if pc.volume_change.abs() > 0.03
-        || (pc.inverted > 0 && !simulated)
-        || pc.inside > 0
-        || back > 0.1
-    {
+    if pc.volume_change.abs() > 0.03 || pc.inverted > 0 || pc.inside > 0 || back > 0.1 {
         bad.push(format!(
             "{label}: bent: volume {:+.2} %, {} inverted faces, {} skin nodes inside a bone; back {back:.3} mm",
             100.0 * pc.volume_change,
@@ -325,7 +311,7 @@ fn family_through_the_command_line() {
         ok(&[&"run", &"fit", &a]);
         let fit_s = clock.elapsed().as_secs_f64();
         let png = out_dir().join(format!("case{id}.png"));
-        let row = check(&label, &a, &truth.joints, c, fit_s, &png, false, &mut bad);
+        let row = check(&label, &a, &truth.joints, c, fit_s, &png, &mut bad);
         eprintln!("{row}");
         rows.push(row);
     }
@@ -333,23 +319,25 @@ fn family_through_the_command_line() {
     assert!(bad.is_empty(), "{}", bad.join("\n"));
 }
 
-/// The cut cases of the family through the simulated capture, as the rig measures them:
-/// `simulate --phantom vhf --warp W --crop MM` (eight stations, Gray-code stacks with noise),
+/// The family through the simulated capture, as the rig measures it: `simulate --phantom
+/// vhf --warp W [--crop MM]` (the default rig, Gray-code stacks with noise),
 /// decode, triangulate, `run fuse --voxel 1`, `run skin` (2 mm cloth), `run fit`, the bend
 /// and back; the truth from the archive's `/truth/joints` ([`check`]). Table:
 /// target/foot-family/simulated.txt, pictures `simNN.png`.
 #[test]
-#[ignore = "heavy: the family's cut cases through the simulated capture (18 cases)"]
+#[ignore = "heavy: the warp × crop family through the simulated capture (24 cases)"]
 fn family_through_the_simulated_capture() {
     use common::ok;
     let mut bad = Vec::new();
     let mut rows = Vec::new();
-    for (id, w, c) in cases(&[0, 1, 2]) {
-        let cut = c.unwrap();
-        let label = format!("{w} crop {cut} (simulated capture)");
+    for (id, w, c) in cases(&[0, 1, 2, 3]) {
+        let label = format!(
+            "{w} crop {} (simulated capture)",
+            c.map_or("none".into(), |c| format!("{c}"))
+        );
         let d = tempfile::tempdir().unwrap();
         let a = archive(d.path(), &format!("sim{id}"));
-        common::simulated_cut_foot(&a, w, cut);
+        common::simulated_foot(&a, w, c);
         let clock = std::time::Instant::now();
         ok(&[&"run", &"fit", &a]);
         let fit_s = clock.elapsed().as_secs_f64();
@@ -358,9 +346,7 @@ fn family_through_the_simulated_capture() {
             .read_truth_joints()
             .unwrap();
         let png = out_dir().join(format!("sim{id}.png"));
-        // one face over an unseen toe web turns over on one of the 18 (a cap the remesher
-        // left: measured, not asserted; issue 29)
-        let row = check(&label, &a, &truth, c, fit_s, &png, true, &mut bad);
+        let row = check(&label, &a, &truth, c, fit_s, &png, &mut bad);
         eprintln!("{row}");
         rows.push(row);
     }

@@ -192,7 +192,11 @@ fn foot_shaped_subject_gets_a_smooth_skin() {
     use common::ok;
     let d = tempfile::tempdir().unwrap();
     let a = d.path().join("foot.h5");
-    common::simulated_cut_foot(&a, "length=1.05,width=1.05,arch=4,splay=3,hallux=5", 150.0);
+    common::simulated_foot(
+        &a,
+        "length=1.05,width=1.05,arch=4,splay=3,hallux=5",
+        Some(150.0),
+    );
     common::surface::assert_smooth_skin(&a, "foot-shaped subject");
     common::surface::picture_side_by_side(&a, "foot");
     ok(&[&"run", &"fit", &a]);

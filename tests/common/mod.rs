@@ -430,23 +430,28 @@ pub fn skin_and_bone_points(ph: &rangebody::phantom::Phantom) -> (Vec<[f64; 3]>,
     (f64s(&ph.skin.points.positions), bones)
 }
 
-/// `simulate --phantom vhf --warp WARP --crop MM` (the default rig: four stations, Gray-code
-/// stacks with noise), then decode, triangulate, `run fuse --voxel 1` and `run skin` (the
-/// 2 mm cloth): a reshaped foot scanned as a foot scanner cuts it.
-pub fn simulated_cut_foot(a: &Path, warp: &str, crop: f64) {
-    let crop = format!("{crop}");
-    ok(&[
-        &"simulate",
-        &a,
-        &"--phantom",
-        &"vhf",
-        &"--warp",
-        &warp,
-        &"--crop",
-        &crop,
-        &"--data",
-        &data(),
-    ]);
+/// `simulate --phantom vhf --warp WARP [--crop MM]` (the default rig: four stations,
+/// Gray-code stacks with noise), then decode, triangulate, `run fuse --voxel 1` and `run
+/// skin` (the 2 mm cloth): a reshaped leg scanned whole, or cut as a foot scanner cuts it.
+pub fn simulated_foot(a: &Path, warp: &str, crop: Option<f64>) {
+    let mut args: Vec<std::ffi::OsString> = vec![
+        "simulate".into(),
+        a.into(),
+        "--phantom".into(),
+        "vhf".into(),
+        "--warp".into(),
+        warp.into(),
+        "--data".into(),
+        data().into(),
+    ];
+    if let Some(c) = crop {
+        args.extend(["--crop".into(), format!("{c}").into()]);
+    }
+    let args: Vec<&dyn AsRef<std::ffi::OsStr>> = args
+        .iter()
+        .map(|x| x as &dyn AsRef<std::ffi::OsStr>)
+        .collect();
+    ok(&args);
     for stage in ["decode", "triangulate"] {
         ok(&[&"run", &stage, &a]);
     }
