@@ -899,6 +899,33 @@ pub fn flexion_axes(an: &Anatomy) -> Vec<[f64; 3]> {
         .collect()
 }
 
+/// The anatomy's joints as `step` has them: each carried by its parent's transform (a
+/// joint turns about itself; the parent's transform is that of any bone on the parent
+/// joint). `step` holds one transform per bone.
+pub fn posed_joints(an: &Anatomy, step: &Step) -> Vec<crate::phantom::Joint> {
+    let index = |name: &str| an.joints.iter().position(|j| j.name == name);
+    an.joints
+        .iter()
+        .map(|j| {
+            let t = parent_joint(&j.name)
+                .and_then(index)
+                .and_then(|p| {
+                    an.bones
+                        .iter()
+                        .position(|b| b.joint.as_deref() == Some(an.joints[p].name.as_str()))
+                })
+                .map(|bi| isometry(&step.bones[bi]))
+                .unwrap_or_else(Isometry3::identity);
+            let a = t.rotation * Vector3::from(j.axis);
+            crate::phantom::Joint {
+                name: j.name.clone(),
+                centre: apply(&t, j.centre),
+                axis: [a.x, a.y, a.z],
+            }
+        })
+        .collect()
+}
+
 /// The anatomy posed as `step` has it: bones moved, the calf deformed, the groove rebuilt
 /// between them, the joints carried by their parents.
 pub fn posed_anatomy(an: &Anatomy, step: &Step) -> Result<Anatomy, String> {
@@ -909,26 +936,7 @@ pub fn posed_anatomy(an: &Anatomy, step: &Step) -> Result<Anatomy, String> {
     for (b, t) in out.bones.iter_mut().zip(&step.bones) {
         b.sweep = rigid_sweep(&b.sweep, &isometry(t))?;
     }
-    let index = |name: &str| an.joints.iter().position(|j| j.name == name);
-    // the joints: carried by their parent's transform (a joint turns about itself)
-    let body_t = |i: usize| -> Isometry3<f64> {
-        // rebuild from the bones: the parent's transform is that of any bone on it
-        let parent = parent_joint(&an.joints[i].name).and_then(index);
-        parent
-            .and_then(|p| {
-                an.bones
-                    .iter()
-                    .position(|b| b.joint.as_deref() == Some(an.joints[p].name.as_str()))
-            })
-            .map(|bi| isometry(&step.bones[bi]))
-            .unwrap_or_else(Isometry3::identity)
-    };
-    for (i, j) in out.joints.iter_mut().enumerate() {
-        let t = body_t(i);
-        j.centre = apply(&t, j.centre);
-        let a = t.rotation * Vector3::from(j.axis);
-        j.axis = [a.x, a.y, a.z];
-    }
+    out.joints = posed_joints(an, step);
     if let Some(m) = out.muscle.as_mut() {
         m.part.sweep = posed_calf(an, step)?;
         if let Some(tibia) = out.bones.iter().find(|b| b.name == "tibia") {

@@ -10,24 +10,99 @@ use super::vec3::dot;
 /// once: a plane through a closed mesh's highest face (along `n`) gives that face's
 /// outline, one through its lowest face nothing.
 pub fn section(mesh: &Mesh, n: [f64; 3], d: f64) -> Vec<[[f64; 3]; 2]> {
+    // each vertex's side once (a vertex is shared by about six triangles)
+    let side: Vec<f64> = mesh.vertices.iter().map(|q| dot(n, *q) - d).collect();
     let mut out = Vec::new();
     for t in &mesh.triangles {
-        let p = t.map(|i| mesh.vertices[i as usize]);
-        let s = p.map(|q| dot(n, q) - d);
-        let mut cut = Vec::with_capacity(2);
+        let s = t.map(|i| side[i as usize]);
+        let up = s.map(|x| x >= 0.0);
+        if up[0] == up[1] && up[1] == up[2] {
+            continue;
+        }
+        let mut cut = [[0.0; 3]; 2];
+        let mut m = 0;
         for k in 0..3 {
             let (a, b) = (k, (k + 1) % 3);
             // a vertex exactly on the plane counts on the positive side
-            if (s[a] >= 0.0) != (s[b] >= 0.0) {
+            if up[a] != up[b] {
+                let (pa, pb) = (mesh.vertices[t[a] as usize], mesh.vertices[t[b] as usize]);
                 let f = s[a] / (s[a] - s[b]);
-                cut.push([0, 1, 2].map(|c| p[a][c] + f * (p[b][c] - p[a][c])));
+                cut[m] = [0, 1, 2].map(|c| pa[c] + f * (pb[c] - pa[c]));
+                m += 1;
             }
         }
-        if let [u, v] = cut[..] {
-            out.push([u, v]);
-        }
+        out.push(cut);
     }
     out
+}
+
+/// The plane `dot(n, p) = d`'s cut through the mesh as its connected pieces, each a
+/// polyline through the points where the plane crosses the mesh's edges (each edge's
+/// point computed once, so that neighbouring triangles share it exactly), closed — its
+/// first point repeated — where the piece closes, as every piece of a closed mesh's cut
+/// does. The side rule is [`section`]'s. Pieces in the order of their first triangle.
+pub fn section_pieces(mesh: &Mesh, n: [f64; 3], d: f64) -> Vec<Vec<[f64; 3]>> {
+    use std::collections::HashMap;
+    let sides: Vec<f64> = mesh.vertices.iter().map(|q| dot(n, *q) - d).collect();
+    let side = |i: u32| sides[i as usize];
+    let mut id: HashMap<(u32, u32), usize> = HashMap::new();
+    let mut points: Vec<[f64; 3]> = Vec::new();
+    let mut next: Vec<Vec<usize>> = Vec::new();
+    let mut node = |a: u32, b: u32| -> usize {
+        let key = (a.min(b), a.max(b));
+        *id.entry(key).or_insert_with(|| {
+            let (sa, sb) = (side(key.0), side(key.1));
+            let (pa, pb) = (mesh.vertices[key.0 as usize], mesh.vertices[key.1 as usize]);
+            let f = sa / (sa - sb);
+            points.push([0, 1, 2].map(|c| pa[c] + f * (pb[c] - pa[c])));
+            next.push(Vec::new());
+            points.len() - 1
+        })
+    };
+    let mut links = Vec::new();
+    for t in &mesh.triangles {
+        let s = t.map(side);
+        let cut: Vec<(u32, u32)> = (0..3)
+            .filter(|&k| (s[k] >= 0.0) != (s[(k + 1) % 3] >= 0.0))
+            .map(|k| (t[k], t[(k + 1) % 3]))
+            .collect();
+        if let [e, f] = cut[..] {
+            links.push((node(e.0, e.1), node(f.0, f.1)));
+        }
+    }
+    for &(a, b) in &links {
+        next[a].push(b);
+        next[b].push(a);
+    }
+    let mut seen = vec![false; points.len()];
+    let mut pieces = Vec::new();
+    // open pieces from their ends first, then the closed ones
+    let starts: Vec<usize> = (0..points.len())
+        .filter(|&i| next[i].len() == 1)
+        .chain(0..points.len())
+        .collect();
+    for start in starts {
+        if seen[start] {
+            continue;
+        }
+        let mut piece = vec![points[start]];
+        seen[start] = true;
+        let mut at = start;
+        loop {
+            if let Some(&to) = next[at].iter().find(|&&j| !seen[j]) {
+                piece.push(points[to]);
+                seen[to] = true;
+                at = to;
+            } else {
+                if piece.len() > 2 && next[at].contains(&start) {
+                    piece.push(points[start]);
+                }
+                break;
+            }
+        }
+        pieces.push(piece);
+    }
+    pieces
 }
 
 /// The convex hull of points in a plane by Andrew's monotone chain: anticlockwise from
@@ -76,6 +151,35 @@ pub fn perimeter(h: &[[f64; 2]]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_cut_of_two_spheres_is_two_closed_loops() {
+        let mut m = Mesh::icosphere([0.0; 3], 10.0, 3);
+        let b = Mesh::icosphere([30.0, 0.0, 0.0], 5.0, 3);
+        let n0 = m.vertices.len() as u32;
+        m.vertices.extend(&b.vertices);
+        m.triangles
+            .extend(b.triangles.iter().map(|t| t.map(|i| i + n0)));
+        let pieces = section_pieces(&m, [0.0, 0.0, 1.0], 0.3);
+        assert_eq!(pieces.len(), 2);
+        for (p, r) in pieces.iter().zip([10.0f64, 5.0]) {
+            assert_eq!(p.first(), p.last(), "closed");
+            let len: f64 = p
+                .windows(2)
+                .map(|w| {
+                    (0..3)
+                        .map(|c| (w[1][c] - w[0][c]).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .sum();
+            let want = 2.0 * std::f64::consts::PI * (r * r - 0.09).sqrt();
+            assert!((len - want).abs() < 0.02 * want, "{len} {want}");
+        }
+        // as many segments as section() gives, each piece's points its own
+        let segs = section(&m, [0.0, 0.0, 1.0], 0.3).len();
+        assert_eq!(pieces.iter().map(|p| p.len() - 1).sum::<usize>(), segs);
+    }
 
     #[test]
     fn the_hull_keeps_the_corners_of_collinear_edges() {
