@@ -56,6 +56,9 @@ pub fn export(
         converters::vtkhdf::write_multiblock(out, &subject_blocks(a)?)?;
         return Ok(vec![out.to_path_buf()]);
     }
+    if art == "measurements" {
+        return export_measurements(a, out, &ext);
+    }
     if art == "rig" || art == "rig/stations" {
         let lines = rig_lines(a)?;
         match ext.as_str() {
@@ -1442,4 +1445,134 @@ pub fn pose_picture(
     let a = draw(&pose.steps[0])?;
     let b = draw(pose.last())?;
     Ok(a.beside(&b))
+}
+
+/// `export ARCHIVE measurements OUT.json|OUT.csv`: a row per state and step (`rest`, then
+/// each pose's steps), each measurement a column (CSV) or a key (JSON, with the
+/// definitions, each row's frame and landmarks); a pose's joint angles in degrees.
+pub fn export_measurements(a: &Archive, out: &Path, ext: &str) -> Result<Vec<PathBuf>> {
+    let tables: Vec<crate::measure::Table> = a
+        .measured_states()
+        .iter()
+        .map(|s| a.read_measurements(s))
+        .collect::<Result<_>>()?;
+    if tables.is_empty() {
+        return Err(Error::MissingInput {
+            file: a.path().to_path_buf(),
+            msg: "/measurements holds no table (run measure)".into(),
+        });
+    }
+    let mut names: Vec<String> = Vec::new();
+    let mut joints: Vec<String> = Vec::new();
+    for t in &tables {
+        for n in &t.names {
+            if !names.contains(n) {
+                names.push(n.clone());
+            }
+        }
+        for j in &t.joints {
+            if !joints.contains(j) {
+                joints.push(j.clone());
+            }
+        }
+    }
+    let text = match ext {
+        "csv" => {
+            let mut s = String::from("state,step");
+            for j in &joints {
+                s.push_str(&format!(",{j}_deg"));
+            }
+            for n in &names {
+                s.push_str(&format!(",{n}"));
+            }
+            s.push('\n');
+            for t in &tables {
+                for (k, row) in t.values.iter().enumerate() {
+                    s.push_str(&format!("{},{k}", t.state));
+                    for j in &joints {
+                        s.push(',');
+                        if let Some(i) = t.joints.iter().position(|x| x == j) {
+                            s.push_str(&format!("{}", t.angles[k][i].to_degrees()));
+                        }
+                    }
+                    for n in &names {
+                        s.push(',');
+                        if let Some(i) = t.names.iter().position(|x| x == n) {
+                            s.push_str(&format!("{}", row[i]));
+                        }
+                    }
+                    s.push('\n');
+                }
+            }
+            s
+        }
+        "json" => {
+            let defs: serde_json::Map<String, serde_json::Value> = crate::measure::DEFINITIONS
+                .iter()
+                .filter(|d| names.iter().any(|n| n == d.0))
+                .map(|(n, u, d)| {
+                    (
+                        n.to_string(),
+                        serde_json::json!({"units": u, "definition": d}),
+                    )
+                })
+                .collect();
+            let mut rows = Vec::new();
+            for t in &tables {
+                for (k, row) in t.values.iter().enumerate() {
+                    let mut r = serde_json::Map::new();
+                    r.insert("state".into(), t.state.clone().into());
+                    r.insert("step".into(), k.into());
+                    if !t.joints.is_empty() {
+                        let ang: serde_json::Map<String, serde_json::Value> = t
+                            .joints
+                            .iter()
+                            .zip(&t.angles[k])
+                            .map(|(j, v)| (j.clone(), v.to_degrees().into()))
+                            .collect();
+                        r.insert("angles_deg".into(), ang.into());
+                    }
+                    for (n, v) in t.names.iter().zip(row) {
+                        r.insert(n.clone(), (*v).into());
+                    }
+                    let [o, x, m, u] = t.axes[k];
+                    r.insert(
+                        "frame".into(),
+                        serde_json::json!({"origin": o, "axis": x, "medial": m, "up": u}),
+                    );
+                    let lms: serde_json::Map<String, serde_json::Value> = t
+                        .landmark_names
+                        .iter()
+                        .zip(&t.landmarks[k])
+                        .map(|(n, p)| (n.clone(), serde_json::json!(p)))
+                        .collect();
+                    r.insert("landmarks".into(), lms.into());
+                    let uses: serde_json::Map<String, serde_json::Value> = t
+                        .uses
+                        .iter()
+                        .map(|(n, l)| (n.clone(), serde_json::json!(l)))
+                        .collect();
+                    r.insert("measurement_landmarks".into(), uses.into());
+                    rows.push(serde_json::Value::Object(r));
+                }
+            }
+            let params: serde_json::Value = a.get_json("measurements", "parameters")?;
+            serde_json::to_string_pretty(&serde_json::json!({
+                "archive": a.path(),
+                "parameters": params,
+                "definitions": defs,
+                "rows": rows,
+            }))
+            .expect("json")
+                + "\n"
+        }
+        _ => {
+            return Err(Error::Param(format!(
+                "{}: measurements export to .json or .csv, not '.{ext}'",
+                out.display()
+            )))
+        }
+    };
+    std::fs::write(out, text).map_err(Error::io(out))?;
+    Ok(vec![out.to_path_buf()])
 }

@@ -20,6 +20,7 @@ pub mod export;
 pub mod fuse;
 pub mod geometry;
 pub mod import;
+pub mod measure;
 pub mod phantom;
 pub mod pipeline;
 pub mod preview;

@@ -179,6 +179,25 @@ pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Resul
             }
         }
     }
+    for state in a.measured_states() {
+        let t = a.read_measurements(&state)?;
+        let last = t.values.len() - 1;
+        let v = |n: &str| t.column(n).map_or(f64::NAN, |c| c[last]);
+        let caption = format!(
+            "measurements {state}{}: foot length {:.1} mm, ball girth {:.1} mm, ball width {:.1} mm, instep girth {:.1} mm (from above and from the medial side)",
+            if last > 0 { format!(" (step {last})") } else { String::new() },
+            v("foot_length_mm"),
+            v("ball_girth_mm"),
+            v("ball_width_mm"),
+            v("instep_girth_mm"),
+        );
+        save(
+            format!("measurements_{state}.png"),
+            format!("/measurements/{state}"),
+            caption,
+            measurements_picture(a, &state)?,
+        )?;
+    }
     let html = index_html(a, &pics)?;
     let index = out.join("index.html");
     std::fs::write(&index, html).map_err(Error::io(&index))?;
@@ -492,9 +511,16 @@ pub fn picture(archive: &Path, pose: &str, out: &Path, style: &str, q: bool) -> 
         "surface" => export::PictureStyle::Surface,
         "anatomy" => export::PictureStyle::Anatomy,
         "xray" => export::PictureStyle::Xray,
+        "measurements" => {
+            let bar = crate::progress::spinner("picture", q);
+            let a = Archive::open(archive)?;
+            let (w, h, rgb) = measurements_picture(&a, pose)?;
+            bar.finish_and_clear();
+            return save_png(out, w, h, rgb);
+        }
         _ => {
             return Err(Error::Param(format!(
-                "--style {style}: expected surface, anatomy or xray"
+                "--style {style}: expected surface, anatomy, xray or measurements"
             )))
         }
     };
@@ -512,11 +538,71 @@ pub fn picture(archive: &Path, pose: &str, out: &Path, style: &str, q: bool) -> 
     }
     let (w, h, rgb) = export::pose_picture(&net, &skin, &an, &p, style).map_err(Error::Param)?;
     bar.finish_and_clear();
+    save_png(out, w, h, rgb)
+}
+
+fn save_png(out: &Path, w: usize, h: usize, rgb: Vec<u8>) -> Result<()> {
     image::RgbImage::from_raw(w as u32, h as u32, rgb)
         .expect("buffer size")
         .save_with_format(out, image::ImageFormat::Png)
-        .map_err(|e| Error::bad_input(out, format!("cannot write PNG: {e}")))?;
-    Ok(())
+        .map_err(|e| Error::bad_input(out, format!("cannot write PNG: {e}")))
+}
+
+/// The measurements of `state` (`rest`, or a pose: its last step) drawn on the skin
+/// ([`crate::measure::picture`]): measured again as `run measure` did, with the parameters
+/// /measurements records.
+pub fn measurements_picture(a: &Archive, state: &str) -> Result<(usize, usize, Vec<u8>)> {
+    let table = a.read_measurements(state)?;
+    let params: crate::measure::MeasureParams = a.get_json("measurements", "parameters")?;
+    let (net, _) = a.read_skin()?;
+    let an = if a.exists("anatomy") {
+        Some(a.read_anatomy()?)
+    } else {
+        None
+    };
+    let rest_mesh = crate::geometry::crop::Mesh {
+        vertices: net.nodes.clone(),
+        triangles: net.faces.clone(),
+    };
+    let fail = |object: String| {
+        let file = a.path().to_path_buf();
+        move |msg: String| Error::Archive { file, object, msg }
+    };
+    let rest =
+        crate::measure::rest(&rest_mesh, an.as_ref(), &params).map_err(fail("/skin/net".into()))?;
+    let (mesh, sheet) = if state == "rest" {
+        (rest_mesh, rest)
+    } else {
+        let an = an.as_ref().ok_or_else(|| {
+            a.err(
+                format!("/poses/{state}"),
+                "no /anatomy to pose the joints with",
+            )
+        })?;
+        let mut p = a.read_pose(state)?;
+        if p.last().nodes.len() != net.nodes.len() {
+            return Err(a.err(
+                format!("/poses/{state}"),
+                "made from another skin than the archive now holds",
+            ));
+        }
+        p.steps = vec![p.last().clone()];
+        let sheet = crate::measure::pose(&net.faces, an, &p, &rest, &params)
+            .map_err(fail(format!("/poses/{state}")))?
+            .remove(0);
+        let mesh = crate::geometry::crop::Mesh {
+            vertices: p.steps[0].nodes.clone(),
+            triangles: net.faces.clone(),
+        };
+        (mesh, sheet)
+    };
+    let steps = table.values.len();
+    let title = if state == "rest" {
+        "rest".to_string()
+    } else {
+        format!("{state}: step {} of {}", steps - 1, steps - 1)
+    };
+    Ok(crate::measure::picture::picture(&mesh, &sheet, &title))
 }
 
 /// A shaded picture of the truth skin from a three-quarter view (our own ray caster).

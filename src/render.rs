@@ -183,6 +183,35 @@ impl Canvas {
         }
     }
 
+    /// Writes `text` (ASCII; others as `?`) with its top left corner at pixel (x, y), each
+    /// pixel of the 8 × 8 font (font8x8) `scale` pixels wide, over whatever is there.
+    pub fn text(&mut self, x: usize, y: usize, text: &str, colour: [u8; 3], scale: usize) {
+        use font8x8::UnicodeFonts;
+        for (i, ch) in text.chars().enumerate() {
+            let glyph = font8x8::BASIC_FONTS
+                .get(ch)
+                .or_else(|| font8x8::BASIC_FONTS.get('?'))
+                .unwrap_or([0; 8]);
+            for (row, bits) in glyph.iter().enumerate() {
+                for col in 0..8 {
+                    if bits >> col & 1 == 0 {
+                        continue;
+                    }
+                    for dy in 0..scale {
+                        for dx in 0..scale {
+                            let px = x + (8 * i + col) * scale + dx;
+                            let py = y + row * scale + dy;
+                            if px < self.width && py < self.height {
+                                let k = 3 * (py * self.width + px);
+                                self.rgb[k..k + 3].copy_from_slice(&colour);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     /// Lays `top` over this picture wherever it drew something, `opacity` of it showing (0:
     /// none, 1: all): a translucent layer over whatever lies behind it or in front of it.
     pub fn overlay(&mut self, top: &Canvas, opacity: f64) {

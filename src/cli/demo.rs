@@ -244,14 +244,19 @@ fn demo_phantom(
     })?;
     // the paper's figures 15 (ankle 20°, every toe joint 20°) and 16 (the ankle 20°, the
     // calf swelling)
+    // (figures 15 and 16; and the toes alone, for the measurements in motion)
     for (pose, joints) in [
         ("fig15", "--joint ankle:20 --joint mtp:20"),
         ("fig16", "--joint ankle:20"),
+        ("toes", "--joint mtp:20"),
     ] {
         steps.run(&format!("phantom: deform {pose}"), || {
             stage(&ph, &format!("deform --pose {pose} {joints} --steps 20"), q)
         })?;
     }
+    steps.run("phantom: measure the foot", || {
+        stage(&ph, "measure --pose toes --pose fig15", q)
+    })?;
     steps.run("phantom: validate, export", || {
         demo_phantom_exports(out, &ph)
     })?;
@@ -271,6 +276,13 @@ fn demo_phantom(
             "fig16",
             &out.join("phantom_fig16.png"),
             "anatomy",
+            true,
+        )?;
+        rangebody::preview::picture(
+            &ph,
+            "rest",
+            &out.join("phantom_measurements.png"),
+            "measurements",
             true,
         )
     })?;
@@ -305,6 +317,9 @@ fn demo_phantom_exports(out: &Path, ph: &Path) -> Result<()> {
         ("poses/fig15/steps", "phantom_fig15_steps.pvd"),
         ("poses/fig16/anatomy", "phantom_fig16_anatomy.vtp"),
         ("poses/fig16/fat", "phantom_fig16_fat.vtp"),
+        ("poses/toes/steps", "phantom_toes_steps.pvd"),
+        ("measurements", "phantom_measurements.json"),
+        ("measurements", "phantom_measurements.csv"),
         ("subject", "phantom_subject.vtkhdf"),
     ] {
         export::export(&a, art, &out.join(file), &ExportOptions::default())?;

@@ -154,10 +154,12 @@ pub enum Command {
     },
     /// Draw a pose's start and last step side by side (PNG): the skin shaded (surface),
     /// wireframes of bones, calf and about 2 500 fat springs (anatomy), or the bones and
-    /// the calf shaded through the translucent skin (xray).
+    /// the calf shaded through the translucent skin (xray); or a measured state's foot
+    /// from above and from the side with each measurement drawn (measurements).
     Picture {
         archive: PathBuf,
-        /// The pose (/poses/NAME).
+        /// The pose (/poses/NAME); with --style measurements, a measured state: rest, or a
+        /// pose (its last step).
         pose: String,
         out: PathBuf,
         #[arg(long, default_value = "surface")]

@@ -46,6 +46,9 @@ pub enum RunCmd {
     /// Bend the model at its joints in steps (the paper's loop), relaxing skin and fat at
     /// each: /poses/<name>
     Deform(DeformArgs),
+    /// Measure the foot (lengths, widths, girths, heights; docs/measurements.md) at rest
+    /// and at every step of the poses named: /measurements/rest, /measurements/<pose>
+    Measure(MeasureArgs),
     /// Calibrate stations (camera, projector, world frame) from their decoded
     /// calibration captures of a reference object; writes /rig/stations/*.
     Calibrate(CalibrateArgs),
@@ -105,6 +108,16 @@ pub struct DeformArgs {
 }
 
 #[derive(Args, Debug, Clone)]
+pub struct MeasureArgs {
+    #[command(flatten)]
+    pub stage: StageArgs,
+    /// A stored pose to measure at every step besides the rest shape (/poses/NAME;
+    /// repeatable).
+    #[arg(long = "pose", value_name = "NAME")]
+    pub poses: Vec<String>,
+}
+
+#[derive(Args, Debug, Clone)]
 pub struct CalibrateArgs {
     #[command(flatten)]
     pub stage: StageArgs,
@@ -128,6 +141,7 @@ impl RunCmd {
             RunCmd::Skin(a) => ("skin", &a.stage),
             RunCmd::Fit(a) => ("fit", &a.stage),
             RunCmd::Deform(a) => ("deform", &a.stage),
+            RunCmd::Measure(a) => ("measure", &a.stage),
             RunCmd::Calibrate(a) => ("calibrate", &a.stage),
         }
     }
@@ -161,6 +175,11 @@ impl RunCmd {
                 opt("pose", a.pose.clone().into());
                 opt("joints", a.joints.clone().into());
                 opt("from", a.from.clone().into());
+            }
+            RunCmd::Measure(a) => {
+                if !a.poses.is_empty() {
+                    opt("poses", a.poses.clone().into());
+                }
             }
             RunCmd::Calibrate(a) => {
                 opt("reference", a.reference.clone().into());

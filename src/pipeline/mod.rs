@@ -20,6 +20,7 @@ pub mod deform;
 pub mod fit;
 pub mod fuse;
 pub mod import;
+pub mod measure;
 pub mod memory;
 pub mod params;
 pub mod simulate;
@@ -35,7 +36,7 @@ use std::path::Path;
 
 /// The stages `run` offers, in the order the pipeline runs them (the order
 /// `verify --recompute` re-runs them in).
-pub const PIPELINE: [&str; 7] = [
+pub const PIPELINE: [&str; 8] = [
     "calibrate",
     "decode",
     "triangulate",
@@ -43,6 +44,7 @@ pub const PIPELINE: [&str; 7] = [
     "skin",
     "fit",
     "deform",
+    "measure",
 ];
 
 /// A stage run as asked: what provenance records and `rerun` replays.
@@ -156,7 +158,7 @@ impl Invocation {
                         let key = f.replace('-', "_");
                         if let Some(Value::Array(xs)) = inv.options.get_mut(&format!("{key}s")) {
                             xs.push(Value::String(value));
-                        } else if LIST_OPTIONS.contains(&key.as_str()) {
+                        } else if LIST_OPTIONS.contains(&(stage.as_str(), key.as_str())) {
                             inv.options
                                 .insert(format!("{key}s"), Value::Array(vec![value.into()]));
                         } else {
@@ -171,8 +173,9 @@ impl Invocation {
     }
 }
 
-/// Options given once per value on a command line and kept as a list (`--joint`).
-const LIST_OPTIONS: [&str; 1] = ["joint"];
+/// Options given once per value on a command line and kept as a list (stage, option):
+/// deform's `--joint`, measure's `--pose`.
+const LIST_OPTIONS: [(&str, &str); 2] = [("deform", "joint"), ("measure", "pose")];
 
 fn plain(v: &Value) -> String {
     match v {
@@ -279,6 +282,7 @@ pub fn spec_of(stage: &str) -> Option<Spec> {
         "skin" => skin::Skin::SPEC,
         "fit" => fit::Fit::SPEC,
         "deform" => deform::Deform::SPEC,
+        "measure" => measure::Measure::SPEC,
         _ => return None,
     })
 }
@@ -305,6 +309,10 @@ pub fn params_help(stage: &str) -> String {
             deform::Deform::SPEC,
             &crate::deform::DeformParams::default(),
         ),
+        "measure" => params::help(
+            measure::Measure::SPEC,
+            &crate::measure::MeasureParams::default(),
+        ),
         _ => String::new(),
     }
 }
@@ -319,6 +327,7 @@ pub fn run(path: &Path, inv: &Invocation, ro: RunOptions) -> Result<Vec<String>>
         "skin" => run_stage::<skin::Skin>(path, inv, ro),
         "fit" => run_stage::<fit::Fit>(path, inv, ro),
         "deform" => run_stage::<deform::Deform>(path, inv, ro),
+        "measure" => run_stage::<measure::Measure>(path, inv, ro),
         other => Err(Error::Param(format!(
             "no stage '{other}' (stages: {})",
             PIPELINE.join(", ")
@@ -635,6 +644,7 @@ mod tests {
             "run deform --steps 20 --pose fig15 --joint ankle:20 --joint mtp:20",
             "run deform --param fat_shear=2 --param method=relax --steps 3 --from fig15 --pose back --joint ankle:0",
             "run calibrate --station station1 --reference chessboard:9x7:75",
+            "run measure --pose bend --pose back --param foot_band=80",
             "run triangulate --param axis=both --param normal_step=3",
         ] {
             let inv = Invocation::from_command(&c(cmd)).unwrap();

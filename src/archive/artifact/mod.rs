@@ -6,6 +6,7 @@ mod anatomy;
 mod capture;
 mod decode;
 mod fusion;
+mod measurements;
 mod pose;
 mod range;
 mod skin;
