@@ -177,6 +177,10 @@ pub fn flip_caps(mesh: &mut Mesh, max_deg: f64) -> usize {
             }
             mesh.triangles[f] = [a, b, d];
             mesh.triangles[g] = [a, d, c];
+            // the pass's later flips see the new edge: two flips making one edge would
+            // leave it shared by four faces
+            undirected.remove(&(b.min(c), b.max(c)));
+            undirected.insert((a.min(d), a.max(d)));
             touched[f] = true;
             touched[g] = true;
             this_pass += 1;
