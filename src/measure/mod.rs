@@ -12,6 +12,11 @@
 //!
 //! Lengths come from exact plane sections of the mesh ([`section`]); girths are the
 //! perimeters of their convex hulls, as a tape spans the sole's concavities.
+//!
+//! A pose's steps are measured in the rest shape's frame carried by the hindfoot (the bone
+//! on the ankle joint), at the rest shape's ball points carried by the skin: the numbers
+//! follow the foot, not the floor (`pose`; `rest` for the rest shape; `picture` draws a
+//! state).
 
 use crate::geometry::crop::Mesh;
 use crate::geometry::plane::{convex_hull, perimeter, section, section_pieces};
