@@ -295,15 +295,7 @@ fn family_through_the_command_line() {
         let (skin, truth) = case(&base, w, c);
         let d = tempfile::tempdir().unwrap();
         let stl = d.path().join("scan.stl");
-        let mesh = converters::TriMesh {
-            points: converters::PointCloud {
-                positions: skin.vertices.iter().map(|p| p.map(|c| c as f32)).collect(),
-                ..Default::default()
-            },
-            triangles: skin.triangles.clone(),
-            cell_data: vec![],
-        };
-        converters::stl::write(&stl, &mesh).unwrap();
+        common::write_stl(&stl, &skin);
         let a = archive(d.path(), &format!("case{id}"));
         ok(&[&"new", &a, &"--subject", &"warped"]);
         ok(&[&"import", &"mesh", &a, &stl, &"--as", &"skin"]);

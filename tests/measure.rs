@@ -19,16 +19,8 @@ fn ellipsoid_stl(dir: &Path, name: &str, (a, b, c): (f64, f64, f64), tilt: f64) 
         let p = [a * v[0], b * v[1], c * v[2] + c];
         *v = [co * p[0] + s * p[2], p[1], -s * p[0] + co * p[2]];
     }
-    let mesh = converters::TriMesh {
-        points: converters::PointCloud {
-            positions: m.vertices.iter().map(|p| p.map(|c| c as f32)).collect(),
-            ..Default::default()
-        },
-        triangles: m.triangles.clone(),
-        cell_data: vec![],
-    };
     let p = dir.join(name);
-    converters::stl::write(&p, &mesh).unwrap();
+    common::write_stl(&p, &m);
     p
 }
 

@@ -473,3 +473,16 @@ pub fn bend_fig15(a: &Path, pose: &str) {
         &"mtp:20",
     ]);
 }
+
+/// Writes a mesh as a binary STL (positions in f32), as a scanner delivers one.
+pub fn write_stl(path: &Path, mesh: &rangebody::geometry::crop::Mesh) {
+    let m = converters::TriMesh {
+        points: converters::PointCloud {
+            positions: mesh.vertices.iter().map(|p| p.map(|c| c as f32)).collect(),
+            ..Default::default()
+        },
+        triangles: mesh.triangles.clone(),
+        cell_data: vec![],
+    };
+    converters::stl::write(path, &m).unwrap();
+}
