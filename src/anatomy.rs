@@ -1119,6 +1119,17 @@ pub fn fit_with(
     };
     let measured = register::thin(&mesh.vertices, 4.0, 20_000);
     let lm = FootLandmarks::find(&measured, reach)?.with(landmarks.heel, landmarks.toe);
+    log::info!(
+        "fit: the scan ends at z = {:.1} mm ({:?}); floor {:.1} mm, heel {:.1?}, toe {:.1?} (given: heel {}, toe {}), foot length {:.1} mm",
+        cov.top,
+        cov.ends,
+        lm.floor,
+        lm.heel,
+        lm.toe,
+        landmarks.heel.is_some(),
+        landmarks.toe.is_some(),
+        norm(sub(lm.toe, lm.heel))
+    );
     let t_top = template.skin.iter().map(|v| v[2]).fold(f64::MIN, f64::max);
     let lt = FootLandmarks::find(&template.skin, t_top)?;
     let covered = Covered { top };

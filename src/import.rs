@@ -1,4 +1,4 @@
-//! Edge readers: PNG folders (captures) and OpenCV FileStorage calibrations.
+//! Edge readers: capture folders (PNG, JPEG, TIFF frames) and OpenCV FileStorage calibrations.
 //! These open files; the stages never do.
 
 use crate::capture::{Capture, FrameLayout, Frames};
@@ -33,110 +33,180 @@ fn natural_key(s: &str) -> Vec<(u8, u128, String)> {
     out
 }
 
-/// The PNG files of a folder in natural order (`frame_2.png` before `frame_10.png`).
-pub fn list_pngs(dir: &Path) -> Result<Vec<PathBuf>> {
+/// The image formats a capture folder may hold, as cameras write them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameFormat {
+    /// PNG, 8- or 16-bit.
+    Png,
+    /// JPEG (baseline or progressive), 8-bit.
+    Jpeg,
+    /// TIFF, 8- or 16-bit integer samples.
+    Tiff,
+}
+
+impl FrameFormat {
+    /// The format a file's extension names, if it is a frame format.
+    pub fn of(path: &Path) -> Option<Self> {
+        let e = path.extension()?.to_str()?.to_ascii_lowercase();
+        match e.as_str() {
+            "png" => Some(Self::Png),
+            "jpg" | "jpeg" => Some(Self::Jpeg),
+            "tif" | "tiff" => Some(Self::Tiff),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Png => "PNG",
+            Self::Jpeg => "JPEG",
+            Self::Tiff => "TIFF",
+        }
+    }
+
+    fn image_format(self) -> image::ImageFormat {
+        match self {
+            Self::Png => image::ImageFormat::Png,
+            Self::Jpeg => image::ImageFormat::Jpeg,
+            Self::Tiff => image::ImageFormat::Tiff,
+        }
+    }
+}
+
+/// The frames of a capture folder (PNG, JPEG or TIFF) in natural order (`frame_2.png`
+/// before `frame_10.png`), and their one format. A folder mixing formats is refused,
+/// naming a file of each: a capture is one camera's frames.
+pub fn list_frames(dir: &Path) -> Result<(Vec<PathBuf>, FrameFormat)> {
     let md = std::fs::metadata(dir)
         .map_err(|e| Error::bad_input(dir, format!("capture folder cannot be read: {e}")))?;
     if !md.is_dir() {
         return Err(Error::bad_input(
             dir,
-            "not a folder (expected a folder of PNG frames)",
+            "not a folder (expected a folder of PNG, JPEG or TIFF frames)",
         ));
     }
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+    let mut files: Vec<(PathBuf, FrameFormat)> = std::fs::read_dir(dir)
         .map_err(Error::io(dir))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.is_file()
-                && p.extension()
-                    .and_then(|e| e.to_str())
-                    .is_some_and(|e| e.eq_ignore_ascii_case("png"))
-        })
+        .filter(|p| p.is_file())
+        .filter_map(|p| FrameFormat::of(&p).map(|f| (p, f)))
         .collect();
-    files.sort_by_key(|p| natural_key(&p.file_name().unwrap_or_default().to_string_lossy()));
-    if files.is_empty() {
-        return Err(Error::bad_input(dir, "no PNG files in the folder"));
+    files.sort_by_key(|(p, _)| natural_key(&p.file_name().unwrap_or_default().to_string_lossy()));
+    let Some((first, format)) = files.first().cloned() else {
+        return Err(Error::bad_input(
+            dir,
+            "no PNG, JPEG or TIFF frames in the folder (.png, .jpg, .jpeg, .tif, .tiff)",
+        ));
+    };
+    if let Some((other, f)) = files.iter().find(|(_, f)| *f != format) {
+        let name = |p: &Path| {
+            p.file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned()
+        };
+        return Err(Error::bad_input(
+            dir,
+            format!(
+                "mixed frame formats: {} is {}, {} is {}; a capture folder holds one format",
+                name(&first),
+                format.name(),
+                name(other),
+                f.name()
+            ),
+        ));
     }
-    Ok(files)
+    Ok((files.into_iter().map(|(p, _)| p).collect(), format))
 }
 
-enum Png {
+enum Frame {
     L8(u32, u32, Vec<u8>),
     L16(u32, u32, Vec<u16>),
 }
 
-fn read_png(path: &Path) -> Result<Png> {
+fn read_frame(path: &Path, format: FrameFormat) -> Result<Frame> {
     let bytes = std::fs::read(path).map_err(Error::io(path))?;
-    let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
-        .map_err(|e| Error::bad_input(path, format!("cannot decode PNG: {e}")))?;
+    let img = image::load_from_memory_with_format(&bytes, format.image_format())
+        .map_err(|e| Error::bad_input(path, format!("cannot decode {}: {e}", format.name())))?;
     let (w, h) = (img.width(), img.height());
     use image::DynamicImage as D;
     Ok(match img {
-        D::ImageLuma8(b) => Png::L8(w, h, b.into_raw()),
-        D::ImageLuma16(b) => Png::L16(w, h, b.into_raw()),
+        D::ImageLuma8(b) => Frame::L8(w, h, b.into_raw()),
+        D::ImageLuma16(b) => Frame::L16(w, h, b.into_raw()),
         D::ImageRgb16(_) | D::ImageRgba16(_) | D::ImageLumaA16(_) => {
-            Png::L16(w, h, img.to_luma16().into_raw())
+            Frame::L16(w, h, img.to_luma16().into_raw())
         }
-        other => Png::L8(w, h, other.to_luma8().into_raw()),
+        D::ImageRgb32F(_) | D::ImageRgba32F(_) => {
+            return Err(Error::bad_input(
+                path,
+                format!(
+                    "{} with floating-point samples: frames are 8- or 16-bit integers",
+                    format.name()
+                ),
+            ))
+        }
+        other => Frame::L8(w, h, other.to_luma8().into_raw()),
     })
 }
 
-/// Reads a folder of 8- or 16-bit PNG frames (colour frames are converted to luma)
-/// into a capture with the given layout. Checks count, sizes and bit depths.
+/// Reads a folder of 8- or 16-bit frames, PNG, JPEG or TIFF (colour frames are converted
+/// to luma), into a capture with the given layout. Checks count, one format, sizes and
+/// bit depths.
 pub fn read_capture_dir(dir: &Path, layout: FrameLayout) -> Result<(Capture, Vec<PathBuf>)> {
     layout
         .check()
         .map_err(|m| Error::Param(format!("layout '{}': {m}", layout.name)))?;
-    let files = list_pngs(dir)?;
+    let (files, format) = list_frames(dir)?;
     if files.len() != layout.frames {
         return Err(Error::bad_input(
             dir,
             format!(
-                "{} PNG frames, the layout '{}' needs {}",
+                "{} {} frames, the layout '{}' needs {}",
                 files.len(),
+                format.name(),
                 layout.name,
                 layout.frames
             ),
         ));
     }
-    let pngs: Vec<Png> = files
+    let frames_read: Vec<Frame> = files
         .par_iter()
-        .map(|f| read_png(f))
+        .map(|f| read_frame(f, format))
         .collect::<Result<_>>()?;
-    let dims = |p: &Png| match p {
-        Png::L8(w, h, _) => (*w, *h, 8),
-        Png::L16(w, h, _) => (*w, *h, 16),
+    let dims = |p: &Frame| match p {
+        Frame::L8(w, h, _) => (*w, *h, 8),
+        Frame::L16(w, h, _) => (*w, *h, 16),
     };
-    let (w0, h0, b0) = dims(&pngs[0]);
-    for (p, f) in pngs.iter().zip(&files) {
+    let (w0, h0, b0) = dims(&frames_read[0]);
+    let first = files[0].file_name().unwrap_or_default().to_string_lossy();
+    for (p, f) in frames_read.iter().zip(&files) {
         let (w, h, b) = dims(p);
         if (w, h) != (w0, h0) {
             return Err(Error::bad_input(
                 f,
-                format!("frame is {w}×{h}, the first frame ({}) is {w0}×{h0}: all frames must have one size",
-                    files[0].file_name().unwrap_or_default().to_string_lossy()),
+                format!("frame is {w}×{h}, the first frame ({first}) is {w0}×{h0}: all frames must have one size"),
             ));
         }
         if b != b0 {
             return Err(Error::bad_input(
                 f,
-                format!("frame has {b} bits, the first frame has {b0}"),
+                format!("frame has {b} bits, the first frame ({first}) has {b0}: all frames must have one depth"),
             ));
         }
     }
-    let (n, rows, cols) = (pngs.len(), h0 as usize, w0 as usize);
+    let (n, rows, cols) = (frames_read.len(), h0 as usize, w0 as usize);
     let frames = if b0 == 8 {
         let mut v = Vec::with_capacity(n * rows * cols);
-        for p in pngs {
-            if let Png::L8(_, _, d) = p {
+        for p in frames_read {
+            if let Frame::L8(_, _, d) = p {
                 v.extend_from_slice(&d);
             }
         }
         Frames::U8(Array3::from_shape_vec((n, rows, cols), v).expect("sizes checked"))
     } else {
         let mut v = Vec::with_capacity(n * rows * cols);
-        for p in pngs {
-            if let Png::L16(_, _, d) = p {
+        for p in frames_read {
+            if let Frame::L16(_, _, d) = p {
                 v.extend_from_slice(&d);
             }
         }

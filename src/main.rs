@@ -8,6 +8,28 @@ mod cli;
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// The `log` records of the library to stderr: RUST_LOG when set, else -v (info) or -vv
+/// (debug) for rangebody's own records, else none.
+fn init_logging(verbose: u8) {
+    let mut b = env_logger::Builder::new();
+    b.format_timestamp_millis()
+        .target(env_logger::Target::Stderr);
+    match std::env::var("RUST_LOG") {
+        Ok(spec) if !spec.trim().is_empty() => {
+            b.parse_filters(&spec);
+        }
+        _ => {
+            let level = match verbose {
+                0 => log::LevelFilter::Off,
+                1 => log::LevelFilter::Info,
+                _ => log::LevelFilter::Debug,
+            };
+            b.filter_module("rangebody", level);
+        }
+    }
+    b.init();
+}
+
 fn main() -> std::process::ExitCode {
     // Output piped into a reader that stops early (`| head`) ends the program quietly, as
     // for any Unix tool, instead of a panic on the failed write (Rust ignores SIGPIPE).
@@ -25,6 +47,7 @@ fn main() -> std::process::ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
+    init_logging(cli.verbose);
     rangebody::archive::lock::set_wait(!cli.no_wait, cli.quiet);
     match cli::run(cli) {
         Ok(code) => code,

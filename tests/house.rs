@@ -83,6 +83,63 @@ fn usage_errors_and_findings_have_their_own_exit_codes() {
             .collect::<Vec<_>>());
         assert_eq!(o.status.code(), Some(64), "{args:?}: {}", stderr(&o));
     }
+    // a fixed choice misspelt is refused while parsing, naming the values it takes
+    for (args, values) in [
+        (vec!["run", "skin", "a.h5", "--model", "clth"], "net, cloth"),
+        (vec!["simulate", "x.h5", "--up", "w"], "x, y, z"),
+        (
+            vec!["simulate", "x.h5", "--phantom", "vhv"],
+            "vhf, analytic",
+        ),
+        (
+            vec!["import", "mesh", "a.h5", "m.stl", "--as", "skn"],
+            "truth, range, skin",
+        ),
+        (
+            vec![
+                "import",
+                "calibration",
+                "a.h5",
+                "c.xml",
+                "--station",
+                "s",
+                "--coded",
+                "column,rwo",
+            ],
+            "column, row",
+        ),
+        (
+            vec![
+                "import",
+                "calibration",
+                "a.h5",
+                "c.xml",
+                "--station",
+                "s",
+                "--world",
+                "up",
+            ],
+            "upright, identity",
+        ),
+        (
+            vec!["picture", "a.h5", "bend", "o.png", "--style", "x-ray"],
+            "surface, anatomy, xray, measurements",
+        ),
+        (
+            vec!["rerun", "fusion", "a.h5"],
+            "calibrate, decode, triangulate, fuse",
+        ),
+    ] {
+        let o = run(&args
+            .iter()
+            .map(|s| s as &dyn AsRef<std::ffi::OsStr>)
+            .collect::<Vec<_>>());
+        assert_eq!(o.status.code(), Some(64), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(values), "{args:?}: {}", stderr(&o));
+    }
+    // and --help lists them
+    let help = String::from_utf8_lossy(&ok(&[&"simulate", &"--help"]).stdout).into_owned();
+    assert!(help.contains("vhf") && help.contains("analytic"), "{help}");
     // help is not an error
     assert_eq!(run(&[&"run", &"--help"]).status.code(), Some(0));
     // a bad value of a known parameter is an error (1), as is a missing file

@@ -236,3 +236,211 @@ fn normals_are_the_board_normal_and_face_the_camera() {
         }
     }
 }
+
+/// capture_0's frames written again as cameras write them, into `dst`: each frame's
+/// luma passed to `write(frame, path_without_extension)`.
+fn rewrite_capture_0(dst: &std::path::Path, write: impl Fn(&image::GrayImage, &std::path::Path)) {
+    std::fs::create_dir_all(dst).unwrap();
+    for i in 0..42 {
+        let f = image::open(board().join(format!("capture_0/graycode_{i:02}.png")))
+            .unwrap()
+            .to_luma8();
+        write(&f, &dst.join(format!("graycode_{i:02}")));
+    }
+}
+
+fn write_jpeg(f: &image::GrayImage, stem: &std::path::Path) {
+    let out = std::fs::File::create(stem.with_extension("jpg")).unwrap();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(std::io::BufWriter::new(out), 95)
+        .encode_image(f)
+        .unwrap();
+}
+
+/// A 16-bit TIFF of the 8-bit frame: v·257 maps 0…255 onto 0…65535.
+fn write_tiff16(f: &image::GrayImage, stem: &std::path::Path) {
+    let (w, h) = f.dimensions();
+    let wide = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(w, h, |x, y| {
+        image::Luma([f.get_pixel(x, y)[0] as u16 * 257])
+    });
+    wide.save(stem.with_extension("tif")).unwrap();
+}
+
+/// The row codes of `/decode/station0/pos0` and their valid mask.
+fn row_codes(a: &std::path::Path) -> (Vec<u16>, Vec<bool>) {
+    let d = Archive::open(a)
+        .unwrap()
+        .read_decoded("station0", "pos0")
+        .unwrap();
+    let row = d.axis(rangebody::capture::Axis::Row).unwrap();
+    (
+        row.code.iter().copied().collect(),
+        row.valid.iter().map(|&v| v != 0).collect(),
+    )
+}
+
+/// (pixels valid in either, of those valid in both with equal codes, fraction agreeing)
+fn agreement(a: &(Vec<u16>, Vec<bool>), b: &(Vec<u16>, Vec<bool>)) -> (usize, usize, f64) {
+    let (mut either, mut same) = (0usize, 0usize);
+    for i in 0..a.0.len() {
+        if a.1[i] || b.1[i] {
+            either += 1;
+            same += (a.1[i] && b.1[i] && a.0[i] == b.0[i]) as usize;
+        }
+    }
+    (either, same, same as f64 / either as f64)
+}
+
+/// JPEG and 16-bit TIFF folders, made from the real chessboard PNGs, import, decode and
+/// triangulate: the 16-bit TIFF decodes as its PNG does, the JPEG (quality 95) nearly so,
+/// and both boards are planes.
+#[test]
+fn jpeg_and_16_bit_tiff_captures_measure_the_board() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = archive_with_calibration(&subdir(dir.path(), "png"));
+    import_board(&png, "capture_0", "pos0");
+    ok(&[&"run", &"decode", &png]);
+    let reference = row_codes(&png);
+    for (name, write) in [
+        (
+            "jpeg",
+            write_jpeg as fn(&image::GrayImage, &std::path::Path),
+        ),
+        ("tiff16", write_tiff16),
+    ] {
+        let frames = dir.path().join(format!("{name}_frames"));
+        rewrite_capture_0(&frames, write);
+        let a = archive_with_calibration(&subdir(dir.path(), name));
+        ok(&[
+            &"import",
+            &"captures",
+            &a,
+            &frames,
+            &"--station",
+            &"station0",
+            &"--position",
+            &"pos0",
+        ]);
+        let depth = Archive::open(&a)
+            .unwrap()
+            .read_capture("station0", "pos0")
+            .unwrap()
+            .frames
+            .bit_depth();
+        assert_eq!(depth, if name == "jpeg" { 8 } else { 16 }, "{name}");
+        ok(&[&"run", &"decode", &a]);
+        ok(&[&"run", &"triangulate", &a]);
+        let (either, same, frac) = agreement(&reference, &row_codes(&a));
+        let (valid, rms, n) = common::board_plane(&a, 0);
+        eprintln!(
+            "{name}: row codes equal to the PNG's on {same} of {either} pixels ({:.3} %); board {:.1} % valid ({n}), plane rms {rms:.3} mm",
+            100.0 * frac,
+            100.0 * valid
+        );
+        let need = if name == "jpeg" { 0.95 } else { 0.999 };
+        assert!(frac >= need, "{name}: codes agree on {frac}, need {need}");
+        assert!(valid >= 0.60, "{name}: valid fraction {valid}");
+        assert!(rms <= 0.7, "{name}: plane rms {rms} mm");
+    }
+}
+
+/// A folder mixing formats, or depths, is refused with one line naming a file of each.
+#[test]
+fn mixed_capture_folders_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = archive_with_calibration(dir.path());
+    let mixed = dir.path().join("mixed");
+    rewrite_capture_0(&mixed, |f, stem| {
+        if stem.ends_with("graycode_07") {
+            write_jpeg(f, stem)
+        } else {
+            f.save(stem.with_extension("png")).unwrap()
+        }
+    });
+    let import = |d: &std::path::Path, needles: &[&str]| {
+        fails(
+            &[&"import", &"captures", &a, &d, &"--station", &"station0"],
+            needles,
+        )
+    };
+    import(
+        &mixed,
+        &[
+            "mixed frame formats",
+            "graycode_00.png is PNG",
+            "graycode_07.jpg is JPEG",
+        ],
+    );
+    let depths = dir.path().join("depths");
+    rewrite_capture_0(&depths, |f, stem| {
+        if stem.ends_with("graycode_30") {
+            write_tiff16(f, stem)
+        } else {
+            let out = std::fs::File::create(stem.with_extension("tiff")).unwrap();
+            image::ImageEncoder::write_image(
+                image::codecs::tiff::TiffEncoder::new(std::io::BufWriter::new(out)),
+                f.as_raw(),
+                f.width(),
+                f.height(),
+                image::ExtendedColorType::L8,
+            )
+            .unwrap();
+        }
+    });
+    // graycode_30.tif and the others' .tiff are one format: the depth is what differs
+    import(
+        &depths,
+        &[
+            "graycode_30.tif",
+            "16 bits",
+            "graycode_00.tiff",
+            "one depth",
+        ],
+    );
+    // nothing was written
+    assert!(!Archive::open(&a).unwrap().exists("captures/station0/pos0"));
+}
+
+/// `root/name`, made.
+fn subdir(root: &std::path::Path, name: &str) -> PathBuf {
+    let d = root.join(name);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Logging is off by default (a command's stderr stays empty, so its one-line errors stay
+/// one line); -v logs each job's timings and summary, RUST_LOG the debug records too.
+#[test]
+fn verbose_logs_the_stage_and_is_off_by_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = archive_with_calibration(dir.path());
+    import_board(&a, "capture_0", "pos0");
+    let run = |args: &[&str], env: Option<&str>| {
+        let mut c = std::process::Command::new(bin());
+        c.args(args).arg(&a).env_remove("RUST_LOG");
+        if let Some(e) = env {
+            c.env("RUST_LOG", e);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    assert_eq!(run(&["--quiet", "run", "decode"], None), "");
+    let info = run(&["--quiet", "-v", "run", "decode"], None);
+    for needle in [
+        "INFO",
+        "decode: 1 job(s)",
+        "decode decode/station0/pos0: read",
+        "computed",
+        "valid pixels",
+        "written in",
+        "decode: done in",
+    ] {
+        assert!(info.contains(needle), "-v should log '{needle}': {info}");
+    }
+    assert!(!info.contains("DEBUG"), "{info}");
+    let debug = run(&["--quiet", "run", "triangulate"], Some("rangebody=debug"));
+    assert!(
+        debug.contains("DEBUG") && debug.contains("parameters {"),
+        "{debug}"
+    );
+}

@@ -1,5 +1,6 @@
 //! `import captures|range|mesh|calibration`: the sources, through the pipeline's imports.
 
+use super::choices::{CodedAxis, MeshAs, Model, World};
 use super::{reported, say};
 use clap::{Args, Subcommand};
 use rangebody::error::Result;
@@ -8,7 +9,8 @@ use std::path::PathBuf;
 
 #[derive(Subcommand, Debug)]
 pub enum ImportCmd {
-    /// A folder of 8- or 16-bit PNG frames of one station and stage position.
+    /// A folder of one station and stage position's frames: 8- or 16-bit PNG, 8-bit JPEG or
+    /// 8- or 16-bit TIFF, one format and depth, in natural order.
     Captures {
         archive: PathBuf,
         dir: PathBuf,
@@ -48,12 +50,12 @@ pub enum ImportCmd {
     Mesh {
         archive: PathBuf,
         file: PathBuf,
-        /// truth, range or skin.
-        #[arg(long = "as", value_name = "truth|range|skin")]
-        as_: String,
-        /// Skin: the spring model, net or cloth.
-        #[arg(long, default_value = "cloth")]
-        model: String,
+        /// Where the mesh goes.
+        #[arg(long = "as", value_enum)]
+        as_: MeshAs,
+        /// Skin: the spring model.
+        #[arg(long, value_enum, default_value_t = Model::Cloth)]
+        model: Model,
         /// Skin: remesh the surface to this edge length first (mm; isotropic remeshing,
         /// no slivers), or `keep` its vertices and triangles as they are.
         #[arg(long, default_value = "2", value_name = "MM|keep")]
@@ -76,12 +78,12 @@ pub enum ImportCmd {
         /// Projector resolution, WIDTHxHEIGHT (the file does not record it).
         #[arg(long, default_value = "1024x768")]
         projector_size: String,
-        /// Axes the projector codes: column, row or column,row.
-        #[arg(long, default_value = "column,row")]
-        coded: String,
-        /// Station pose in the world: upright (camera looks along +y, z up) or identity.
-        #[arg(long, default_value = "upright")]
-        world: String,
+        /// Axes the projector codes, comma-separated.
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "column,row")]
+        coded: Vec<CodedAxis>,
+        /// Station pose in the world.
+        #[arg(long, value_enum, default_value_t = World::Upright)]
+        world: World,
         /// Print one JSON object: the records written, the seconds taken.
         #[arg(long)]
         json: bool,
@@ -165,8 +167,8 @@ pub fn run(cmd: ImportCmd, q: bool) -> Result<()> {
                 archive,
                 file,
                 &import::MeshAs {
-                    as_,
-                    model,
+                    as_: as_.name(),
+                    model: model.name(),
                     spacing,
                     name: name.as_deref(),
                 },
@@ -181,7 +183,14 @@ pub fn run(cmd: ImportCmd, q: bool) -> Result<()> {
                 coded,
                 world,
                 ..
-            } => import::import_calibration(archive, file, station, projector_size, coded, world)?,
+            } => import::import_calibration(
+                archive,
+                file,
+                station,
+                projector_size,
+                &super::choices::coded_names(coded),
+                world.name(),
+            )?,
         };
         say(q, line);
         Ok(())

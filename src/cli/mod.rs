@@ -3,6 +3,7 @@
 //! arguments into its calls and its results into lines, JSON and exit codes.
 
 mod archive_cmds;
+mod choices;
 mod demo;
 mod import;
 mod show;
@@ -39,6 +40,10 @@ pub struct Cli {
     /// Refuse at once, instead of waiting, when another process is writing the archive.
     #[arg(long, global = true)]
     pub no_wait: bool,
+    /// Log to stderr: -v each stage's jobs, timings and decisions (info), -vv more (debug).
+    /// RUST_LOG (e.g. `RUST_LOG=rangebody=debug`) takes precedence; off by default.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -123,7 +128,8 @@ pub enum Command {
     /// triangulate per capture, calibrate per station, deform per pose). Refuses stale
     /// inputs unless --force.
     Rerun {
-        /// The stage: calibrate, decode, triangulate, fuse, skin, fit or deform.
+        /// The stage.
+        #[arg(value_parser = clap::builder::PossibleValuesParser::new(rangebody::pipeline::PIPELINE))]
         stage: String,
         archive: PathBuf,
         /// Only the record of this output group (e.g. /poses/bend, /range/station0/pos0).
@@ -162,8 +168,8 @@ pub enum Command {
         /// pose (its last step).
         pose: String,
         out: PathBuf,
-        #[arg(long, default_value = "surface")]
-        style: String,
+        #[arg(long, value_enum, default_value_t = choices::Style::Surface)]
+        style: choices::Style,
     },
     /// Write a PNG of every artifact (captures' white frames, code maps and masks, range
     /// images, the fused surface, skin, anatomy and poses) and an index.html laying them
@@ -330,7 +336,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             out,
             style,
         } => {
-            rangebody::preview::picture(&archive, &pose, &out, &style, q)?;
+            rangebody::preview::picture(&archive, &pose, &out, style.name(), q)?;
             say(q, format!("wrote {}", out.display()));
         }
         Command::Preview {

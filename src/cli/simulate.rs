@@ -1,5 +1,6 @@
 //! `simulate`: the arguments as the pipeline's simulation request.
 
+use super::choices::{Phantom, Up};
 use super::{reported, say};
 use clap::Args;
 use rangebody::error::Result;
@@ -13,19 +14,18 @@ pub struct SimulateArgs {
     /// The subject: any triangle mesh (.stl, .ply, .obj), in millimetres after scaling.
     #[arg(long, conflicts_with = "phantom")]
     pub subject_mesh: Option<PathBuf>,
-    /// A built-in phantom: `vhf` (the Visible Human leg and foot, the default without
-    /// --subject-mesh) or `analytic` (a few thousand triangles, for fast tests).
-    #[arg(long)]
-    pub phantom: Option<String>,
+    /// A built-in phantom (the default without --subject-mesh: vhf).
+    #[arg(long, value_enum)]
+    pub phantom: Option<Phantom>,
     /// Folder holding vhf-lower-limb/ (default: found as ../shared/data).
     #[arg(long)]
     pub data: Option<PathBuf>,
     /// Scale applied to the mesh (e.g. 1000 for metres).
     #[arg(long, default_value_t = 1.0)]
     pub subject_scale: f64,
-    /// The mesh's up axis (x, y or z; the Stanford scans are y-up); turned to world z.
-    #[arg(long, default_value = "z")]
-    pub up: String,
+    /// The mesh's up axis (the Stanford scans are y-up); turned to world z.
+    #[arg(long, value_enum, default_value_t = Up::Z)]
+    pub up: Up,
     /// Keep the mesh where it is instead of standing it on the floor at the origin.
     #[arg(long)]
     pub keep_position: bool,
@@ -79,10 +79,10 @@ impl SimulateArgs {
         Request {
             archive: self.archive.clone(),
             subject_mesh: self.subject_mesh.clone(),
-            phantom: self.phantom.clone(),
+            phantom: self.phantom.map(|p| p.name().to_string()),
             data: self.data.clone(),
             subject_scale: self.subject_scale,
-            up: self.up.clone(),
+            up: self.up.name().to_string(),
             keep_position: self.keep_position,
             crop: self.crop,
             warp: self.warp,

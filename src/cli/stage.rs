@@ -1,5 +1,6 @@
 //! `run STAGE` and `rerun`: the arguments as an invocation of the pipeline.
 
+use super::choices::Model;
 use super::{reported, say_all};
 use clap::{Args, Subcommand};
 use rangebody::error::Result;
@@ -70,9 +71,9 @@ pub struct SkinArgs {
     /// Sampling size (mm): one node per cell of this size the fused surface crosses.
     #[arg(long, default_value_t = 2.0)]
     pub spacing: f64,
-    /// Spring model: net (the paper's elastic net) or cloth (its elastic cloth).
-    #[arg(long, default_value = "cloth")]
-    pub model: String,
+    /// Spring model.
+    #[arg(long, value_enum, default_value_t = Model::Cloth)]
+    pub model: Model,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -162,7 +163,7 @@ impl RunCmd {
             RunCmd::Fuse(a) => flags.push(("voxel", a.voxel.to_string())),
             RunCmd::Skin(a) => {
                 flags.push(("spacing", a.spacing.to_string()));
-                flags.push(("model", a.model.clone()));
+                flags.push(("model", a.model.name().to_string()));
             }
             RunCmd::Fit(a) => {
                 opt("template", a.template.clone().into());

@@ -63,6 +63,7 @@ pub fn import_captures(
     let pb = crate::progress::bar(1, "import", q);
     let (cap, files) = import::read_capture_dir(dir, layout)?;
     let [n, rows, cols] = cap.frames.shape();
+    let format = import::FrameFormat::of(&files[0]).map_or("?", |f| f.name());
     Archive::modify(archive, |a| {
         a.write_capture(station, position, &cap, &dir.display().to_string())?;
         if calibration {
@@ -83,14 +84,14 @@ pub fn import_captures(
         a.record_provenance(
             "import_captures",
             &g,
-            serde_json::json!({"source": dir.display().to_string(), "layout": cap.layout.name, "files": names}),
+            serde_json::json!({"source": dir.display().to_string(), "format": format, "layout": cap.layout.name, "files": names}),
             &[],
             None,
         )
     })?;
     pb.finish_and_clear();
     Ok(format!(
-        "imported {n} frames of {cols}×{rows} ({}-bit) into /captures/{station}/{position}",
+        "imported {n} {format} frames of {cols}×{rows} ({}-bit) into /captures/{station}/{position}",
         cap.frames.bit_depth()
     ))
 }

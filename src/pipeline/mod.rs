@@ -343,12 +343,33 @@ pub fn run_stage<S: Stage>(path: &Path, inv: &Invocation, ro: RunOptions) -> Res
         .map_err(|e| Error::Param(format!("{} options: {e}", S::NAME)))?;
     let one =
         |a: &Archive, job: &Job, bar: &indicatif::ProgressBar| -> Result<(S::Params, S::Work)> {
+            let t = std::time::Instant::now();
             a.check_fresh(S::NAME, &job.inputs, ro.force)?;
             let p = S::params(a, job, &inv.params)?;
+            log::debug!(
+                "{} {}: parameters {}",
+                S::NAME,
+                job.output,
+                serde_json::to_string(&p).unwrap_or_default()
+            );
+            log::debug!(
+                "{} {}: inputs {}",
+                S::NAME,
+                job.output,
+                job.inputs.join(" ")
+            );
             let input = S::read(a, job, &o, &p)?;
+            let read = t.elapsed().as_secs_f64();
             if let Some((bytes, what)) = S::estimate(&input, &p) {
                 // what is available now, with the input read
                 let limit = ro.max_memory.unwrap_or_else(memory::available);
+                log::info!(
+                    "{} {}: needs about {:.2} GB ({what}) of {:.2} GB allowed",
+                    S::NAME,
+                    job.output,
+                    bytes as f64 / 1e9,
+                    limit as f64 / 1e9
+                );
                 memory::check(S::NAME, bytes, &what, limit, ro.max_memory.is_some())?;
             }
             let cx = Ctx {
@@ -357,11 +378,26 @@ pub fn run_stage<S: Stage>(path: &Path, inv: &Invocation, ro: RunOptions) -> Res
                 job,
                 bar,
             };
+            let t = std::time::Instant::now();
             let w = S::compute(input, &o, &p, &cx)?;
+            log::info!(
+                "{} {}: read {read:.2} s, computed {:.2} s: {}",
+                S::NAME,
+                job.output,
+                t.elapsed().as_secs_f64(),
+                S::summary(job, &o, &p, &w)
+            );
             Ok((p, w))
         };
     let commit = |a: &Archive, job: &Job, p: &S::Params, w: &S::Work| -> Result<String> {
+        let t = std::time::Instant::now();
         let recorded = S::write(a, job, &o, p, w)?;
+        log::info!(
+            "{} {}: written in {:.2} s",
+            S::NAME,
+            job.output,
+            t.elapsed().as_secs_f64()
+        );
         let inv = inv.narrowed(job);
         let replay = archive::Replay {
             command: inv.command(),
@@ -370,8 +406,22 @@ pub fn run_stage<S: Stage>(path: &Path, inv: &Invocation, ro: RunOptions) -> Res
         a.record_provenance(S::NAME, &job.output, recorded, &job.inputs, Some(&replay))?;
         Ok(S::summary(job, &o, p, w))
     };
+    let t0 = std::time::Instant::now();
+    let selected = |jobs: &[Job]| {
+        log::info!(
+            "{}: {} job(s) in {}: {}",
+            S::NAME,
+            jobs.len(),
+            path.display(),
+            jobs.iter()
+                .map(|j| j.output.as_str())
+                .collect::<Vec<_>>()
+                .join(" ")
+        )
+    };
     let lines = if S::IN_COMMIT {
         let jobs = S::jobs(&Archive::open(path)?, inv, &o)?;
+        selected(&jobs);
         let bar = crate::progress::bar(S::units(&jobs), S::NAME, ro.quiet);
         let r = Archive::modify(path, |a| {
             jobs.iter()
@@ -386,6 +436,7 @@ pub fn run_stage<S: Stage>(path: &Path, inv: &Invocation, ro: RunOptions) -> Res
     } else {
         let a = Archive::open(path)?;
         let jobs = S::jobs(&a, inv, &o)?;
+        selected(&jobs);
         let bar = crate::progress::bar(S::units(&jobs), S::NAME, ro.quiet);
         let done = jobs
             .iter()
@@ -401,6 +452,11 @@ pub fn run_stage<S: Stage>(path: &Path, inv: &Invocation, ro: RunOptions) -> Res
                 .collect::<Result<Vec<_>>>()
         })?
     };
+    log::info!(
+        "{}: done in {:.2} s (committed)",
+        S::NAME,
+        t0.elapsed().as_secs_f64()
+    );
     Ok(lines)
 }
 
