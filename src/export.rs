@@ -14,10 +14,67 @@ use converters::{Attribute, ImageGrid, PointCloud, PolyData, UnstructuredGrid, V
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct ExportOptions {
     /// ASCII instead of binary where the format has both (PLY).
     pub ascii: bool,
+    /// The field data of every VTK file written ([`field_data`]; `export` sets it from the
+    /// archive when empty).
+    pub field: Vec<(String, String)>,
+}
+
+impl ExportOptions {
+    fn poly(&self, mut p: PolyData) -> PolyData {
+        p.field_data = self.field.clone();
+        p
+    }
+    fn grid(&self, mut g: UnstructuredGrid) -> UnstructuredGrid {
+        g.field_data = self.field.clone();
+        g
+    }
+    fn image(&self, mut g: ImageGrid) -> ImageGrid {
+        g.field_data = self.field.clone();
+        g
+    }
+}
+
+/// What every VTK file an archive exports to carries as field data: `units` (mm: world
+/// millimetres, z up), `subject` (the archive's) and `source` (the archive's full path).
+pub fn field_data(a: &Archive) -> Vec<(String, String)> {
+    let source = std::fs::canonicalize(a.path()).unwrap_or_else(|_| a.path().to_path_buf());
+    vec![
+        ("units".into(), "mm".into()),
+        (
+            "subject".into(),
+            a.get_str("/", "subject").unwrap_or_default(),
+        ),
+        ("source".into(), source.display().to_string()),
+    ]
+}
+
+/// Lines or vertices (the rig, springs, joints, fat) in the format of `ext`: `.vtp`,
+/// `.vtu` (which meshio reads), `.vtk` (legacy POLYDATA) or `.vtkhdf`.
+fn export_lines(
+    pd: PolyData,
+    out: &Path,
+    ext: &str,
+    what: &str,
+    opt: &ExportOptions,
+) -> Result<()> {
+    let pd = opt.poly(pd);
+    match ext {
+        "vtp" => converters::vtk_xml::write_vtp(out, &pd)?,
+        "vtu" => converters::vtk_xml::write_vtu(out, &UnstructuredGrid::from(&pd))?,
+        "vtk" => converters::vtk_legacy::write_polydata(out, &pd)?,
+        "vtkhdf" | "hdf" => converters::vtkhdf::write_polydata(out, &pd)?,
+        _ => {
+            return Err(Error::Param(format!(
+                "{}: {what} exports to .vtp, .vtu, .vtk or .vtkhdf, not '.{ext}'",
+                out.display()
+            )))
+        }
+    }
+    Ok(())
 }
 
 fn ext_of(out: &Path) -> String {
@@ -46,6 +103,16 @@ pub fn export(
 ) -> Result<Vec<PathBuf>> {
     let art = artifact.trim_matches('/');
     let ext = ext_of(out);
+    let with_field;
+    let opt = if opt.field.is_empty() {
+        with_field = ExportOptions {
+            field: field_data(a),
+            ..opt.clone()
+        };
+        &with_field
+    } else {
+        opt
+    };
     if art == "subject" {
         if !matches!(ext.as_str(), "vtkhdf" | "hdf") {
             return Err(Error::Param(format!(
@@ -60,20 +127,7 @@ pub fn export(
         return export_measurements(a, out, &ext);
     }
     if art == "rig" || art == "rig/stations" {
-        let lines = rig_lines(a)?;
-        match ext.as_str() {
-            "vtp" => converters::vtk_xml::write_vtp(out, &PolyData::from(&lines))?,
-            "vtk" => converters::vtk_legacy::write_unstructured(
-                out,
-                &UnstructuredGrid::from(&PolyData::from(&lines)),
-            )?,
-            "vtkhdf" => converters::vtkhdf::write_polydata(out, &PolyData::from(&lines))?,
-            _ => {
-                return Err(Error::Param(format!(
-                    "the rig exports to .vtp, .vtk or .vtkhdf lines, not '.{ext}'"
-                )))
-            }
-        }
+        export_lines(PolyData::from(&rig_lines(a)?), out, &ext, "the rig", opt)?;
         return Ok(vec![out.to_path_buf()]);
     }
     if art == "fusion" || art == "fusion/points" {
@@ -91,9 +145,9 @@ pub fn export(
                 },
                 &["rangebody fused surface points, world mm".into()],
             )?,
-            "vtp" => converters::vtk_xml::write_vtp(out, &PolyData::from(&cloud))?,
-            "vtu" => converters::vtk_xml::write_vtu(out, &UnstructuredGrid::from(&PolyData::from(&cloud)))?,
-            "vtk" => converters::vtk_legacy::write_unstructured(out, &UnstructuredGrid::from(&PolyData::from(&cloud)))?,
+            "vtp" => converters::vtk_xml::write_vtp(out, &opt.poly(PolyData::from(&cloud)))?,
+            "vtu" => converters::vtk_xml::write_vtu(out, &opt.grid(UnstructuredGrid::from(&PolyData::from(&cloud))))?,
+            "vtk" => converters::vtk_legacy::write_unstructured(out, &opt.grid(UnstructuredGrid::from(&PolyData::from(&cloud))))?,
             _ => {
                 return Err(Error::Param(format!(
                     "{}: fused surface points export to .ply, .vtp, .vtu or .vtk, not '.{ext}' (labels: fusion/labels or fusion/blocks to .vti or .vtkhdf)",
@@ -113,10 +167,10 @@ pub fn export(
         let f = a.read_fusion()?;
         let blocks = art == "fusion/blocks";
         match ext.as_str() {
-            "vti" => converters::vtk_xml::write_vti(out, &fusion_labels(&f, blocks))?,
-            "vtkhdf" | "hdf" => converters::vtkhdf::write_image(out, &fusion_labels(&f, blocks))?,
-            "vtu" => converters::vtk_xml::write_vtu(out, &fusion_hexahedra(&f, blocks))?,
-            "vtk" => converters::vtk_legacy::write_unstructured(out, &fusion_hexahedra(&f, blocks))?,
+            "vti" => converters::vtk_xml::write_vti(out, &opt.image(fusion_labels(&f, blocks)))?,
+            "vtkhdf" | "hdf" => converters::vtkhdf::write_image(out, &opt.image(fusion_labels(&f, blocks)))?,
+            "vtu" => converters::vtk_xml::write_vtu(out, &opt.grid(fusion_hexahedra(&f, blocks)))?,
+            "vtk" => converters::vtk_legacy::write_unstructured(out, &opt.grid(fusion_hexahedra(&f, blocks)))?,
             _ => {
                 return Err(Error::Param(format!(
                     "{}: fusion labels export to .vti or .vtkhdf ImageData, or to .vtu or .vtk hexahedra, not '.{ext}'",
@@ -129,18 +183,7 @@ pub fn export(
     if art == "skin" || art == "skin/net" || art == "skin/springs" {
         let (net, _) = a.read_skin()?;
         if art == "skin/springs" {
-            let lines = skin_springs(&net);
-            match ext.as_str() {
-                "vtp" => converters::vtk_xml::write_vtp(out, &lines)?,
-                "vtk" => converters::vtk_legacy::write_polydata(out, &lines)?,
-                "vtkhdf" | "hdf" => converters::vtkhdf::write_polydata(out, &lines)?,
-                _ => {
-                    return Err(Error::Param(format!(
-                        "{}: skin springs export to .vtp, .vtk or .vtkhdf lines, not '.{ext}'",
-                        out.display()
-                    )))
-                }
-            }
+            export_lines(skin_springs(&net), out, &ext, "skin/springs", opt)?;
         } else {
             export_mesh(&skin_mesh(&net), out, &ext, opt)?;
         }
@@ -160,17 +203,7 @@ pub fn export(
                 } else {
                     anatomy_fat(&an, &a.read_skin()?.0)
                 };
-                match ext.as_str() {
-                    "vtp" => converters::vtk_xml::write_vtp(out, &pd)?,
-                    "vtk" => converters::vtk_legacy::write_polydata(out, &pd)?,
-                    "vtkhdf" | "hdf" => converters::vtkhdf::write_polydata(out, &pd)?,
-                    _ => {
-                        return Err(Error::Param(format!(
-                            "{}: {art} exports to .vtp, .vtk or .vtkhdf, not '.{ext}'",
-                            out.display()
-                        )))
-                    }
-                }
+                export_lines(pd, out, &ext, art, opt)?;
             }
             _ => {
                 let which = match art {
@@ -200,7 +233,7 @@ pub fn export(
         })?;
     if top == "captures" {
         let cap = a.read_capture(station, position)?;
-        return export_capture(&cap, out, &ext);
+        return export_capture(&cap, out, &ext, &opt.field);
     }
     match top {
         "range" => {
@@ -224,7 +257,7 @@ pub fn export(
 /// Formats of a triangle mesh.
 const MESH: &[&str] = &["ply", "obj", "stl", "vtk", "vtp", "vtu", "vtkhdf"];
 /// Formats of lines (springs) and vertices (joints).
-const LINES: &[&str] = &["vtk", "vtp", "vtkhdf"];
+const LINES: &[&str] = &["vtk", "vtp", "vtu", "vtkhdf"];
 /// Formats of a voxel grid (ImageData) or its hexahedra.
 const VOXELS: &[&str] = &["vtk", "vtu", "vti", "vtkhdf"];
 
@@ -234,7 +267,10 @@ const VOXELS: &[&str] = &["vtk", "vtu", "vti", "vtkhdf"];
 /// one `.vtp` per step. `export ARCHIVE all DIR` writes every cell of it.
 pub const TABLE: &[(&str, &[&str])] = &[
     ("captures/S/P", &["vtk", "vti", "vtkhdf", "png"]),
-    ("range/S/P", &["ply", "vtk", "vtp", "vtu", "vti", "vtkhdf"]),
+    (
+        "range/S/P",
+        &["ply", "vtk", "vtp", "vtu", "vti", "vts", "vtkhdf"],
+    ),
     ("decode/S/P", &["png"]),
     ("truth/NAME", MESH),
     ("rig", LINES),
@@ -486,7 +522,12 @@ pub fn subject_blocks(a: &Archive) -> Result<Vec<(String, converters::vtkhdf::Bl
 /// no extension, a folder of PNG frames (`frame_000.png`, …, 8 or 16 bit as captured) with
 /// the layout as `layout.json`: what `import captures DIR --layout DIR/layout.json` reads
 /// back into the same frames.
-pub fn export_capture(cap: &Capture, out: &Path, ext: &str) -> Result<Vec<PathBuf>> {
+pub fn export_capture(
+    cap: &Capture,
+    out: &Path,
+    ext: &str,
+    field: &[(String, String)],
+) -> Result<Vec<PathBuf>> {
     let [n, h, w] = cap.frames.shape();
     match ext {
         "vti" | "vtkhdf" | "hdf" | "vtk" => {
@@ -510,6 +551,7 @@ pub fn export_capture(cap: &Capture, out: &Path, ext: &str) -> Result<Vec<PathBu
                 spacing: [1.0; 3],
                 point_data: vec![Attribute::scalars("intensity", values)],
                 cell_data: vec![],
+                field_data: field.to_vec(),
             };
             match ext {
                 "vti" => converters::vtk_xml::write_vti(out, &g)?,
@@ -664,6 +706,7 @@ pub fn fusion_labels(f: &crate::fuse::Fused, blocks: bool) -> converters::ImageG
         spacing: [h; 3],
         point_data: vec![],
         cell_data: vec![Attribute::scalars("label", Values::U8(labels))],
+        field_data: Vec::new(),
     }
 }
 
@@ -763,6 +806,7 @@ pub fn fusion_hexahedra(f: &crate::fuse::Fused, blocks: bool) -> UnstructuredGri
             Attribute::scalars("size", Values::F32(size)),
             Attribute::scalars("level", Values::U8(level)),
         ],
+        field_data: Vec::new(),
     }
 }
 
@@ -828,7 +872,7 @@ fn export_pose(
             let frames: Vec<PolyData> = pose
                 .steps
                 .iter()
-                .map(|s| PolyData::from(&pose_mesh(&net, s, None)))
+                .map(|s| opt.poly(PolyData::from(&pose_mesh(&net, s, None))))
                 .collect();
             let times: Vec<f64> = (0..frames.len()).map(|i| i as f64).collect();
             match ext {
@@ -878,17 +922,7 @@ fn export_pose(
             let mut moved = net.clone();
             moved.nodes = last.nodes.clone();
             let pd = anatomy_fat(&posed, &moved);
-            match ext {
-                "vtp" => converters::vtk_xml::write_vtp(out, &pd)?,
-                "vtk" => converters::vtk_legacy::write_polydata(out, &pd)?,
-                "vtkhdf" | "hdf" => converters::vtkhdf::write_polydata(out, &pd)?,
-                _ => {
-                    return Err(Error::Param(format!(
-                        "{}: poses/{name}/fat exports to .vtp, .vtk or .vtkhdf, not '.{ext}'",
-                        out.display()
-                    )))
-                }
-            }
+            export_lines(pd, out, ext, &format!("poses/{name}/fat"), opt)?;
             Ok(vec![out.to_path_buf()])
         }
         _ => Err(Error::Param(format!(
@@ -1094,6 +1128,48 @@ pub fn range_grid(r: &RangeImage) -> ImageGrid {
         }))
         .collect(),
         cell_data: vec![],
+        field_data: Vec::new(),
+    }
+}
+
+/// The range image as a structured grid of `cols × rows` points at their measured
+/// positions (world mm; x = column, y = row): pixels without a point are hidden
+/// (`vtkGhostType` = HIDDENPOINT) with NaN coordinates; point data `valid` and, when
+/// triangulated with them, `Normals` (active).
+pub fn range_structured(r: &RangeImage) -> converters::StructuredGrid {
+    let (rows, cols) = r.shape();
+    let points: Vec<[f32; 3]> = r
+        .points
+        .as_slice()
+        .expect("standard layout")
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    let valid: Vec<u8> = r.valid.iter().copied().collect();
+    let mut point_data = vec![Attribute::scalars("valid", Values::U8(valid.clone()))];
+    if let Some(n) = &r.normals {
+        point_data.push(Attribute {
+            name: converters::NORMALS.into(),
+            ncomp: 3,
+            values: Values::F32(n.iter().copied().collect()),
+        });
+    }
+    if valid.contains(&0) {
+        point_data.push(Attribute::scalars(
+            "vtkGhostType",
+            Values::U8(
+                valid
+                    .iter()
+                    .map(|&v| if v == 0 { converters::HIDDEN_POINT } else { 0 })
+                    .collect(),
+            ),
+        ));
+    }
+    converters::StructuredGrid {
+        dims: [cols, rows, 1],
+        points,
+        point_data,
+        field_data: Vec::new(),
     }
 }
 
@@ -1113,21 +1189,26 @@ fn export_range(r: &RangeImage, out: &Path, ext: &str, opt: &ExportOptions) -> R
                 &["rangebody range image, world mm".into()],
             )?
         }
-        "vtp" => converters::vtk_xml::write_vtp(out, &PolyData::from(&range_cloud(r)))?,
+        "vtp" => converters::vtk_xml::write_vtp(out, &opt.poly(PolyData::from(&range_cloud(r))))?,
         // legacy VTK as an unstructured grid of vertices: meshio reads no legacy POLYDATA
         "vtk" => converters::vtk_legacy::write_unstructured(
             out,
-            &UnstructuredGrid::from(&PolyData::from(&range_cloud(r))),
+            &opt.grid(UnstructuredGrid::from(&PolyData::from(&range_cloud(r)))),
         )?,
         "vtu" => converters::vtk_xml::write_vtu(
             out,
-            &UnstructuredGrid::from(&PolyData::from(&range_cloud(r))),
+            &opt.grid(UnstructuredGrid::from(&PolyData::from(&range_cloud(r)))),
         )?,
-        "vti" => converters::vtk_xml::write_vti(out, &range_grid(r))?,
-        "vtkhdf" | "hdf" => converters::vtkhdf::write_image(out, &range_grid(r))?,
+        "vti" => converters::vtk_xml::write_vti(out, &opt.image(range_grid(r)))?,
+        "vts" => {
+            let mut g = range_structured(r);
+            g.field_data = opt.field.clone();
+            converters::vtk_xml::write_vts(out, &g)?
+        }
+        "vtkhdf" | "hdf" => converters::vtkhdf::write_image(out, &opt.image(range_grid(r)))?,
         _ => {
             return Err(Error::Param(format!(
-                "{}: range images export to .ply, .vtp, .vtk, .vtu, .vti or .vtkhdf, not '.{ext}'",
+                "{}: range images export to .ply, .vtp, .vtk, .vtu, .vti, .vts or .vtkhdf, not '.{ext}'",
                 out.display()
             )))
         }
@@ -1175,13 +1256,17 @@ pub fn rig_lines(a: &Archive) -> Result<converters::Polylines> {
             for k in 0..4 {
                 push(&[c, corners[k]], 0, si as i32, &mut pts, &mut lines);
             }
-            push(
-                &[corners[0], corners[1], corners[2], corners[3], corners[0]],
-                0,
-                si as i32,
-                &mut pts,
-                &mut lines,
-            );
+            // the image's outline as four segments: every rig line has two points, so
+            // that a .vtu holds VTK_LINE cells (meshio reads no poly-lines)
+            for k in 0..4 {
+                push(
+                    &[corners[k], corners[(k + 1) % 4]],
+                    0,
+                    si as i32,
+                    &mut pts,
+                    &mut lines,
+                );
+            }
             let proj = w.apply(&(-(sp.cam_to_proj.r.transpose() * sp.cam_to_proj.t)));
             push(&[c, proj], 1, si as i32, &mut pts, &mut lines);
         }
@@ -1228,13 +1313,16 @@ pub fn export_mesh(
         )?,
         "obj" => converters::obj::write(out, m)?,
         "stl" => converters::stl::write(out, m)?,
-        "vtp" => converters::vtk_xml::write_vtp(out, &PolyData::from(m))?,
-        "vtu" => converters::vtk_xml::write_vtu(out, &UnstructuredGrid::from(&PolyData::from(m)))?,
+        "vtp" => converters::vtk_xml::write_vtp(out, &opt.poly(PolyData::from(m)))?,
+        "vtu" => converters::vtk_xml::write_vtu(
+            out,
+            &opt.grid(UnstructuredGrid::from(&PolyData::from(m))),
+        )?,
         "vtk" => converters::vtk_legacy::write_unstructured(
             out,
-            &UnstructuredGrid::from(&PolyData::from(m)),
+            &opt.grid(UnstructuredGrid::from(&PolyData::from(m))),
         )?,
-        "vtkhdf" | "hdf" => converters::vtkhdf::write_polydata(out, &PolyData::from(m))?,
+        "vtkhdf" | "hdf" => converters::vtkhdf::write_polydata(out, &opt.poly(PolyData::from(m)))?,
         _ => {
             return Err(Error::Param(format!(
                 "{}: meshes export to .ply, .obj, .stl, .vtp, .vtu, .vtk or .vtkhdf, not '.{ext}'",

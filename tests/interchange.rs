@@ -294,9 +294,13 @@ fn meshes_and_point_clouds_import_as_truth_and_as_range_data() {
     ]);
     let o = run(&[&"verify", &a]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    fails(
-        &[&"import", &"mesh", &a, &f, &"--as", &"bone"],
-        &["--as bone", "truth, range or skin"],
+    // a destination misspelt is refused while the line is parsed (a usage error)
+    let o = run(&[&"import", &"mesh", &a, &f, &"--as", &"bone"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(64), "{err}");
+    assert!(
+        err.contains("'bone'") && err.contains("truth, range, skin"),
+        "{err}"
     );
     // points without triangles are no skin
     fails(

@@ -153,7 +153,7 @@ pub struct Polylines {
 }
 
 /// A regular grid of points (VTK ImageData). Arrays are ordered x fastest, then y, then z.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct ImageGrid {
     /// Number of points along x, y, z.
     pub dims: [usize; 3],
@@ -161,6 +161,8 @@ pub struct ImageGrid {
     pub spacing: [f64; 3],
     pub point_data: Vec<Attribute>,
     pub cell_data: Vec<Attribute>,
+    /// The dataset's field data: named strings (units, subject, source …).
+    pub field_data: Vec<(String, String)>,
 }
 
 impl ImageGrid {
@@ -241,6 +243,8 @@ pub struct PolyData {
     pub polys: CellArray,
     pub point_data: Vec<Attribute>,
     pub cell_data: Vec<Attribute>,
+    /// The dataset's field data: named strings (units, subject, source …).
+    pub field_data: Vec<(String, String)>,
 }
 
 impl PolyData {
@@ -252,7 +256,7 @@ impl PolyData {
 fn point_attributes(pc: &PointCloud) -> Vec<Attribute> {
     let mut out = Vec::new();
     if let Some(n) = &pc.normals {
-        out.push(Attribute::vectors("Normals", n));
+        out.push(Attribute::vectors(NORMALS, n));
     }
     if let Some(c) = &pc.colors {
         out.push(Attribute {
@@ -279,6 +283,7 @@ impl From<&PointCloud> for PolyData {
             polys: CellArray::new(),
             point_data: point_attributes(pc),
             cell_data: Vec::new(),
+            field_data: Vec::new(),
         }
     }
 }
@@ -296,6 +301,7 @@ impl From<&TriMesh> for PolyData {
             },
             point_data: point_attributes(&m.points),
             cell_data: m.cell_data.clone(),
+            field_data: Vec::new(),
         }
     }
 }
@@ -313,6 +319,7 @@ impl From<&Polylines> for PolyData {
             polys: CellArray::new(),
             point_data: point_attributes(&p.points),
             cell_data: p.cell_data.clone(),
+            field_data: Vec::new(),
         }
     }
 }
@@ -320,6 +327,7 @@ impl From<&Polylines> for PolyData {
 /// VTK cell type ids used here.
 pub mod cell_type {
     pub const VERTEX: u8 = 1;
+    pub const LINE: u8 = 3;
     pub const POLY_LINE: u8 = 4;
     pub const TRIANGLE: u8 = 5;
     pub const POLYGON: u8 = 7;
@@ -334,7 +342,26 @@ pub struct UnstructuredGrid {
     pub types: Vec<u8>,
     pub point_data: Vec<Attribute>,
     pub cell_data: Vec<Attribute>,
+    /// The dataset's field data: named strings (units, subject, source …).
+    pub field_data: Vec<(String, String)>,
 }
+
+/// VTK's StructuredGrid: `dims[0] × dims[1] × dims[2]` points, x fastest, each with its own
+/// position. A point may be blanked (hidden) by a `vtkGhostType` point array holding 2
+/// (VTK's HIDDENPOINT) there.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StructuredGrid {
+    pub dims: [usize; 3],
+    pub points: Vec<[f32; 3]>,
+    pub point_data: Vec<Attribute>,
+    pub field_data: Vec<(String, String)>,
+}
+
+/// The value of a `vtkGhostType` point array marking a hidden point.
+pub const HIDDEN_POINT: u8 = 2;
+
+/// The name VTK gives a dataset's normals, which the writers mark as its active normals.
+pub const NORMALS: &str = "Normals";
 
 impl From<&PolyData> for UnstructuredGrid {
     fn from(p: &PolyData) -> Self {
@@ -345,8 +372,13 @@ impl From<&PolyData> for UnstructuredGrid {
             types.push(cell_type::VERTEX);
         }
         for i in 0..p.lines.len() {
-            cells.push(p.lines.cell(i).iter().copied());
-            types.push(cell_type::POLY_LINE);
+            let c = p.lines.cell(i);
+            types.push(if c.len() == 2 {
+                cell_type::LINE
+            } else {
+                cell_type::POLY_LINE
+            });
+            cells.push(c.iter().copied());
         }
         for i in 0..p.polys.len() {
             let c = p.polys.cell(i);
@@ -363,6 +395,7 @@ impl From<&PolyData> for UnstructuredGrid {
             types,
             point_data: p.point_data.clone(),
             cell_data: p.cell_data.clone(),
+            field_data: p.field_data.clone(),
         }
     }
 }

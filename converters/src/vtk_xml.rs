@@ -1,16 +1,51 @@
-//! VTK XML: `.vtp` (PolyData), `.vtu` (UnstructuredGrid) and `.vti` (ImageData) writers.
-//! Binary data go raw into an appended section (UInt64 block headers, little-endian).
+//! VTK XML: `.vtp` (PolyData), `.vtu` (UnstructuredGrid), `.vti` (ImageData) and `.vts`
+//! (StructuredGrid) writers.
+//!
+//! Binary data go into an appended section, zlib-compressed as VTK's own writer does
+//! (`compressor="vtkZLibDataCompressor"`, UInt64 headers: per array the number of blocks,
+//! the block size, the last block's size and each block's compressed size, then the
+//! blocks). The dataset's field data (named strings) is written as `String` arrays (in
+//! `.vtu`, which meshio reads, as UInt8 arrays of their bytes); a point array named
+//! [`NORMALS`] with three components is marked as the active normals.
 
-use crate::{io_err, Attribute, CellArray, ImageGrid, PolyData, Result, UnstructuredGrid};
+use crate::{
+    io_err, Attribute, CellArray, ImageGrid, PolyData, Result, StructuredGrid, UnstructuredGrid,
+    NORMALS,
+};
 use std::fmt::Write as _;
 use std::io::{BufWriter, Write};
 use std::path::Path;
+
+/// Bytes per compressed block (VTK's default is 32 KiB; any size reads back).
+const BLOCK: usize = 1 << 16;
 
 #[derive(Default)]
 struct Doc {
     xml: String,
     blocks: Vec<Vec<u8>>,
     offset: u64,
+}
+
+/// `bytes` as VTK's compressed appended block: the header (UInt64 count, block size, last
+/// block's size, each block's compressed size) and the zlib streams.
+fn compressed(bytes: &[u8]) -> Vec<u8> {
+    let mut z = libdeflater::Compressor::new(libdeflater::CompressionLvl::new(6).expect("level"));
+    let chunks: Vec<&[u8]> = bytes.chunks(BLOCK).collect();
+    let mut header: Vec<u64> = vec![
+        chunks.len() as u64,
+        BLOCK as u64,
+        chunks.last().map_or(0, |c| c.len() as u64),
+    ];
+    let mut body = Vec::new();
+    for c in &chunks {
+        let mut out = vec![0u8; z.zlib_compress_bound(c.len())];
+        let n = z.zlib_compress(c, &mut out).expect("bound is enough");
+        header.push(n as u64);
+        body.extend_from_slice(&out[..n]);
+    }
+    let mut v: Vec<u8> = header.iter().flat_map(|h| h.to_le_bytes()).collect();
+    v.extend_from_slice(&body);
+    v
 }
 
 fn esc(s: &str) -> String {
@@ -30,8 +65,45 @@ impl Doc {
             "<DataArray type=\"{vtk_type}\"{name} NumberOfComponents=\"{ncomp}\" format=\"appended\" offset=\"{}\"/>",
             self.offset
         );
-        self.offset += 8 + bytes.len() as u64;
-        self.blocks.push(bytes);
+        let block = compressed(&bytes);
+        self.offset += block.len() as u64;
+        self.blocks.push(block);
+    }
+    /// The dataset's field data, as VTK writes strings (each a tuple of character codes
+    /// ending in 0), or, with `chars`, as UInt8 arrays of the strings' bytes: meshio 5 reads
+    /// no VTK string arrays, and it reads `.vtu`.
+    fn field(&mut self, field: &[(String, String)], chars: bool) {
+        if field.is_empty() {
+            return;
+        }
+        self.xml.push_str("<FieldData>\n");
+        for (name, value) in field {
+            if chars {
+                let _ = writeln!(
+                    self.xml,
+                    "<DataArray type=\"UInt8\" Name=\"{}\" NumberOfTuples=\"{}\" NumberOfComponents=\"1\" format=\"appended\" offset=\"{}\"/>",
+                    esc(name),
+                    value.len(),
+                    self.offset
+                );
+                let block = compressed(value.as_bytes());
+                self.offset += block.len() as u64;
+                self.blocks.push(block);
+                continue;
+            }
+            let codes: Vec<String> = value
+                .bytes()
+                .chain(std::iter::once(0))
+                .map(|b| b.to_string())
+                .collect();
+            let _ = writeln!(
+                self.xml,
+                "<Array type=\"String\" Name=\"{}\" NumberOfTuples=\"1\" format=\"ascii\">{}</Array>",
+                esc(name),
+                codes.join(" ")
+            );
+        }
+        self.xml.push_str("</FieldData>\n");
     }
     fn attr(&mut self, a: &Attribute) {
         self.array(
@@ -42,7 +114,13 @@ impl Doc {
         );
     }
     fn data(&mut self, tag: &str, arrays: &[Attribute]) {
-        let _ = writeln!(self.xml, "<{tag}>");
+        let normals =
+            tag == "PointData" && arrays.iter().any(|a| a.name == NORMALS && a.ncomp == 3);
+        if normals {
+            let _ = writeln!(self.xml, "<{tag} Normals=\"{NORMALS}\">");
+        } else {
+            let _ = writeln!(self.xml, "<{tag}>");
+        }
         for a in arrays {
             self.attr(a);
         }
@@ -80,12 +158,11 @@ impl Doc {
         let r: std::io::Result<()> = (|| {
             write!(
                 w,
-                "<?xml version=\"1.0\"?>\n<VTKFile type=\"{kind}\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n{open}\n"
+                "<?xml version=\"1.0\"?>\n<VTKFile type=\"{kind}\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\" compressor=\"vtkZLibDataCompressor\">\n{open}\n"
             )?;
             w.write_all(self.xml.as_bytes())?;
             write!(w, "</{kind}>\n<AppendedData encoding=\"raw\">\n_")?;
             for b in &self.blocks {
-                w.write_all(&(b.len() as u64).to_le_bytes())?;
                 w.write_all(b)?;
             }
             write!(w, "\n</AppendedData>\n</VTKFile>\n")?;
@@ -98,6 +175,7 @@ impl Doc {
 /// Writes PolyData as `.vtp`.
 pub fn write_vtp(path: &Path, p: &PolyData) -> Result<()> {
     let mut d = Doc::default();
+    d.field(&p.field_data, false);
     let _ = writeln!(
         d.xml,
         "<Piece NumberOfPoints=\"{}\" NumberOfVerts=\"{}\" NumberOfLines=\"{}\" NumberOfStrips=\"0\" NumberOfPolys=\"{}\">",
@@ -140,6 +218,7 @@ pub fn write_pvd(path: &Path, entries: &[(f64, String)]) -> Result<()> {
 /// Writes an UnstructuredGrid as `.vtu`.
 pub fn write_vtu(path: &Path, g: &UnstructuredGrid) -> Result<()> {
     let mut d = Doc::default();
+    d.field(&g.field_data, true);
     let _ = writeln!(
         d.xml,
         "<Piece NumberOfPoints=\"{}\" NumberOfCells=\"{}\">",
@@ -165,6 +244,7 @@ pub fn write_vti(path: &Path, g: &ImageGrid) -> Result<()> {
         nz.saturating_sub(1)
     );
     let mut d = Doc::default();
+    d.field(&g.field_data, false);
     let _ = writeln!(d.xml, "<Piece Extent=\"{ext}\">");
     d.data("PointData", &g.point_data);
     d.data("CellData", &g.cell_data);
@@ -174,4 +254,42 @@ pub fn write_vti(path: &Path, g: &ImageGrid) -> Result<()> {
         g.origin[0], g.origin[1], g.origin[2], g.spacing[0], g.spacing[1], g.spacing[2]
     );
     d.write(path, "ImageData", &open)
+}
+
+/// Writes a StructuredGrid as `.vts` (points hidden by a `vtkGhostType` array stay in the
+/// file with whatever coordinates they have, NaN included; VTK skips them).
+pub fn write_vts(path: &Path, g: &StructuredGrid) -> Result<()> {
+    let [nx, ny, nz] = g.dims;
+    let n = nx * ny * nz;
+    if g.points.len() != n {
+        return Err(crate::Error::Invalid(format!(
+            "structured grid of {nx}×{ny}×{nz} with {} points",
+            g.points.len()
+        )));
+    }
+    if let Some(a) = g.point_data.iter().find(|a| a.tuples() != n) {
+        return Err(crate::Error::Invalid(format!(
+            "point array '{}' has {} tuples, grid has {n} points",
+            a.name,
+            a.tuples()
+        )));
+    }
+    let ext = format!(
+        "0 {} 0 {} 0 {}",
+        nx.saturating_sub(1),
+        ny.saturating_sub(1),
+        nz.saturating_sub(1)
+    );
+    let mut d = Doc::default();
+    d.field(&g.field_data, false);
+    let _ = writeln!(d.xml, "<Piece Extent=\"{ext}\">");
+    d.data("PointData", &g.point_data);
+    d.data("CellData", &[]);
+    d.points(&g.points);
+    d.xml.push_str("</Piece>\n");
+    d.write(
+        path,
+        "StructuredGrid",
+        &format!("<StructuredGrid WholeExtent=\"{ext}\">"),
+    )
 }

@@ -12,6 +12,7 @@ use crate::{
 use hdf5::types::FixedAscii;
 use hdf5_metno as hdf5;
 use std::path::Path;
+use std::str::FromStr;
 
 fn h5err(path: &Path) -> impl Fn(hdf5::Error) -> crate::Error + '_ {
     move |e| crate::Error::Hdf5 {
@@ -100,6 +101,42 @@ fn put_arrays(
             shape.push(a.ncomp);
         }
         put_values(&grp, &a.name, &a.values, &shape)?;
+        if name == "PointData" && a.name == crate::NORMALS && a.ncomp == 3 {
+            // VTK's writer names an array's attribute type so; its reader sets it active
+            let d = grp.dataset(&a.name)?;
+            let v = hdf5::types::VarLenAscii::from_ascii("Normals")
+                .map_err(|e| hdf5::Error::from(e.to_string()))?;
+            d.new_attr::<hdf5::types::VarLenAscii>()
+                .create("Attribute")?
+                .write_scalar(&v)?;
+        }
+    }
+    Ok(())
+}
+
+/// The dataset's field data: each string a one-element variable-length ASCII string
+/// dataset under `FieldData`, as VTK's writer stores string arrays.
+fn put_field(g: &hdf5::Group, field: &[(String, String)]) -> hdf5::Result<()> {
+    if field.is_empty() {
+        return Ok(());
+    }
+    let grp = g.create_group("FieldData")?;
+    for (name, value) in field {
+        // VTK's reader converts ASCII strings only (its writer's charset); a non-ASCII one
+        // goes as UTF-8
+        match hdf5::types::VarLenAscii::from_ascii(value) {
+            Ok(v) => grp
+                .new_dataset_builder()
+                .with_data(&ndarray::arr1(&[v]))
+                .create(name.as_str())?,
+            Err(_) => {
+                let v = hdf5::types::VarLenUnicode::from_str(value)
+                    .map_err(|e| hdf5::Error::from(e.to_string()))?;
+                grp.new_dataset_builder()
+                    .with_data(&ndarray::arr1(&[v]))
+                    .create(name.as_str())?
+            }
+        };
     }
     Ok(())
 }
@@ -176,7 +213,7 @@ fn fill_image(g: &hdf5::Group, img: &ImageGrid) -> hdf5::Result<()> {
         };
         put_arrays(g, "PointData", &img.point_data, &pshape)?;
         put_arrays(g, "CellData", &img.cell_data, &cshape)?;
-        Ok(())
+        put_field(g, &img.field_data)
     }
 }
 
@@ -213,7 +250,8 @@ fn fill_polydata(g: &hdf5::Group, p: &PolyData) -> hdf5::Result<()> {
     put_topology(g, "Polygons", &p.polys)?;
     put_topology(g, "Strips", &CellArray::new())?;
     put_arrays(g, "PointData", &p.point_data, &[p.points.len()])?;
-    put_arrays(g, "CellData", &p.cell_data, &[p.n_cells()])
+    put_arrays(g, "CellData", &p.cell_data, &[p.n_cells()])?;
+    put_field(g, &p.field_data)
 }
 
 /// One block of a [`write_multiblock`] file.

@@ -153,6 +153,7 @@ fn vtk_writers_produce_well_formed_files() {
         spacing: [1.0; 3],
         point_data: vec![Attribute::scalars("v", Values::U16((0..12).collect()))],
         cell_data: vec![],
+        field_data: vec![],
     };
     let vti = d.path().join("i.vti");
     vtk_xml::write_vti(&vti, &img).unwrap();
@@ -179,6 +180,7 @@ fn vtkhdf_image_layout() {
             values: Values::F32((0..72).map(|i| i as f32).collect()),
         }],
         cell_data: vec![],
+        field_data: vec![],
     };
     vtkhdf::write_image(&p, &img).unwrap();
     let f = hdf5::File::open(&p).unwrap();
@@ -257,4 +259,89 @@ fn stl_round_trip_and_real_file() {
         edges.values().all(|&c| c == 2),
         "talus STL is not closed after merging"
     );
+}
+
+/// The VTK XML conventions: zlib-compressed appended blocks (VTK's header: count, block
+/// size, last size, compressed sizes) that inflate back to the values, the field data as
+/// strings (`.vtp`) or bytes (`.vtu`), and `Normals` marked as the active normals.
+#[test]
+fn vtk_xml_is_compressed_and_carries_field_data_and_normals() {
+    let d = tempfile::tempdir().unwrap();
+    let n = 70_000; // more than one 64 KiB block of points
+    let points: Vec<[f32; 3]> = (0..n).map(|i| [i as f32, 0.5, -1.0]).collect();
+    let pc = PointCloud {
+        positions: points.clone(),
+        normals: Some(vec![[0.0, 0.0, 1.0]; n]),
+        ..Default::default()
+    };
+    let mut pd = PolyData::from(&pc);
+    pd.field_data = vec![
+        ("units".into(), "mm".into()),
+        ("subject".into(), "a & b".into()),
+    ];
+    let p = d.path().join("c.vtp");
+    vtk_xml::write_vtp(&p, &pd).unwrap();
+    let bytes = std::fs::read(&p).unwrap();
+    let mark = b"<AppendedData encoding=\"raw\">\n_";
+    let start = bytes.windows(mark.len()).position(|w| w == mark).unwrap() + mark.len();
+    let head = String::from_utf8_lossy(&bytes[..start]).into_owned();
+    assert!(
+        head.contains("compressor=\"vtkZLibDataCompressor\""),
+        "{head}"
+    );
+    assert!(head.contains("<PointData Normals=\"Normals\">"), "{head}");
+    // "mm" and "a & b" as VTK's character codes, each ending in 0
+    assert!(
+        head.contains("Name=\"units\" NumberOfTuples=\"1\" format=\"ascii\">109 109 0<"),
+        "{head}"
+    );
+    assert!(
+        head.contains("Name=\"subject\" NumberOfTuples=\"1\" format=\"ascii\">97 32 38 32 98 0<"),
+        "{head}"
+    );
+    // the Points array: its offset in the appended data, its blocks inflated
+    let at = head.find("Name=\"Points\"").unwrap();
+    let off: usize = head[at..]
+        .split("offset=\"")
+        .nth(1)
+        .unwrap()
+        .split('"')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let data = &bytes[start + off..];
+    let word = |i: usize| u64::from_le_bytes(data[8 * i..8 * i + 8].try_into().unwrap()) as usize;
+    let (blocks, size, last) = (word(0), word(1), word(2));
+    let raw = n * 12;
+    assert_eq!(
+        (blocks, size, last),
+        (raw.div_ceil(size), 1 << 16, raw - (blocks - 1) * size)
+    );
+    let mut at = 8 * (3 + blocks);
+    let mut out = Vec::new();
+    let mut z = libdeflater::Decompressor::new();
+    for b in 0..blocks {
+        let len = word(3 + b);
+        let mut buf = vec![0u8; if b + 1 == blocks { last } else { size }];
+        let got = z.zlib_decompress(&data[at..at + len], &mut buf).unwrap();
+        assert_eq!(got, buf.len());
+        out.extend_from_slice(&buf);
+        at += len;
+    }
+    let want: Vec<u8> = points
+        .iter()
+        .flatten()
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
+    assert_eq!(out, want);
+    // .vtu: the field data as UInt8 arrays (meshio reads no string arrays)
+    let u = d.path().join("c.vtu");
+    vtk_xml::write_vtu(&u, &UnstructuredGrid::from(&pd)).unwrap();
+    let t = String::from_utf8_lossy(&std::fs::read(&u).unwrap()).into_owned();
+    assert!(
+        t.contains("<DataArray type=\"UInt8\" Name=\"units\" NumberOfTuples=\"2\""),
+        "{t}"
+    );
+    assert!(!t.contains("type=\"String\""));
 }

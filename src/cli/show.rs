@@ -25,7 +25,16 @@ pub fn export(
                 bar.set_position(i as u64);
                 bar.set_message(what.to_string());
             };
-            let cells = export::export_all(&a, out, skip, &ExportOptions { ascii }, &tick);
+            let cells = export::export_all(
+                &a,
+                out,
+                skip,
+                &ExportOptions {
+                    ascii,
+                    ..Default::default()
+                },
+                &tick,
+            );
             bar.finish_and_clear();
             let cells = cells?;
             let files: usize = cells.iter().map(|c| c.files.len()).sum();
@@ -46,7 +55,15 @@ pub fn export(
         }
         let bar = rangebody::progress::spinner("export", q);
         bar.set_message(artifact.to_string());
-        let files = export::export(&a, artifact, out, &ExportOptions { ascii });
+        let files = export::export(
+            &a,
+            artifact,
+            out,
+            &ExportOptions {
+                ascii,
+                ..Default::default()
+            },
+        );
         bar.finish_and_clear();
         for f in files? {
             say(q, format!("wrote {}", f.display()));

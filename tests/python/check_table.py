@@ -11,7 +11,13 @@ For every artifact of every DIR/manifest.json:
 - the points, cells and arrays equal the archive's datasets, read with h5py, where the artifact
   is stored rather than computed (range images, truth meshes, fused points, skin, springs,
   joints, fat, poses and their steps, captures, decode previews, the whole subject);
-- meshio reads .ply, .obj, .stl, .vtk and .vtu and finds the same points and cells;
+- meshio reads .ply, .obj, .stl, .vtk and .vtu and finds the same points and cells (lines and
+  vertices too, in .vtu);
+- every VTK file (.vtk, .vtp, .vtu, .vti, .vts, .vtkhdf) carries the field data units = mm, the
+  archive's subject and its path (strings; in .vtu and .vtk the strings' bytes, which meshio
+  reads), and every mesh or point set with normals has them as its active normals (but the
+  legacy unstructured .vtk, whose meshio reader has no NORMALS section);
+- a range image's .vts is its grid at the measured points, pixels without a point hidden;
 - with --paraview, the JSON tests/python/paraview_reads.py wrote from ParaView's own readers
   (pvpython) gives the same counts and bounds for every file, and for .vtkhdf exactly the
   behaviour docs/cli.md documents for ParaView 5.11.
@@ -95,6 +101,29 @@ def image_arrays(m):
 MESH_ROWS = ("truth/NAME", "fusion/mesh", "skin", "anatomy", "poses/NAME", "poses/NAME/anatomy")
 
 
+def field_strings(m):
+    """The field data as strings (bytes arrays decoded)."""
+    out = {}
+    for k in m.field_data.keys():
+        v = np.asarray(m.field_data[k])
+        out[k] = bytes(v.astype(np.uint8)).decode() if v.dtype.kind in "iu" else str(v[0])
+    return out
+
+
+def check_conventions(arc, subject, f, m, files):
+    """Field data and active normals of one VTK file."""
+    blocks = [m] if not isinstance(m, pv.MultiBlock) else []
+    for b in blocks:
+        fd = field_strings(b)
+        assert fd.get("units") == "mm", (f, fd)
+        assert fd.get("subject") == subject, (f, fd)
+        assert Path(fd.get("source", "")).resolve() == Path(arc).resolve(), (f, fd)
+        if "Normals" in b.point_data.keys():
+            legacy_grid = f == "vtk" and isinstance(b, pv.UnstructuredGrid)
+            want = None if legacy_grid else "Normals"
+            assert b.point_data.active_normals_name == want, (f, b.point_data.active_normals_name)
+
+
 def check_artifact(d, arc, table, cells, paraview):
     row = cells[0]["row"]
     name = cells[0]["artifact"]
@@ -102,6 +131,14 @@ def check_artifact(d, arc, table, cells, paraview):
     assert sorted(formats) == sorted(table[row]), (formats, table[row])
     files = {c["format"]: [d / f for f in c["files"]] for c in cells}
     read = {f: read_pv(files[f][0], f) for f in formats if f != "png"}
+    with h5py.File(arc, "r") as h:
+        subject = h.attrs["subject"]
+        subject = subject.decode() if isinstance(subject, bytes) else str(subject)
+    for f, m in read.items():
+        # PLY, OBJ and STL have no field data; the subject's blocks and the temporal steps'
+        # VTKHDF are left out (the .pvd's step files are checked)
+        if f not in ("ply", "obj", "stl") and row != "subject" and (row, f) != ("poses/NAME/steps", "vtkhdf"):
+            check_conventions(arc, subject, f, m, files)
 
     # ---- formats agree with each other ----
     if row in MESH_ROWS:
@@ -131,15 +168,19 @@ def check_artifact(d, arc, table, cells, paraview):
             assert np.array_equal(f32(m.points), f32(ref.points)), f
             if isinstance(m, pv.PolyData):
                 assert cells_of(m)[0] == kind and np.array_equal(cells_of(m)[1], conn), f
-            else:  # the rig's legacy .vtk is an UnstructuredGrid of lines
+            else:  # the .vtu: an UnstructuredGrid of lines (VTK_LINE) or vertices
                 assert np.array_equal(np.asarray(m.cells, dtype=np.int64), conn), f
+                want = 3 if kind == "lines" else 1
+                assert (np.asarray(m.celltypes) == want).all(), (f, set(np.asarray(m.celltypes)))
+                for k in ref.cell_data.keys():
+                    assert np.array_equal(np.asarray(m.cell_data[k]), np.asarray(ref.cell_data[k])), (f, k)
             for k in ref.cell_data.keys():
                 if isinstance(m, pv.PolyData):
                     assert np.array_equal(np.asarray(m.cell_data[k]), np.asarray(ref.cell_data[k])), (f, k)
     elif row in ("range/S/P", "fusion/points"):
         ref = read["vtp"]
         for f, m in read.items():
-            if f in ("vti", "vtkhdf"):
+            if f in ("vti", "vts", "vtkhdf"):
                 continue
             assert np.array_equal(f32(m.points), f32(ref.points)), f
             assert m.n_cells == ref.n_points, (f, m.n_cells)
@@ -172,6 +213,15 @@ def check_artifact(d, arc, table, cells, paraview):
             assert np.array_equal(f32(read["ply"].points), pts[valid])
             g = np.asarray(read["vti"].point_data["points"]).reshape(pts.shape)
             assert np.array_equal(g, pts, equal_nan=True)
+            # the structured grid: the measured points, those not measured hidden
+            s = read["vts"]
+            assert tuple(s.dimensions) == (pts.shape[1], pts.shape[0], 1)
+            assert np.array_equal(f32(s.points), pts.reshape(-1, 3), equal_nan=True)
+            assert np.array_equal(np.asarray(s.point_data["valid"]), valid.ravel().astype(np.uint8))
+            if (~valid).any():
+                ghost = np.asarray(s.point_data["vtkGhostType"])
+                assert np.array_equal(ghost == 2, ~valid.ravel())
+            assert np.allclose(s.bounds, read["vtp"].bounds), (s.bounds, read["vtp"].bounds)
         elif row == "truth/NAME":
             v, t = h[f"{name}/vertices"][()], h[f"{name}/triangles"][()]
             assert np.array_equal(f32(read["ply"].points), f32(v))
@@ -254,6 +304,8 @@ def check_artifact(d, arc, table, cells, paraview):
                 continue
             raise AssertionError(f"meshio now reads {files[f][0]}: docs/cli.md says it does not")
         mm = meshio.read(files[f][0])
+        if f == "vtu":
+            assert bytes(np.asarray(mm.field_data["units"]).astype(np.uint8)).decode() == "mm", f
         if f == "stl":  # every triangle written, corners unshared
             assert sum(len(c.data) for c in mm.cells) == read["vtp"].n_cells
             same_points_set(mm.points, read["vtp"].points)
