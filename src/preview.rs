@@ -32,6 +32,8 @@ pub struct Picture {
 pub struct Preview {
     pub pictures: Vec<Picture>,
     pub index: String,
+    /// The page's first screen: each stage present and its key figures.
+    pub glance: Vec<(String, String)>,
 }
 
 /// Writes the pictures of every artifact in `a` to `out` (created if missing) and the
@@ -39,6 +41,21 @@ pub struct Preview {
 pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Result<Preview> {
     std::fs::create_dir_all(out).map_err(Error::io(out))?;
     let mut pics: Vec<Picture> = Vec::new();
+    let mut glance: Vec<(String, String)> = Vec::new();
+    let captures = a.pairs("captures");
+    if !captures.is_empty() {
+        let stations: std::collections::BTreeSet<&str> =
+            captures.iter().map(|(s, _)| s.as_str()).collect();
+        glance.push((
+            "captures".into(),
+            format!(
+                "{} captures from {} station{}",
+                captures.len(),
+                stations.len(),
+                if stations.len() == 1 { "" } else { "s" }
+            ),
+        ));
+    }
     let mut save = |file: String, object: String, caption: String, (w, h, rgb): Image| {
         progress(&file);
         let p = out.join(&file);
@@ -76,13 +93,16 @@ pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Resul
             )?;
         }
     }
-    for (s, p) in a.pairs("range") {
-        let r = a.read_range(&s, &p)?;
+    let ranges = a.pairs("range");
+    let mut points = 0usize;
+    for (s, p) in ranges.iter().map(|(s, p)| (s.as_str(), p.as_str())) {
+        let r = a.read_range(s, p)?;
+        points += r.count_valid();
         // the camera's centre at that stage position, when the rig knows the station
         let eye = a
-            .read_station(&s)
+            .read_station(s)
             .ok()
-            .map(|st| st.at_position(&p).station_to_world.t)
+            .map(|st| st.at_position(p).station_to_world.t)
             .map(|t| [t.x, t.y, t.z]);
         let (img, span) = range_depth(&r, eye);
         save(
@@ -95,9 +115,24 @@ pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Resul
             img,
         )?;
     }
+    if !ranges.is_empty() {
+        glance.push((
+            "range images".into(),
+            format!("{} images, {} points", ranges.len(), thousands(points)),
+        ));
+    }
     if a.exists("fusion") {
         let f = a.read_fusion()?;
         let (v, t) = crate::fuse::surface_mesh(&f);
+        glance.push((
+            "fusion".into(),
+            format!(
+                "{} mm voxels, {} surface points; the closed surface holds {:.0} ml",
+                f.voxel,
+                thousands(f.surface.len()),
+                crate::geometry::volume(&v, &t) / 1000.0
+            ),
+        ));
         let v: Vec<[f64; 3]> = v.iter().map(|p| p.map(|c| c as f64)).collect();
         save(
             "fusion.png".into(),
@@ -116,6 +151,17 @@ pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Resul
         None
     };
     if let Some((net, params)) = &skin {
+        glance.push((
+            "skin".into(),
+            format!(
+                "{} net, {} mm: {} nodes, {} springs; {:.0} ml inside",
+                format!("{:?}", params.model).to_lowercase(),
+                net.spacing,
+                thousands(net.nodes.len()),
+                thousands(net.springs.len()),
+                crate::deform::volume(&net.nodes, &net.faces) / 1000.0
+            ),
+        ));
         save(
             "skin.png".into(),
             "/skin/net".into(),
@@ -143,6 +189,28 @@ pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Resul
         };
         let (bv, bt) = part(AnatomyParts::Bones);
         let (mv, mt) = part(AnatomyParts::Muscles);
+        glance.push((
+            "anatomy".into(),
+            format!(
+                "{} bones, joints {}{}; {}",
+                an.bones.len(),
+                an.joints
+                    .iter()
+                    .map(|j| j.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                if an.muscle.is_some() {
+                    ", calf muscle"
+                } else {
+                    ""
+                },
+                if an.missing.is_empty() {
+                    "nothing missing".to_string()
+                } else {
+                    format!("{} missing (see /anatomy)", an.missing.len())
+                }
+            ),
+        ));
         save(
             "anatomy.png".into(),
             "/anatomy".into(),
@@ -170,6 +238,17 @@ pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Resul
                     .filter(|(_, &t)| t != 0.0)
                     .map(|(j, t)| format!("{} {:.0}°", j.name, t.to_degrees()))
                     .collect();
+                let v0 = crate::deform::volume(&pose.steps[0].nodes, &net.faces);
+                let v1 = crate::deform::volume(&pose.last().nodes, &net.faces);
+                glance.push((
+                    format!("pose {name}"),
+                    format!(
+                        "{}; {} steps; volume {:+.2} %",
+                        deg.join(", "),
+                        pose.steps.len() - 1,
+                        100.0 * (v1 - v0) / v0
+                    ),
+                ));
                 save(
                     format!("pose_{name}.png"),
                     format!("/poses/{name}"),
@@ -183,6 +262,18 @@ pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Resul
         let t = a.read_measurements(&state)?;
         let last = t.values.len() - 1;
         let v = |n: &str| t.column(n).map_or(f64::NAN, |c| c[last]);
+        if state == "rest" {
+            glance.push((
+                "foot".into(),
+                format!(
+                    "length {:.1} mm, ball girth {:.1} mm, ball width {:.1} mm, instep girth {:.1} mm",
+                    v("foot_length_mm"),
+                    v("ball_girth_mm"),
+                    v("ball_width_mm"),
+                    v("instep_girth_mm")
+                ),
+            ));
+        }
         let caption = format!(
             "measurements {state}{}: foot length {:.1} mm, ball girth {:.1} mm, ball width {:.1} mm, instep girth {:.1} mm (from above and from the medial side)",
             if last > 0 { format!(" (step {last})") } else { String::new() },
@@ -198,13 +289,27 @@ pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Resul
             measurements_picture(a, &state)?,
         )?;
     }
-    let html = index_html(a, &pics)?;
+    let html = index_html(a, &pics, &glance)?;
     let index = out.join("index.html");
     std::fs::write(&index, html).map_err(Error::io(&index))?;
     Ok(Preview {
         pictures: pics,
         index: "index.html".into(),
+        glance,
     })
+}
+
+/// `n` with thin spaces between thousands (12 345 678).
+fn thousands(n: usize) -> String {
+    let s = n.to_string();
+    let mut out = String::new();
+    for (i, c) in s.chars().enumerate() {
+        if i > 0 && (s.len() - i) % 3 == 0 {
+            out.push('\u{2009}');
+        }
+        out.push(c);
+    }
+    out
 }
 
 type Image = (usize, usize, Vec<u8>);
@@ -393,51 +498,65 @@ fn escape(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
-/// The page: the archive's summary (root attributes, each stage group with its datasets'
-/// shapes) and the pictures in sections.
-fn index_html(a: &Archive, pics: &[Picture]) -> Result<String> {
+/// The page. Its first screen tells the subject at a glance: the stages present with their
+/// key figures, and one picture per stage; then every picture by stage; the archive's root
+/// attributes and contents table last, collapsed.
+fn index_html(a: &Archive, pics: &[Picture], glance: &[(String, String)]) -> Result<String> {
     let tree = a.tree()?;
     let mut h = String::new();
-    let title = format!("rangebody preview: {}", a.path().display());
+    let subject = a.get_str("/", "subject").unwrap_or_default();
+    let title = format!("{subject}: rangebody preview");
     h.push_str(&format!(
         "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>{}</title>\n\
-         <style>body{{font-family:sans-serif;margin:1.5em;color:#222}}\
+         <style>body{{font-family:sans-serif;margin:1em 1.5em;color:#222}}\
+         h1{{margin:0 0 0.1em 0;font-size:1.6em}}.path{{color:#666;margin:0 0 0.6em 0;font-size:0.9em}}\
+         .glance{{display:flex;gap:1.5em;align-items:flex-start;flex-wrap:wrap}}\
+         .glance table{{font-size:0.95em}}.glance th{{white-space:nowrap}}\
+         .strip{{display:flex;gap:0.5em;flex-wrap:wrap}}\
+         .strip figure{{margin:0}}.strip img{{height:230px;max-width:420px}}\
          figure{{display:inline-block;margin:0.5em;vertical-align:top}}\
          img{{max-width:560px;max-height:420px;width:auto;height:auto;border:1px solid #ccc}}\
          figcaption{{font-size:0.85em;max-width:560px}}\
-         table{{border-collapse:collapse;font-size:0.85em}}td,th{{border:1px solid #ccc;padding:2px 6px;text-align:left}}\
-         </style>\n</head>\n<body>\n<h1>{}</h1>\n",
+         table{{border-collapse:collapse;font-size:0.85em}}td,th{{border:1px solid #ccc;padding:2px 6px;text-align:left;vertical-align:top}}\
+         details{{margin-top:1.5em}}summary{{cursor:pointer;font-weight:bold}}\
+         </style>\n</head>\n<body>\n<h1>{}</h1>\n<p class=\"path\"><code>{}</code></p>\n",
         escape(&title),
-        escape(&title)
+        escape(&subject),
+        escape(&a.path().display().to_string())
     ));
-    // summary: root attributes and the datasets of each top-level group
-    h.push_str("<h2>Archive</h2>\n<table>\n");
-    if let Some(attrs) = tree.get("attributes").and_then(|a| a.as_object()) {
-        for (k, v) in attrs {
-            let v = v
-                .as_str()
-                .map(str::to_string)
-                .unwrap_or_else(|| v.to_string());
+    // the first screen: the key figures, and the first picture of each stage
+    h.push_str("<div class=\"glance\">\n<table>\n");
+    if glance.is_empty() {
+        h.push_str("<tr><td>nothing measured yet (rangebody import captures, rangebody simulate)</td></tr>\n");
+    }
+    for (stage, figures) in glance {
+        h.push_str(&format!(
+            "<tr><th>{}</th><td>{}</td></tr>\n",
+            escape(stage),
+            escape(figures)
+        ));
+    }
+    h.push_str("</table>\n<div class=\"strip\">\n");
+    let firsts = [
+        "skin",
+        "pose_",
+        "anatomy",
+        "fusion",
+        "measurements_rest",
+        "range_",
+        "capture_",
+    ];
+    for prefix in firsts {
+        if let Some(p) = pics.iter().find(|p| p.file.starts_with(prefix)) {
             h.push_str(&format!(
-                "<tr><th>{}</th><td>{}</td></tr>\n",
-                escape(k),
-                escape(&v)
+                "<figure><a href=\"#{f}\"><img src=\"{f}\" alt=\"{o}\" title=\"{c}\"></a></figure>\n",
+                f = escape(&p.file),
+                o = escape(&p.object),
+                c = escape(&p.caption)
             ));
         }
     }
-    h.push_str("</table>\n<h3>Contents</h3>\n<table>\n<tr><th>object</th><th>shape</th><th>dtype</th><th>units</th></tr>\n");
-    let mut rows = Vec::new();
-    summary_rows(&tree, &mut rows, 0);
-    for r in rows.iter().take(400) {
-        h.push_str(r);
-    }
-    if rows.len() > 400 {
-        h.push_str(&format!(
-            "<tr><td colspan=4>… {} more (rangebody inspect)</td></tr>\n",
-            rows.len() - 400
-        ));
-    }
-    h.push_str("</table>\n");
+    h.push_str("</div>\n</div>\n");
     let sections = [
         ("capture_", "Captures (white frames)"),
         ("decode_", "Decoded code maps and masks"),
@@ -455,7 +574,7 @@ fn index_html(a: &Archive, pics: &[Picture]) -> Result<String> {
         h.push_str(&format!("<h2>{}</h2>\n", escape(heading)));
         for p in these {
             h.push_str(&format!(
-                "<figure><a href=\"{f}\"><img src=\"{f}\" alt=\"{o}\"></a>\
+                "<figure id=\"{f}\"><a href=\"{f}\"><img src=\"{f}\" alt=\"{o}\"></a>\
                  <figcaption>{c} ({w}×{hh}) <code>{o}</code></figcaption></figure>\n",
                 f = escape(&p.file),
                 o = escape(&p.object),
@@ -465,7 +584,39 @@ fn index_html(a: &Archive, pics: &[Picture]) -> Result<String> {
             ));
         }
     }
-    h.push_str("</body>\n</html>\n");
+    // the archive itself, collapsed: root attributes and contents
+    let mut rows = Vec::new();
+    summary_rows(&tree, &mut rows, 0);
+    h.push_str(&format!(
+        "<details>\n<summary>The archive: root attributes and contents ({} objects)</summary>\n<table>\n",
+        rows.len()
+    ));
+    if let Some(attrs) = tree.get("attributes").and_then(|a| a.as_object()) {
+        for (k, v) in attrs {
+            let v = v
+                .as_str()
+                .map(str::to_string)
+                .unwrap_or_else(|| v.to_string());
+            h.push_str(&format!(
+                "<tr><th>{}</th><td>{}</td></tr>\n",
+                escape(k),
+                escape(&v)
+            ));
+        }
+    }
+    h.push_str(
+        "</table>\n<table>\n<tr><th>object</th><th>shape</th><th>dtype</th><th>units</th></tr>\n",
+    );
+    for r in rows.iter().take(400) {
+        h.push_str(r);
+    }
+    if rows.len() > 400 {
+        h.push_str(&format!(
+            "<tr><td colspan=4>… {} more (rangebody inspect)</td></tr>\n",
+            rows.len() - 400
+        ));
+    }
+    h.push_str("</table>\n</details>\n</body>\n</html>\n");
     Ok(h)
 }
 

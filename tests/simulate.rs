@@ -234,6 +234,28 @@ fn preview_shows_every_artifact(a: &std::path::Path) {
         assert!(names.contains(&one), "{one} missing from {names:?}");
     }
     let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
+    // the first screen: each stage's key figures, then a picture per stage; the contents
+    // collapsed after the sections
+    let glance: Vec<(String, String)> = serde_json::from_value(p["glance"].clone()).unwrap();
+    let stages: Vec<&str> = glance.iter().map(|(s, _)| s.as_str()).collect();
+    for want in [
+        "captures",
+        "range images",
+        "fusion",
+        "skin",
+        "anatomy",
+        "pose fig15",
+    ] {
+        assert!(stages.contains(&want), "{want} missing from {glance:?}");
+    }
+    let fig15 = &glance.iter().find(|(s, _)| s == "pose fig15").unwrap().1;
+    assert!(fig15.contains("volume") && fig15.contains('%'), "{fig15}");
+    let (strip, details) = (
+        html.find("class=\"strip\"").unwrap(),
+        html.find("<details>").unwrap(),
+    );
+    assert!(html.find("class=\"glance\"").unwrap() < strip && strip < html.find("<h2>").unwrap());
+    assert!(html.find("<h2>").unwrap() < details && !html.contains("<details open"));
     for q in pics {
         let file = q["file"].as_str().unwrap();
         assert!(
