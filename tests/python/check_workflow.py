@@ -1,11 +1,14 @@
-"""The Snakemake workflow (workflows/Snakefile) on three simulated subjects (workflows/ci.yaml):
-it runs the whole pipeline for each with --cores 2; a second run does nothing; changing one
-subject's fuse voxel size reruns that subject's fuse and the stages after it, and nothing
-else. Every archive verifies against its provenance afterwards.
+"""The Snakemake workflow (workflows/Snakefile) on workflows/ci.yaml: two simulated subjects and
+the real chessboard captures twice (calibrated from themselves as reference captures, and from
+their OpenCV file): it runs each subject's stages with --cores 2, writes its exports and a log
+per rule; a second run does nothing; changing one subject's fuse voxel size reruns that
+subject's fuse and the stages after it, and nothing else. Every archive verifies against its
+provenance afterwards. The data folder is ../shared/data, or $RANGEBODY_DATA.
 
 Usage: python tests/python/check_workflow.py   (from any folder; needs snakemake and h5py,
 and target/release/rangebody built)
 """
+import os
 import shutil
 import subprocess
 import sys
@@ -23,6 +26,21 @@ STAGES = ["simulate", "decode", "triangulate", "fuse", "skin", "fit", "deform"]
 cfg = yaml.safe_load(CONFIG.read_text())
 out = ROOT / cfg["out"]
 subjects = list(cfg["subjects"])
+data = os.environ.get("RANGEBODY_DATA")
+if data:  # the captures' folders where the data is
+    text = CONFIG.read_text().replace("../shared/data", data)
+    CONFIG = out.parent / "ci.yaml"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    CONFIG.write_text(text)
+    cfg = yaml.safe_load(text)
+
+
+def stages_of(s):
+    """A subject's stages, as the Snakefile's stages_of()."""
+    c = cfg["subjects"][s] or {}
+    if "captures" in c or "reference" in c:
+        return ["import"] + c.get("stages", [])
+    return c.get("stages", STAGES)
 
 
 def snakemake(configfile, *extra):
@@ -37,7 +55,7 @@ def snakemake(configfile, *extra):
 
 def stamps():
     return {(s, st): (out / s / "done" / f"{st}.json").stat().st_mtime_ns
-            for s in subjects for st in STAGES}
+            for s in subjects for st in stages_of(s)}
 
 
 def verify(s):
@@ -62,11 +80,25 @@ shutil.rmtree(ROOT / ".snakemake", ignore_errors=True)
 log = snakemake(CONFIG)
 first = stamps()
 check(f"the workflow made {len(first)} stamps for {len(subjects)} subjects",
-      len(first) == len(subjects) * len(STAGES))
+      len(first) == sum(len(stages_of(s)) for s in subjects))
 for s in subjects:
     verify(s)
     with h5py.File(out / s / "archive.h5", "r") as f:
-        check(f"{s}: archive holds /poses/bend and verifies", "poses/bend" in f)
+        if stages_of(s)[-1] == "deform":
+            check(f"{s}: archive holds /poses/bend and verifies", "poses/bend" in f)
+        else:
+            n = len(f["range/station0"])
+            want = len((cfg["subjects"][s].get("captures") or cfg["subjects"][s].get("reference"))["station0"])
+            check(f"{s}: the real captures' {want} range images, verified", n == want, n)
+    for st in stages_of(s):
+        lg = out / s / "logs" / f"{st}.log"
+        check(f"{s}: {st} logged", lg.exists() and (st in ("import", "simulate") or "INFO" in lg.read_text()),
+              lg.read_text()[-300:] if lg.exists() else "no log")
+    for file in (cfg["subjects"][s] or {}).get("export", {}):
+        f = out / s / "exports" / file
+        check(f"{s}: exported {file}", f.exists() and f.stat().st_size > 1000)
+with h5py.File(out / "board" / "archive.h5", "r") as f:
+    check("board: calibrated from its reference captures", "calibrate" in f["provenance"])
 
 # 2. a second run does nothing
 log = snakemake(CONFIG)
