@@ -125,10 +125,6 @@ fn usage_errors_and_findings_have_their_own_exit_codes() {
             vec!["picture", "a.h5", "bend", "o.png", "--style", "x-ray"],
             "surface, anatomy, xray, measurements",
         ),
-        (
-            vec!["rerun", "fusion", "a.h5"],
-            "calibrate, decode, triangulate, fuse",
-        ),
     ] {
         let o = run(&args
             .iter()

@@ -128,8 +128,8 @@ pub enum Command {
     /// triangulate per capture, calibrate per station, deform per pose). Refuses stale
     /// inputs unless --force.
     Rerun {
-        /// The stage.
-        #[arg(value_parser = clap::builder::PossibleValuesParser::new(rangebody::pipeline::PIPELINE))]
+        /// The stage: calibrate, decode, triangulate, fuse, skin, fit, deform or measure (the
+        /// archive's records say which it holds; imports and simulate are sources, not re-run).
         stage: String,
         archive: PathBuf,
         /// Only the record of this output group (e.g. /poses/bend, /range/station0/pos0).
