@@ -233,16 +233,17 @@ pub fn write_vtu(path: &Path, g: &UnstructuredGrid) -> Result<()> {
     d.write(path, "UnstructuredGrid", "<UnstructuredGrid>")
 }
 
+/// VTK's extent of a grid of `dims` points: `0 nx-1 0 ny-1 0 nz-1`.
+fn extent(dims: [usize; 3]) -> String {
+    let [nx, ny, nz] = dims.map(|d| d.saturating_sub(1));
+    format!("0 {nx} 0 {ny} 0 {nz}")
+}
+
 /// Writes ImageData as `.vti`.
 pub fn write_vti(path: &Path, g: &ImageGrid) -> Result<()> {
     g.check()?;
     let [nx, ny, nz] = g.dims;
-    let ext = format!(
-        "0 {} 0 {} 0 {}",
-        nx.saturating_sub(1),
-        ny.saturating_sub(1),
-        nz.saturating_sub(1)
-    );
+    let ext = extent([nx, ny, nz]);
     let mut d = Doc::default();
     d.field(&g.field_data, false);
     let _ = writeln!(d.xml, "<Piece Extent=\"{ext}\">");
@@ -274,12 +275,7 @@ pub fn write_vts(path: &Path, g: &StructuredGrid) -> Result<()> {
             a.tuples()
         )));
     }
-    let ext = format!(
-        "0 {} 0 {} 0 {}",
-        nx.saturating_sub(1),
-        ny.saturating_sub(1),
-        nz.saturating_sub(1)
-    );
+    let ext = extent([nx, ny, nz]);
     let mut d = Doc::default();
     d.field(&g.field_data, false);
     let _ = writeln!(d.xml, "<Piece Extent=\"{ext}\">");

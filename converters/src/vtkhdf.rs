@@ -213,7 +213,16 @@ fn fill_image(g: &hdf5::Group, img: &ImageGrid) -> hdf5::Result<()> {
         };
         put_arrays(g, "PointData", &img.point_data, &pshape)?;
         put_arrays(g, "CellData", &img.cell_data, &cshape)?;
-        put_field(g, &img.field_data)
+        // ParaView 5.11's reader takes an ImageData's FieldData arrays for image arrays and
+        // fails on them (it reads 3-D ImageData otherwise): the strings go as attributes
+        for (name, value) in &img.field_data {
+            let v = hdf5::types::VarLenUnicode::from_str(value)
+                .map_err(|e| hdf5::Error::from(e.to_string()))?;
+            g.new_attr::<hdf5::types::VarLenUnicode>()
+                .create(name.as_str())?
+                .write_scalar(&v)?;
+        }
+        Ok(())
     }
 }
 

@@ -124,25 +124,28 @@ def package_object(a: rangebody.Archive, artifact: str):
     if parts[0] == "poses":
         pose = a.poses[parts[1]]
         rest = "/".join(parts[2:])
-        return {
-            "": (pose.mesh, "vtp"),
-            "steps": (pose.steps, "pvd"),
-            "anatomy": (pose.anatomy, "vtp"),
-            "fat": (pose.fat, "vtp"),
+        get = {
+            "": lambda: (pose.mesh, "vtp"),
+            "steps": lambda: (pose.steps, "pvd"),
+            "anatomy": lambda: (pose.anatomy, "vtp"),
+            "fat": lambda: (pose.fat, "vtp"),
         }[rest]
-    return {
-        "rig": (a.rig, "vtp"),
-        "fusion": (a.fusion_points, "vtp"),
-        "fusion/points": (a.fusion_points, "vtp"),
-        "fusion/mesh": (a.fusion_mesh, "vtp"),
-        "fusion/labels": (a.fusion_labels, "vti"),
-        "fusion/blocks": (a.fusion_blocks, "vti"),
-        "skin": (a.skin, "vtp"),
-        "skin/springs": (a.springs, "vtp"),
-        "anatomy": (a.anatomy, "vtp"),
-        "anatomy/joints": (a.joints, "vtp"),
-        "anatomy/fat": (a.fat, "vtp"),
+        return get()
+    # each read only when asked: an archive holds only some of them
+    get = {
+        "rig": lambda: (a.rig, "vtp"),
+        "fusion": lambda: (a.fusion_points, "vtp"),
+        "fusion/points": lambda: (a.fusion_points, "vtp"),
+        "fusion/mesh": lambda: (a.fusion_mesh, "vtp"),
+        "fusion/labels": lambda: (a.fusion_labels, "vti"),
+        "fusion/blocks": lambda: (a.fusion_blocks, "vti"),
+        "skin": lambda: (a.skin, "vtp"),
+        "skin/springs": lambda: (a.springs, "vtp"),
+        "anatomy": lambda: (a.anatomy, "vtp"),
+        "anatomy/joints": lambda: (a.joints, "vtp"),
+        "anatomy/fat": lambda: (a.fat, "vtp"),
     }[artifact]
+    return get()
 
 
 # ---- the tests ------------------------------------------------------------------------------

@@ -194,7 +194,10 @@ def phantom_exports():
         npos = sum(len(f[f"rig/stations/{s}/stage_angles"]) for s in f["rig/stations"])
         assert "truth" in f and "rig" in f["truth"]
     rig = pv.read(demo / "rig.vtp")
-    assert rig.n_lines == npos * 6 + 4, (rig.n_lines, npos)
+    # per stage position: 4 frustum edges, the image's outline as 4 segments, the projector;
+    # per station its stage axis
+    assert rig.n_lines == npos * 9 + 4, (rig.n_lines, npos)
+    assert (np.asarray(rig.lines).reshape(-1, 3)[:, 0] == 2).all(), "every rig line has two points"
     assert pv.read(demo / "phantom_range_front_pos0.ply").n_points == nrange
     with h5py.File(demo / "phantom.h5", "r") as f:
         nsurf = f["fusion/surface_points"].shape[0]

@@ -6,11 +6,12 @@ Renders each PREVIEW_DIR/index.html with headless Chromium (Debian's `chromium`,
 $CHROMIUM) at 1280×800 into PREVIEW_DIR/first_screen.png and checks:
 - the page's HTML: the key-figures table and the pictures' strip come before any section,
   the archive's contents are inside a closed <details>;
-- the screenshot: at least 8 % of the first screen is pictures (pixels of colour: the renders
-  and colour maps; text, tables and the page are black, grey and white), and it is not blank.
+- the screenshot: at least 10 % of the first screen is pictures (16-pixel blocks darker than
+  text on white, or of a colour), while the same page without its <img> measures under 3 %.
 Exit 1 on any failure.
 """
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -43,13 +44,17 @@ def screenshot(index: Path, out: Path):
             raise SystemExit(f"chromium wrote no screenshot: {r.returncode} {r.stderr[-2000:]}")
 
 
-def colourful(png: Path) -> float:
-    """The share of the screen's pixels that are of a colour (HSV saturation > 0.25 and
-    value > 0.15): the pictures; the page's text and tables are greys."""
+def picture_share(png: Path) -> float:
+    """The share of the screen in 16×16-pixel blocks that are picture: darker than the page's
+    text on white (mean luminance < 0.8) or of a colour (saturation > 0.25). Text, tables and
+    the white page are neither."""
     a = np.asarray(Image.open(png).convert("RGB"), dtype=np.float64) / 255.0
-    mx, mn = a.max(axis=2), a.min(axis=2)
+    h, w, _ = a.shape
+    b = 16
+    m = a[: h // b * b, : w // b * b].reshape(h // b, b, w // b, b, 3).mean(axis=(1, 3))
+    mx, mn = m.max(axis=2), m.min(axis=2)
     sat = np.where(mx > 0, (mx - mn) / np.maximum(mx, 1e-9), 0.0)
-    return float(((sat > 0.25) & (mx > 0.15)).mean())
+    return float(((m.mean(axis=2) < 0.8) | (sat > 0.25)).mean())
 
 
 def main():
@@ -71,13 +76,19 @@ def main():
         png.unlink(missing_ok=True)
         screenshot(d / "index.html", png)
         im = Image.open(png)
-        share = colourful(png)
-        blank = np.asarray(im.convert("L")).std() < 5
-        ok = ok_html and im.size == (W, H) and share >= 0.08 and not blank
+        share = picture_share(png)
+        # the control: the same page without its pictures measures as text
+        bare = d / "first_screen_without_pictures.html"
+        bare.write_text(re.sub(r"<img [^>]*>", "", html))
+        control = d / "first_screen_without_pictures.png"
+        screenshot(bare, control)
+        text_only = picture_share(control)
+        bare.unlink()
+        ok = ok_html and im.size == (W, H) and share >= 0.10 and text_only < 0.03
         print(
             f"{'ok  ' if ok else 'FAIL'} {d}: first screen {im.size[0]}×{im.size[1]}, "
-            f"{100 * share:.1f} % pictures; key figures before pictures before sections, "
-            f"contents collapsed: {ok_html}"
+            f"{100 * share:.1f} % pictures ({100 * text_only:.1f} % without its <img>); key "
+            f"figures before pictures before sections, contents collapsed: {ok_html}"
         )
         failed += not ok
     sys.exit(1 if failed else 0)

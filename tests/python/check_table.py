@@ -138,6 +138,13 @@ def check_artifact(d, arc, table, cells, paraview):
         # PLY, OBJ and STL have no field data; the subject's blocks and the temporal steps'
         # VTKHDF are left out (the .pvd's step files are checked)
         if f not in ("ply", "obj", "stl") and row != "subject" and (row, f) != ("poses/NAME/steps", "vtkhdf"):
+            if f == "vtkhdf" and isinstance(m, pv.ImageData):
+                # ImageData VTKHDF: the strings are attributes of /VTKHDF (ParaView 5.11
+                # fails on an image's FieldData)
+                with h5py.File(files[f][0], "r") as v:
+                    got = {k: (x.decode() if isinstance(x, bytes) else str(x)) for k, x in v["VTKHDF"].attrs.items()}
+                assert got.get("units") == "mm" and got.get("subject") == subject, (f, got)
+                continue
             check_conventions(arc, subject, f, m, files)
 
     # ---- formats agree with each other ----
