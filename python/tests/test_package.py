@@ -30,7 +30,7 @@ import rangebody
 def analytic(tmp_path_factory) -> Path:
     """The analytic phantom through every stage, by the package's wrappers."""
     d = tmp_path_factory.mktemp("analytic")
-    a = rangebody.simulate(d / "a.h5", phantom="analytic", calibration_captures=False)
+    a = rangebody.simulate(d / "a.h5", phantom="analytic", stations=2, positions=1)
     for stage, options in [
         ("decode", {}),
         ("triangulate", {}),
