@@ -101,19 +101,25 @@ class Pose:
     def step(self, k: int) -> pv.PolyData:
         """The skin at step ``k`` (as each ``.vtp`` of the ``steps`` export): point data
         ``displacement``, mm from rest."""
-        with self._a._h5() as h:
-            rest = h["skin/net/nodes"][()]
-            nodes = h[f"{self._group}/nodes"][k]
-            faces = h["skin/net/faces"][()]
-        m = _mesh(nodes, faces)
-        m.point_data["displacement"] = _f32(np.sqrt(((nodes - rest) ** 2).sum(axis=1)))
-        self._a._field(m)
-        return m
+        return self._steps([k])[0]
 
     @property
     def steps(self) -> List[pv.PolyData]:
         """Every step's skin, step 0 (the start) first."""
-        return [self.step(k) for k in range(self.n_steps)]
+        return self._steps(range(self.n_steps))
+
+    def _steps(self, ks) -> List[pv.PolyData]:
+        """The skins of steps ``ks``, the rest nodes and the faces read once."""
+        out = []
+        with self._a._h5() as h:
+            rest = h["skin/net/nodes"][()]
+            faces = h["skin/net/faces"][()]
+            for k in ks:
+                nodes = h[f"{self._group}/nodes"][k]
+                m = _mesh(nodes, faces)
+                m.point_data["displacement"] = _f32(np.sqrt(((nodes - rest) ** 2).sum(axis=1)))
+                out.append(self._a._field(m))
+        return out
 
     @cached_property
     def mesh(self) -> pv.PolyData:
@@ -443,7 +449,9 @@ class Archive:
     def export(self, artifact: str, out: PathLike, **options: Any) -> List[Path]:
         """``rangebody export ARCHIVE ARTIFACT OUT``: the files written."""
         r = _binary.run_json(["export", self.path, artifact, out, *_binary.flags(options)])
-        return [Path(f) for f in r.get("files", [out])]
+        # the report's summary says "wrote FILE" per file (a .pvd's steps, a decode's previews)
+        files = [Path(l[len("wrote ") :]) for l in r.get("summary", []) if l.startswith("wrote ")]
+        return files or [Path(out)]
 
     def run(self, stage: str, **options: Any) -> Dict[str, Any]:
         """Runs a stage on this archive through the binary (``a.run("fuse", voxel=1.0)``,

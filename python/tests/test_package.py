@@ -221,6 +221,13 @@ def test_stage_errors_raise_with_the_binarys_line(analytic, tmp_path):
         b.run("fit")
 
 
+def test_export_names_every_file_it_wrote(analytic, tmp_path):
+    a = rangebody.open(analytic)
+    files = a.export("poses/bend/steps", tmp_path / "bend.pvd")
+    assert files[0] == tmp_path / "bend.pvd" and len(files) == 1 + a.poses["bend"].n_steps
+    assert all(f.exists() for f in files)
+
+
 def test_run_forgets_what_it_changed(analytic, tmp_path):
     rangebody._binary.run_plain(["copy", analytic, tmp_path / "c.h5"])
     a = rangebody.open(tmp_path / "c.h5")

@@ -110,7 +110,7 @@ def field_strings(m):
     return out
 
 
-def check_conventions(arc, subject, f, m, files):
+def check_conventions(arc, subject, f, m):
     """Field data and active normals of one VTK file."""
     blocks = [m] if not isinstance(m, pv.MultiBlock) else []
     for b in blocks:
@@ -145,7 +145,7 @@ def check_artifact(d, arc, table, cells, paraview):
                     got = {k: (x.decode() if isinstance(x, bytes) else str(x)) for k, x in v["VTKHDF"].attrs.items()}
                 assert got.get("units") == "mm" and got.get("subject") == subject, (f, got)
                 continue
-            check_conventions(arc, subject, f, m, files)
+            check_conventions(arc, subject, f, m)
 
     # ---- formats agree with each other ----
     if row in MESH_ROWS:
