@@ -1,6 +1,6 @@
 //! Mesh export benchmark (run by bench/run): the VHF phantom's true skin (about 300k
 //! vertices, 600k triangles) read from an archive and written by our converters as binary
-//! PLY, OBJ, binary STL, VTU and VTP (raw appended data) and VTKHDF, median of BENCH_REPS
+//! PLY, OBJ, binary STL, VTU and VTP (zlib-compressed appended data) and VTKHDF, median of BENCH_REPS
 //! runs each. The peers (bench/peers_export.py: meshio and trimesh) read the same arrays
 //! from the same archive with h5py and write the formats they have. Prints one JSON object
 //! per line.

@@ -148,7 +148,8 @@ if ex:
     print("archive and written to a file, median of repeated runs (bench/export.rs, bench/peers_export.py). Ours are")
     print("the converters crate's writers; the peers read the same arrays with h5py and write with meshio and")
     print("trimesh, each file then read back by its own library to check the counts. Binary PLY and STL,")
-    print("uncompressed binary VTU/VTP (ours: raw appended; meshio: base64 inline), gzip-compressed VTKHDF.\n")
+    print("binary VTU/VTP (ours: zlib-compressed appended blocks, as VTK's writer, on both cores; meshio:")
+    print("uncompressed base64 inline), gzip-compressed VTKHDF.\n")
     print("| format | implementation | s | MB | s ÷ rangebody |")
     print("|---|---|---|---|---|")
     ours = {r["format"]: r for r in ex if r["impl"] == "rangebody"}

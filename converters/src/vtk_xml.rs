@@ -18,6 +18,10 @@ use std::path::Path;
 
 /// Bytes per compressed block (VTK's default is 32 KiB; any size reads back).
 const BLOCK: usize = 1 << 16;
+/// libdeflate's level: with the blocks on both cores, 1 wrote the phantom's true skin (300 k
+/// vertices) as `.vtp` in 0.058 s against 0.209 s at 6 (one core), the file no larger (5.7 MB;
+/// bench/export.rs).
+const LEVEL: i32 = 1;
 
 #[derive(Default)]
 struct Doc {
@@ -29,19 +33,34 @@ struct Doc {
 /// `bytes` as VTK's compressed appended block: the header (UInt64 count, block size, last
 /// block's size, each block's compressed size) and the zlib streams.
 fn compressed(bytes: &[u8]) -> Vec<u8> {
-    let mut z = libdeflater::Compressor::new(libdeflater::CompressionLvl::new(6).expect("level"));
+    use rayon::prelude::*;
     let chunks: Vec<&[u8]> = bytes.chunks(BLOCK).collect();
     let mut header: Vec<u64> = vec![
         chunks.len() as u64,
         BLOCK as u64,
         chunks.last().map_or(0, |c| c.len() as u64),
     ];
-    let mut body = Vec::new();
-    for c in &chunks {
-        let mut out = vec![0u8; z.zlib_compress_bound(c.len())];
-        let n = z.zlib_compress(c, &mut out).expect("bound is enough");
-        header.push(n as u64);
-        body.extend_from_slice(&out[..n]);
+    // blocks are independent streams: compressed on every core, in order
+    let streams: Vec<Vec<u8>> = chunks
+        .par_iter()
+        .map_init(
+            || {
+                libdeflater::Compressor::new(
+                    libdeflater::CompressionLvl::new(LEVEL).expect("level"),
+                )
+            },
+            |z, c| {
+                let mut out = vec![0u8; z.zlib_compress_bound(c.len())];
+                let n = z.zlib_compress(c, &mut out).expect("bound is enough");
+                out.truncate(n);
+                out
+            },
+        )
+        .collect();
+    let mut body = Vec::with_capacity(streams.iter().map(Vec::len).sum());
+    for s in &streams {
+        header.push(s.len() as u64);
+        body.extend_from_slice(s);
     }
     let mut v: Vec<u8> = header.iter().flat_map(|h| h.to_le_bytes()).collect();
     v.extend_from_slice(&body);
