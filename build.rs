@@ -8,7 +8,15 @@ fn main() {
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         .unwrap_or_else(|| "unknown".into());
     let dirty = std::process::Command::new("git")
-        .args(["status", "--porcelain", "--untracked-files=no"])
+        // --no-optional-locks: `git status` would otherwise refresh and rewrite .git/index (in
+        // a fresh clone every file is "racily clean"), which changes the file this script
+        // reruns on, so that the next cargo command rebuilt the crate
+        .args([
+            "--no-optional-locks",
+            "status",
+            "--porcelain",
+            "--untracked-files=no",
+        ])
         .output()
         .ok()
         .is_some_and(|o| o.status.success() && !o.stdout.is_empty());

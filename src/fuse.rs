@@ -876,13 +876,117 @@ pub fn fuse(views: &[View], p: &FuseParams) -> Result<Fused, String> {
 /// vertices into a membrane was tried: it domed a cut scan's flat top, which is how the
 /// anatomy fit tells where a scan ends.)
 pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
-    let n = f.blocks.map(|b| b * B);
-    let h = f.voxel as f32;
-    let far = 2.0 * h;
-    let mut field = vec![far; n[0] * n[1] * n[2]];
-    let at = |x: usize, y: usize, z: usize| x + n[0] * (y + n[1] * z);
+    // The field is +2h wherever no object voxel and no measured point is near, with no
+    // zero level there. It is computed on boxes of the grid: around each group of blocks
+    // holding object voxels or measured points (blocks two blocks apart or closer are one
+    // group: farther, no reach of the field — the points' ±2 voxels, the smoothing's 3 and
+    // its sweeps' neighbours — joins them), with a margin of 8 grid points past its
+    // blocks, clamped to the grid. Inside its box every value, sum and order is the whole
+    // grid's, so the largest component found in the boxes is the whole grid's, triangle
+    // for triangle; a leg fused at 1 mm takes its box of 9 million points instead of the
+    // grid's 1 000 million (stray points of the floor and the background spread the grid).
+    let full = f.blocks.map(|b| b * B);
+    let groups = block_groups(f, full);
+    let most = groups.first().map_or(0, |g| g.2);
+    let mut best: (Vec<[f32; 3]>, Vec<[u32; 3]>) = (Vec::new(), Vec::new());
+    // the groups that could hold the largest component (a quarter of the most points and
+    // blocks or more)
+    for (lo, hi, weight) in groups {
+        if weight * 4 < most {
+            break;
+        }
+        let lo = lo.map(|c| c.saturating_sub(8));
+        let hi = [0, 1, 2].map(|k| (hi[k] + 8).min(full[k]));
+        let m = mesh_in_box(f, full, lo, hi);
+        if m.1.len() > best.1.len() {
+            best = m;
+        }
+    }
+    best
+}
+
+/// The groups of blocks holding object voxels or measured points, blocks at most two
+/// apart (in x, y and z) in one group: each group's box of grid points (global indices,
+/// `lo..hi`, without margin) and weight (its measured points and object blocks), the
+/// heaviest first.
+fn block_groups(f: &Fused, full: [usize; 3]) -> Vec<([usize; 3], [usize; 3], usize)> {
+    let mut weight: HashMap<[i32; 3], usize> = HashMap::default();
     for (k, l) in &f.coarse {
         if *l == Label::Object {
+            *weight.entry(*k).or_insert(0) += 1;
+        }
+    }
+    for (k, ls) in &f.leaves {
+        if ls.iter().any(|&l| l == Label::Object as u8) {
+            *weight.entry(*k).or_insert(0) += 1;
+        }
+    }
+    for s in &f.surface {
+        if (0..3).all(|k| s.voxel[k] >= 0 && (s.voxel[k] as usize) < full[k]) {
+            *weight.entry(s.voxel.map(|c| c.div_euclid(B as i32))).or_insert(0) += 1;
+        }
+    }
+    let mut keys: Vec<[i32; 3]> = weight.keys().copied().collect();
+    keys.sort_unstable();
+    let mut seen: HashMap<[i32; 3], bool> = keys.iter().map(|k| (*k, false)).collect();
+    let mut groups = Vec::new();
+    for start in keys {
+        if seen[&start] {
+            continue;
+        }
+        seen.insert(start, true);
+        let (mut lo, mut hi, mut w) = (start, start, 0usize);
+        let mut stack = vec![start];
+        while let Some(k) = stack.pop() {
+            w += weight[&k];
+            for c in 0..3 {
+                lo[c] = lo[c].min(k[c]);
+                hi[c] = hi[c].max(k[c]);
+            }
+            for dz in -2..=2 {
+                for dy in -2..=2 {
+                    for dx in -2..=2 {
+                        let m = [k[0] + dx, k[1] + dy, k[2] + dz];
+                        if let Some(v) = seen.get_mut(&m) {
+                            if !*v {
+                                *v = true;
+                                stack.push(m);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let b = B as i32;
+        groups.push((
+            lo.map(|c| (c * b).max(0) as usize),
+            [0, 1, 2].map(|c| (((hi[c] + 1) * b) as usize).min(full[c])),
+            w,
+        ));
+    }
+    groups.sort_by_key(|g| std::cmp::Reverse(g.2));
+    groups
+}
+
+/// The fused surface's largest component over the box `lo..hi` of the grid of `full`
+/// points (see [`surface_mesh`]).
+fn mesh_in_box(
+    f: &Fused,
+    full: [usize; 3],
+    lo: [usize; 3],
+    hi: [usize; 3],
+) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    let h = f.voxel as f32;
+    let far = 2.0 * h;
+    let n = [0, 1, 2].map(|k| hi[k] - lo[k]);
+    log::debug!("surface mesh: the field on {n:?} of the grid's {full:?} points, from {lo:?}");
+    let mut field = vec![far; n[0] * n[1] * n[2]];
+    // a global grid point's index in the box (callers keep it inside)
+    let at = |x: usize, y: usize, z: usize| (x - lo[0]) + n[0] * ((y - lo[1]) + n[1] * (z - lo[2]));
+    // (blocks of other groups, outside the box, are not this box's)
+    let inside = |k: &[i32; 3]| (0..3).all(|c| k[c] >= 0 && k[c] as usize * B >= lo[c] && (k[c] as usize + 1) * B <= hi[c]);
+    for (k, l) in &f.coarse {
+        if *l == Label::Object && inside(k) {
             let k = k.map(|c| c as usize);
             for z in 0..B {
                 for y in 0..B {
@@ -894,6 +998,9 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
         }
     }
     for (k, ls) in &f.leaves {
+        if !inside(k) {
+            continue;
+        }
         let k = k.map(|c| c as usize);
         for z in 0..B {
             for y in 0..B {
@@ -911,8 +1018,8 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     let plane = n[0] * n[1];
     let mut by_z: Vec<Vec<u32>> = vec![Vec::new(); n[2]];
     for (j, s) in f.surface.iter().enumerate() {
-        if (0..n[2] as i32).contains(&s.voxel[2]) {
-            by_z[s.voxel[2] as usize].push(j as u32);
+        if (lo[2] as i32..hi[2] as i32).contains(&s.voxel[2]) {
+            by_z[s.voxel[2] as usize - lo[2]].push(j as u32);
         }
     }
     const SLAB: usize = 4;
@@ -924,10 +1031,11 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
         .zip(measured.par_chunks_mut(plane * SLAB))
         .enumerate()
         .for_each(|(c, (chunk, set))| {
-            let z0 = c * SLAB;
+            // the slab's planes, global z0..z1
+            let z0 = lo[2] + c * SLAB;
             let z1 = z0 + chunk.len() / plane;
-            let points: Vec<u32> = (z0.saturating_sub(2)..(z1 + 2).min(n[2]))
-                .flat_map(|z| by_z[z].iter().copied())
+            let points: Vec<u32> = (z0.saturating_sub(2).max(lo[2])..(z1 + 2).min(hi[2]))
+                .flat_map(|z| by_z[z - lo[2]].iter().copied())
                 .collect();
             // each grid point's offsets from the points within two voxels (in x, y, z)
             let around = |j: u32, visit: &mut dyn FnMut(usize, [f32; 3])| {
@@ -940,13 +1048,13 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
                     for dy in -2..=2i32 {
                         for dx in -2..=2i32 {
                             let v = [s.voxel[0] + dx, s.voxel[1] + dy, z];
-                            if (0..2).any(|k| v[k] < 0 || v[k] as usize >= n[k]) {
+                            if (0..2).any(|k| v[k] < lo[k] as i32 || v[k] as usize >= hi[k]) {
                                 continue;
                             }
                             let c = f.centre(v);
                             let d = [0, 1, 2].map(|k| (c[k] - s.point[k] as f64) as f32);
-                            let i =
-                                v[0] as usize + n[0] * (v[1] as usize + n[1] * (z as usize - z0));
+                            let i = (v[0] as usize - lo[0])
+                                + n[0] * ((v[1] as usize - lo[1]) + n[1] * (z as usize - z0));
                             visit(i, d);
                         }
                     }
@@ -988,7 +1096,7 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
         });
     // (the grid planes above the highest measured point keep the labels' terraces)
     let top = f.surface.iter().map(|s| s.voxel[2]).max().unwrap_or(-1);
-    smooth_unmeasured(&mut field, &measured, n, top);
+    smooth_unmeasured(&mut field, &measured, (lo, hi), full, top);
     // no zero level within SNAP of a grid point: the vertices of all the edges at such a
     // point would be one point, and their zero-area triangles outlast the remesher (the
     // smoothing's means hit exactly 0 where the labels split evenly: 12 such faces on a
@@ -1004,10 +1112,11 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
         h: f.voxel,
         dims: n,
     };
-    let (v, t) = crate::geometry::iso_surface(&grid, &field);
+    let (v, t) = crate::geometry::iso_surface_at(&grid, lo, &field);
     // the outer skin: the level set also rings small pockets of unlabelled voxels
     crate::geometry::largest_component(&v, &t)
 }
+
 
 /// The measured points' summed weight `Σ wᵢ` at which a grid point's field is held: a
 /// surface sampled once per voxel gives `Σ ≈ π e^{−d²/h²}`, so 1 holds the points within
@@ -1037,15 +1146,25 @@ const SMOOTH_SWEEPS: usize = 8;
 /// top from a rounded end (blurred, the reshaped foot cut at 150 mm kept 37 % of its top
 /// 6 mm flat against the 40 % it asks, and a foot cut there was fitted with a knee).
 /// Double-buffered over a fixed list, so the same field on any number of threads.
-fn smooth_unmeasured(field: &mut [f32], measured: &[bool], n: [usize; 3], top: i32) {
+fn smooth_unmeasured(
+    field: &mut [f32],
+    measured: &[bool],
+    (lo, hi): ([usize; 3], [usize; 3]),
+    full: [usize; 3],
+    top: i32,
+) {
+    // `field` is the box lo..hi of the grid of `full` points; indices below are the
+    // box's, coordinates the grid's
+    let n = [0, 1, 2].map(|k| hi[k] - lo[k]);
     let at = |x: usize, y: usize, z: usize| x + n[0] * (y + n[1] * z);
     let plane = n[0] * n[1];
+    let coords = |i: usize| (i % n[0], (i / n[0]) % n[1], i / plane);
     // the points next to a sign change along x, y or z with an unmeasured end
     let seeds: Vec<usize> = (0..field.len())
         .into_par_iter()
         .with_min_len(1 << 14)
         .filter(|&i| {
-            let (x, y, z) = (i % n[0], (i / n[0]) % n[1], i / plane);
+            let (x, y, z) = coords(i);
             let step =
                 |j: usize| (field[i] < 0.0) != (field[j] < 0.0) && !(measured[i] && measured[j]);
             (x + 1 < n[0] && step(i + 1))
@@ -1061,7 +1180,7 @@ fn smooth_unmeasured(field: &mut [f32], measured: &[bool], n: [usize; 3], top: i
     let r = SMOOTH_REACH as usize;
     let span = |c: usize, k: usize| c.saturating_sub(r)..=(c + r).min(n[k] - 1);
     for &i in &seeds {
-        let (x, y, z) = (i % n[0], (i / n[0]) % n[1], i / plane);
+        let (x, y, z) = coords(i);
         for c in span(z, 2) {
             for b in span(y, 1) {
                 near[at(0, b, c) + x.saturating_sub(r)..=at(0, b, c) + (x + r).min(n[0] - 1)]
@@ -1074,16 +1193,17 @@ fn smooth_unmeasured(field: &mut [f32], measured: &[bool], n: [usize; 3], top: i
         .into_par_iter()
         .with_min_len(1 << 14)
         .filter(|&i| {
-            let (x, y, z) = (i % n[0], (i / n[0]) % n[1], i / plane);
+            let (x, y, z) = coords(i);
+            let (x, y, z) = (x + lo[0], y + lo[1], z + lo[2]);
             near[i]
                 && !measured[i]
                 && (z as i64) + SMOOTH_REACH <= top as i64
                 && x > 0
                 && y > 0
                 && z > 0
-                && x + 1 < n[0]
-                && y + 1 < n[1]
-                && z + 1 < n[2]
+                && x + 1 < full[0]
+                && y + 1 < full[1]
+                && z + 1 < full[2]
         })
         .collect();
     let mut next = vec![0f32; free.len()];

@@ -13,6 +13,10 @@ use std::str::FromStr;
 
 /// gzip level of every chunked dataset (capture frames and large arrays).
 pub(crate) const GZIP_LEVEL: u8 = 4;
+/// The level of the chunks this crate compresses itself ([`Archive::write_prefiltered`],
+/// libdeflate): its level 1 on the simulator's noisy frames is within a few per cent of
+/// level 4's size at twice its speed.
+const PREFILTERED_LEVEL: i32 = 1;
 
 /// `bytes` (elements of `elem` bytes) as HDF5's shuffle filter lays them out: byte 0 of
 /// every element, then byte 1, ...
@@ -414,12 +418,15 @@ impl Archive {
                     let mut raw = part.to_vec();
                     raw.resize(full, 0);
                     let raw = shuffled(&raw, elem);
-                    let mut z = flate2::write::ZlibEncoder::new(
-                        Vec::with_capacity(raw.len() / 2),
-                        flate2::Compression::new(GZIP_LEVEL as u32),
+                    // libdeflate (a zlib stream, as HDF5's deflate filter reads it): about
+                    // twice zlib's speed at the same level
+                    let mut c = libdeflater::Compressor::new(
+                        libdeflater::CompressionLvl::new(PREFILTERED_LEVEL).expect("level"),
                     );
-                    std::io::Write::write_all(&mut z, &raw).expect("in-memory write");
-                    z.finish().expect("in-memory write")
+                    let mut z = vec![0u8; c.zlib_compress_bound(raw.len())];
+                    let n = c.zlib_compress(&raw, &mut z).expect("bound is enough");
+                    z.truncate(n);
+                    z
                 })
                 .collect();
             for (&i, c) in batch.iter().zip(&packed) {

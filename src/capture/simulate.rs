@@ -17,7 +17,7 @@
 //! comes from a counter-based generator keyed by the seed, so the result does not depend
 //! on the thread count.
 
-use super::{Axis, AxisLayout, Capture, CodeKind, FrameLayout, FrameRole, Frames};
+use super::{Axis, Capture, CodeKind, FrameLayout, FrameRole, Frames};
 use crate::rig::Station;
 use nalgebra::Vector3;
 use ndarray::Array3;
@@ -204,6 +204,40 @@ fn gauss_pair(seed: u64, pair: u64) -> (f64, f64) {
     }
 }
 
+/// The sensor noise's table: 2¹⁶ standard normal deviates ([`gauss_pair`]'s, seed 0),
+/// shifted and scaled to mean 0 and variance 1 exactly.
+fn noise_table() -> &'static [f64] {
+    static TABLE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let n = 1usize << 16;
+        let mut t: Vec<f64> = (0..n as u64 / 2)
+            .flat_map(|i| {
+                let (a, b) = gauss_pair(0, i);
+                [a, b]
+            })
+            .collect();
+        let mean = t.iter().sum::<f64>() / n as f64;
+        let sd = (t.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+        for x in t.iter_mut() {
+            *x = (*x - mean) / sd;
+        }
+        t
+    })
+}
+
+/// The noise of pixels 4k..4k+3 of a frame whose noise is keyed by `seed`: four 16-bit
+/// indices into [`noise_table`], the halves of one SplitMix64 output (the stream's
+/// `k`-th value, started at `seed`). Counter-based, so a pixel's noise depends on
+/// (seed, pixel) only, not on the thread that draws it; one hash per four pixels instead
+/// of a logarithm and a square root per two (a frame's noise was half the simulator's
+/// time).
+fn noise_hash(seed: u64, k: u64) -> u64 {
+    let mut z = seed.wrapping_add(k.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 /// 5-point Gauss–Hermite nodes and weights (for ∫ f(x) e^{−x²} dx, weights / √π).
 const GH: [(f64, f64); 5] = [
     (-2.020_182_870_456_086, 0.011_257_411_327_721),
@@ -212,6 +246,49 @@ const GH: [(f64, f64); 5] = [
     (0.958_572_464_613_819, 0.222_075_922_005_613),
     (2.020_182_870_456_086, 0.011_257_411_327_721),
 ];
+
+/// A camera's pixels as undistorted normalised coordinates (`Camera::normalize`, an
+/// iterative inversion of the distortion): the pixel centres, and with `fine` the 3 × 3
+/// sub-pixel grid (offsets −⅓, 0, ⅓) a printed board's albedo is averaged over. They
+/// depend on the camera alone, so a rig's simulator computes them once per station for
+/// all its captures (the board shots undistorted 9 points per pixel per capture, a
+/// quarter of the simulator's time).
+pub struct PixelRays {
+    cols: usize,
+    fine: bool,
+    n: Vec<[f64; 2]>,
+}
+
+impl PixelRays {
+    pub fn new(cam: &crate::rig::Camera, fine: bool) -> PixelRays {
+        let (rows, cols) = (cam.height as usize, cam.width as usize);
+        let m = if fine { 3 } else { 1 };
+        let n = (0..rows * m * cols * m)
+            .into_par_iter()
+            .map(|i| {
+                let (fy, fx) = (i / (cols * m), i % (cols * m));
+                let q = if fine {
+                    let (sx, sy) = ((fx % 3) as f64 - 1.0, (fy % 3) as f64 - 1.0);
+                    cam.normalize((fx / 3) as f64 + sx / 3.0, (fy / 3) as f64 + sy / 3.0)
+                } else {
+                    cam.normalize(fx as f64, fy as f64)
+                };
+                [q.x, q.y]
+            })
+            .collect();
+        PixelRays { cols, fine, n }
+    }
+
+    /// Pixel (x, y)'s point at sub-pixel offset (sx, sy) ∈ {−1, 0, 1}² thirds.
+    fn at(&self, x: usize, y: usize, sx: usize, sy: usize) -> Vector3<f64> {
+        let q = if self.fine {
+            self.n[(3 * y + sy) * 3 * self.cols + 3 * x + sx]
+        } else {
+            self.n[y * self.cols + x]
+        };
+        Vector3::new(q[0], q[1], 1.0)
+    }
+}
 
 /// Renders the frames of `layout` as seen by `station` (its `station_to_world` pose is
 /// where the camera is for this capture). `key` separates the noise of different
@@ -224,19 +301,39 @@ pub fn render(
     key: u64,
 ) -> Result<Capture, String> {
     station.check()?;
+    let rays = PixelRays::new(&station.camera, !scene.boards.is_empty());
+    render_with(scene, station, &rays, layout, p, key)
+}
+
+/// [`render`] with the camera's [`PixelRays`] computed beforehand (fine ones where the
+/// scene has boards).
+pub fn render_with(
+    scene: &Scene,
+    station: &Station,
+    rays: &PixelRays,
+    layout: &FrameLayout,
+    p: &SimParams,
+    key: u64,
+) -> Result<Capture, String> {
+    station.check()?;
     layout.check()?;
     let cam = &station.camera;
+    if rays.n.len() != cam.width as usize * cam.height as usize * if rays.fine { 9 } else { 1 }
+        || (!scene.boards.is_empty() && !rays.fine)
+    {
+        return Err("render: pixel rays of another camera, or without the sub-pixel grid a board needs".into());
+    }
     let (rows, cols) = (cam.height as usize, cam.width as usize);
     let w = station.station_to_world;
     let (rcp, tcp) = (station.cam_to_proj.r, station.cam_to_proj.t);
     let proj_c = w.apply(&(-(rcp.transpose() * tcp)));
     let lens = &station.projector.lens;
+    let clock = std::time::Instant::now();
     let geo: Vec<Px> = (0..rows * cols)
         .into_par_iter()
         .map(|i| {
             let (y, x) = (i / cols, i % cols);
-            let n = cam.normalize(x as f64, y as f64);
-            let dir = (w.r * Vector3::new(n.x, n.y, 1.0)).normalize();
+            let dir = (w.r * rays.at(x, y, 1, 1)).normalize();
             let none = Px {
                 base: 0.0,
                 lit: 0.0,
@@ -254,10 +351,9 @@ pub fn render(
             } else {
                 // printed squares, averaged over 3 × 3 sub-pixel rays on the hit's plane
                 let mut acc = 0.0;
-                for sy in [-1.0, 0.0, 1.0] {
-                    for sx in [-1.0, 0.0, 1.0] {
-                        let m = cam.normalize(x as f64 + sx / 3.0, y as f64 + sy / 3.0);
-                        let d2 = (w.r * Vector3::new(m.x, m.y, 1.0)).normalize();
+                for sy in 0..3 {
+                    for sx in 0..3 {
+                        let d2 = (w.r * rays.at(x, y, sx, sy)).normalize();
                         let den = d2.dot(&nrm);
                         let q = if den.abs() > 1e-9 {
                             w.t + d2 * ((x_w - w.t).dot(&nrm) / den)
@@ -302,6 +398,7 @@ pub fn render(
             }
         })
         .collect();
+    let geometry_s = clock.elapsed().as_secs_f64();
     let roles = layout.roles();
     let max = 255.0f32;
     // per lit pixel and coded axis, the stripe code (as transmitted: Gray or binary) at
@@ -315,81 +412,97 @@ pub fn render(
         vec![(0.0, 1.0)]
     };
     let nn = nodes.len();
-    let codes_at = |a: &AxisLayout, x: f64, out: &mut [u32]| {
-        for (o, &(dx, _)) in out.iter_mut().zip(&nodes) {
-            *o = {
-                let pixel = (x + dx + 0.5).floor();
-                if pixel < 0.0 || pixel >= a.resolution as f64 {
-                    *o = OUT;
-                    continue;
-                }
-                let code = ((pixel as i64 - a.offset as i64).max(0) / a.step as i64) as u32;
-                if a.code == CodeKind::Gray {
-                    code ^ (code >> 1)
-                } else {
-                    code
-                }
-            };
-        }
-    };
-    let axis_codes: Vec<(Axis, Vec<u32>)> = layout
+    // A pixel's blurred bit is Σₖ wₖ·bitₖ over the nodes, so it is one of 2^nn sums, fixed
+    // by which nodes' codes have the bit set (nn ≤ 5: a byte). Each lit pixel keeps that
+    // mask per coded bit, computed once for the stack; a frame then looks its value up
+    // (the pattern's and the inverse's as f32, as the pixel takes them).
+    let table: Vec<f64> = (0..1usize << nn)
+        .map(|m| {
+            nodes
+                .iter()
+                .enumerate()
+                .map(|(k, &(_, w))| w * ((m >> k) & 1) as f64)
+                .sum()
+        })
+        .collect();
+    let pattern_lut: Vec<f32> = table.iter().map(|&v| v as f32).collect();
+    let inverse_lut: Vec<f32> = table.iter().map(|&v| (1.0 - v) as f32).collect();
+    // (axis, per bit the masks of every pixel; 0 where unlit or every node is off the
+    // pattern)
+    let masks: Vec<(Axis, Vec<Vec<u8>>)> = layout
         .axes
         .iter()
         .map(|a| {
-            let mut c = vec![OUT; geo.len() * nn];
-            c.par_chunks_mut(nn)
+            let bits = a.bits as usize;
+            // pixel-major first (each pixel's codes once), then one row per bit
+            let mut flat = vec![0u8; geo.len() * bits];
+            flat.par_chunks_mut(bits)
                 .zip(geo.par_iter())
                 .for_each(|(out, g)| {
-                    if g.lit > 0.0 {
-                        let x = if a.axis == Axis::Column { g.u } else { g.v };
-                        codes_at(a, x as f64, out);
+                    if g.lit <= 0.0 {
+                        return;
+                    }
+                    let x = (if a.axis == Axis::Column { g.u } else { g.v }) as f64;
+                    let mut codes = [OUT; 5];
+                    for (c, &(dx, _)) in codes.iter_mut().zip(&nodes) {
+                        let pixel = (x + dx + 0.5).floor();
+                        if pixel >= 0.0 && pixel < a.resolution as f64 {
+                            let code =
+                                ((pixel as i64 - a.offset as i64).max(0) / a.step as i64) as u32;
+                            *c = if a.code == CodeKind::Gray {
+                                code ^ (code >> 1)
+                            } else {
+                                code
+                            };
+                        }
+                    }
+                    for (bit, o) in out.iter_mut().enumerate() {
+                        let shift = a.bits - 1 - bit as u32;
+                        for (k, &c) in codes[..nn].iter().enumerate() {
+                            if c != OUT && (c >> shift) & 1 == 1 {
+                                *o |= 1 << k;
+                            }
+                        }
                     }
                 });
-            (a.axis, c)
+            let per_bit: Vec<Vec<u8>> = (0..bits)
+                .into_par_iter()
+                .map(|bit| flat.iter().skip(bit).step_by(bits).copied().collect())
+                .collect();
+            (a.axis, per_bit)
         })
         .collect();
     let frames: Vec<Vec<u8>> = roles
         .par_iter()
         .enumerate()
         .map(|(f, role)| {
-            let bit_value = |i: usize, axis: Axis, bit: u32| -> f64 {
-                let a = layout.axis(axis).expect("role from layout");
-                let shift = a.bits - 1 - bit;
-                let (_, codes) = axis_codes
+            let lookup = |axis: Axis, bit: u32, lut: &[f32]| -> Vec<f32> {
+                let (_, per_bit) = masks
                     .iter()
                     .find(|(x, _)| *x == axis)
                     .expect("role from layout");
-                codes[i * nn..(i + 1) * nn]
-                    .iter()
-                    .zip(&nodes)
-                    .map(|(&c, &(_, w))| {
-                        if c == OUT {
-                            0.0
+                geo.iter()
+                    .zip(&per_bit[bit as usize])
+                    .map(|(g, &m)| {
+                        if g.lit > 0.0 {
+                            g.base + g.lit * lut[m as usize]
                         } else {
-                            w * ((c >> shift) & 1) as f64
+                            g.base
                         }
                     })
-                    .sum()
+                    .collect()
             };
-            let pattern = |i: usize| -> f64 {
-                match *role {
-                    FrameRole::White => 1.0,
-                    FrameRole::Black | FrameRole::Unused => 0.0,
-                    FrameRole::Pattern { axis, bit } => bit_value(i, axis, bit),
-                    FrameRole::Inverse { axis, bit } => 1.0 - bit_value(i, axis, bit),
-                }
+            let constant = |v: f32| -> Vec<f32> {
+                geo.iter()
+                    .map(|g| if g.lit > 0.0 { g.base + g.lit * v } else { g.base })
+                    .collect()
             };
-            let mut img: Vec<f32> = geo
-                .iter()
-                .enumerate()
-                .map(|(i, g)| {
-                    if g.lit > 0.0 {
-                        g.base + g.lit * pattern(i) as f32
-                    } else {
-                        g.base
-                    }
-                })
-                .collect();
+            let mut img: Vec<f32> = match *role {
+                FrameRole::White => constant(1.0),
+                FrameRole::Black | FrameRole::Unused => constant(0.0),
+                FrameRole::Pattern { axis, bit } => lookup(axis, bit, &pattern_lut),
+                FrameRole::Inverse { axis, bit } => lookup(axis, bit, &inverse_lut),
+            };
             // a camera image is a grid of one z slice, spacing one pixel
             let grid = crate::geometry::Grid {
                 origin: [0.0; 3],
@@ -401,22 +514,40 @@ pub fn render(
                 ^ key.wrapping_mul(0xA24B_AED4_963E_E407)
                 ^ (f as u64).wrapping_mul(0x9FB2_1C65_1E98_DF25);
             let mut out = vec![0u8; img.len()];
-            for (k, (o, v)) in out.chunks_mut(2).zip(img.chunks(2)).enumerate() {
-                let (g0, g1) = gauss_pair(seed, k as u64);
-                for (j, (oo, &vv)) in o.iter_mut().zip(v).enumerate() {
-                    let g = if j == 0 { g0 } else { g1 };
-                    // round half up (as `round` for the positive values kept), saturating
-                    let x = vv as f64 + p.noise * g;
-                    *oo = if x > 0.0 {
-                        (x + 0.5).min(max as f64) as u8
-                    } else {
-                        0
-                    };
+            let table = noise_table();
+            let noise = p.noise;
+            // round half up (as `round` for the positive values kept), saturating
+            let quantise = |v: f32, g: f64| -> u8 {
+                let x = v as f64 + noise * g;
+                if x > 0.0 {
+                    (x + 0.5).min(max as f64) as u8
+                } else {
+                    0
                 }
+            };
+            let mut o4 = out.chunks_exact_mut(4);
+            let mut v4 = img.chunks_exact(4);
+            for (k, (o, v)) in (&mut o4).zip(&mut v4).enumerate() {
+                let h = noise_hash(seed, k as u64);
+                for j in 0..4 {
+                    o[j] = quantise(v[j], table[((h >> (16 * j)) & 0xFFFF) as usize]);
+                }
+            }
+            let k = img.len() / 4;
+            let h = noise_hash(seed, k as u64);
+            for (j, (o, &v)) in o4.into_remainder().iter_mut().zip(v4.remainder()).enumerate() {
+                *o = quantise(v, table[((h >> (16 * j)) & 0xFFFF) as usize]);
             }
             out
         })
         .collect();
+    log::debug!(
+        "simulate: {} × {} pixels, geometry {geometry_s:.2} s, {} frames {:.2} s",
+        cols,
+        rows,
+        roles.len(),
+        clock.elapsed().as_secs_f64() - geometry_s
+    );
     let mut data = Vec::with_capacity(frames.len() * rows * cols);
     for f in frames {
         data.extend_from_slice(&f);
@@ -502,5 +633,36 @@ mod tests {
         );
         assert_eq!(gauss_pair(7, 12345), gauss_pair(7, 12345));
         assert_ne!(gauss_pair(7, 12345), gauss_pair(8, 12345));
+    }
+
+    /// A frame's noise as the simulator draws it (the table through the counter hash):
+    /// mean, variance, fourth moment and tails of 400 000 pixels within a few standard
+    /// errors of N(0, 1)'s; neighbours (within a hash's four and across hashes) and the
+    /// same pixel in two frames uncorrelated; the same (seed, pixel) the same deviate.
+    #[test]
+    fn frame_noise_is_standard_normal_and_uncorrelated() {
+        use super::{noise_hash, noise_table};
+        let t = noise_table();
+        let draw = |seed: u64, i: usize| t[((noise_hash(seed, (i / 4) as u64) >> (16 * (i % 4))) & 0xFFFF) as usize];
+        let n = 400_000usize;
+        let a: Vec<f64> = (0..n).map(|i| draw(11, i)).collect();
+        let b: Vec<f64> = (0..n).map(|i| draw(12, i)).collect();
+        let k = n as f64;
+        let mean = a.iter().sum::<f64>() / k;
+        let var = a.iter().map(|x| x * x).sum::<f64>() / k;
+        let kurt = a.iter().map(|x| x.powi(4)).sum::<f64>() / k;
+        assert!(mean.abs() < 4.0 / k.sqrt(), "mean {mean}");
+        assert!((var - 1.0).abs() < 4.0 * (2.0 / k).sqrt(), "variance {var}");
+        assert!((kurt - 3.0).abs() < 4.0 * (96.0 / k).sqrt(), "fourth moment {kurt}");
+        let p3 = a.iter().filter(|x| x.abs() > 3.0).count() as f64 / k;
+        assert!((p3 - 0.0027).abs() < 4.0 * (0.0027f64 * 0.9973 / k).sqrt(), "{p3}");
+        let corr = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>() / x.len() as f64;
+        let lim = 4.0 / k.sqrt();
+        for lag in [1usize, 2, 3, 4, 5, 1280] {
+            let c = corr(&a[..n - lag], &a[lag..]);
+            assert!(c.abs() < lim, "lag {lag}: {c}");
+        }
+        assert!(corr(&a, &b).abs() < lim, "two frames");
+        assert_eq!(draw(11, 777), a[777]);
     }
 }

@@ -237,18 +237,34 @@ pub fn gaussian_blur(grid: &Grid, field: &mut [f32], sigma: f64) {
     let clamp = |t: usize, j: usize, n: usize| {
         (t as isize + j as isize - r).clamp(0, n as isize - 1) as usize
     };
+    let mut src = vec![0.0f32; field.len()];
     if nx > 1 {
-        let src = field.to_vec();
+        src.copy_from_slice(field);
+        let inner = (r as usize).min(nx)..nx.saturating_sub(r as usize);
         field
             .par_chunks_mut(nx)
             .zip(src.par_chunks(nx))
             .for_each(|(out, line)| {
-                for (t, o) in out.iter_mut().enumerate() {
+                // away from the borders the taps run over contiguous memory, one weight at
+                // a time over the whole run (each output's sum in the same order as at the
+                // borders: j ascending from 0)
+                if !inner.is_empty() {
+                    let run = &mut out[inner.clone()];
+                    let len = run.len();
+                    run.fill(0.0);
+                    for (j, w) in k.iter().enumerate() {
+                        let from = inner.start + j - r as usize;
+                        for (o, v) in run.iter_mut().zip(&line[from..from + len]) {
+                            *o += w * v;
+                        }
+                    }
+                }
+                for t in (0..nx).filter(|t| !inner.contains(t)) {
                     let mut acc = 0.0f32;
                     for (j, w) in k.iter().enumerate() {
                         acc += w * line[clamp(t, j, nx)];
                     }
-                    *o = acc;
+                    out[t] = acc;
                 }
             });
     }
@@ -256,7 +272,7 @@ pub fn gaussian_blur(grid: &Grid, field: &mut [f32], sigma: f64) {
         if n == 1 {
             continue; // a flat axis (an image): nothing to blur
         }
-        let src = field.to_vec();
+        src.copy_from_slice(field);
         field
             .par_chunks_mut(stride)
             .enumerate()
@@ -345,11 +361,22 @@ pub fn largest_component(
 /// Freudenthal split of every cell, so neighbouring cells agree and the surface is
 /// watertight and manifold; triangles face the positive side.
 pub fn iso_surface(grid: &Grid, field: &[f32]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    iso_surface_at(grid, [0; 3], field)
+}
+
+/// [`iso_surface`] of a box of a larger grid: `field` holds the `grid.dims` points from
+/// the grid's point `offset` on (positions `grid.point` of the offset indices, the same
+/// as over the whole grid).
+pub fn iso_surface_at(
+    grid: &Grid,
+    offset: [usize; 3],
+    field: &[f32],
+) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     let [nx, ny, nz] = grid.dims;
     let idx = |i: usize, j: usize, k: usize| i + nx * (j + ny * k);
     let pos_of = |v: usize| {
         let (i, j, k) = (v % nx, (v / nx) % ny, v / (nx * ny));
-        grid.point(i, j, k)
+        grid.point(i + offset[0], j + offset[1], k + offset[2])
     };
     // the six tetrahedra of the Freudenthal split: paths along permuted axes
     const PERMS: [[usize; 3]; 6] = [

@@ -47,7 +47,7 @@ pub struct Request {
 
 /// `rangebody simulate`: a subject mesh in a ring of stations, rendered.
 pub fn simulate(args: &Request, q: bool) -> Result<String> {
-    use crate::capture::simulate::{render, Scene, SimParams};
+    use crate::capture::simulate::{render_with, PixelRays, Scene, SimParams};
     use crate::rig::{ring, RigDesign};
     if args.stations == 0 || args.positions == 0 {
         return Err(Error::Param(
@@ -241,67 +241,92 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
             a.write_truth_landmarks(&ph.landmarks)?;
             a.set_str("/", "attribution", &ph.attribution)?;
         }
-        for (si, st) in stations.iter().enumerate() {
-            let mut st = st.clone();
+        let station = |si: usize| {
+            let mut st = stations[si].clone();
             if args.row_code {
                 st.projector.coded.row = true;
             }
+            st
+        };
+        for si in 0..stations.len() {
+            let st = station(si);
             a.write_station(&st, Some("rangebody simulate"))?;
             a.write_truth_station(&st)?;
+        }
+        // every capture in order: (station, capture name, stage position, scene, noise key,
+        // calibration shot)
+        let mut jobs: Vec<(usize, String, String, &Scene, u64, bool)> = Vec::new();
+        for si in 0..stations.len() {
             for pi in 0..args.positions {
                 let pos = format!("pos{pi}");
-                let cap = render(
-                    &scene,
-                    &st.at_position(&pos),
-                    &layout,
-                    &params,
-                    (si * 1000 + pi) as u64,
-                )
-                .map_err(Error::Param)?;
-                a.write_capture(&st.name, &pos, &cap, "rangebody simulate")?;
-                a.record_provenance(
-                    "simulate",
-                    &format!("captures/{}/{pos}", st.name),
-                    serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "crop": args.crop, "warp": args.warp.map(|w| w.to_string()), "rig": design, "render": params, "floor": floor}),
-                    &[],
-                    None,
-                )?;
-                pb.inc(1);
+                jobs.push((si, pos.clone(), pos, &scene, (si * 1000 + pi) as u64, false));
             }
         }
         if let Some(plan) = &plan {
-            let reference = serde_json::to_string(&plan.reference).expect("json");
             for (k, shot) in plan.shots.iter().enumerate() {
-                let mut st = stations[shot.station].clone();
-                if args.row_code {
-                    st.projector.coded.row = true;
-                }
-                let cap = render(
+                jobs.push((
+                    shot.station,
+                    shot.name.clone(),
+                    shot.stage_position.clone(),
                     &plan.scenes[shot.scene],
-                    &st.at_position(&shot.stage_position),
-                    &layout,
-                    &params,
                     (500_000 + k) as u64,
-                )
-                .map_err(Error::Param)?;
-                a.write_capture(&st.name, &shot.name, &cap, "rangebody simulate")?;
-                a.mark_calibration_capture(&st.name, &shot.name)?;
-                a.set_calibration_info(
-                    &st.name,
-                    &shot.name,
-                    &shot.stage_position,
-                    Some(&reference),
-                )?;
-                a.record_provenance(
-                    "simulate",
-                    &format!("captures/{}/{}", st.name, shot.name),
-                    serde_json::json!({"calibration": plan.reference.name, "stage_position": shot.stage_position, "rig": design, "render": params}),
-                    &[],
-                    None,
-                )?;
-                pb.inc(1);
+                    true,
+                ));
             }
         }
+        // a station's captures together: its pixel rays are computed once for them all
+        jobs.sort_by_key(|j| j.0);
+        let reference = plan
+            .as_ref()
+            .map(|p| serde_json::to_string(&p.reference).expect("json"));
+        // one thread renders (on the pool) while this one writes the capture before
+        // (HDF5 writes on one thread): a capture is rendered while its predecessor is stored
+        std::thread::scope(|scope| -> Result<()> {
+            let (tx, rx) = std::sync::mpsc::sync_channel(1);
+            let jobs = &jobs;
+            let renderer = scope.spawn(move || {
+                let mut rays: Option<(usize, PixelRays)> = None;
+                for (si, _, stage_position, scene, key, _) in jobs {
+                    let st = station(*si).at_position(stage_position);
+                    if rays.as_ref().is_none_or(|r| r.0 != *si) {
+                        let fine = jobs.iter().any(|j| j.0 == *si && !j.3.boards.is_empty());
+                        rays = Some((*si, PixelRays::new(&st.camera, fine)));
+                    }
+                    let r = &rays.as_ref().expect("set above").1;
+                    let cap = render_with(scene, &st, r, &layout, &params, *key);
+                    let failed = cap.is_err();
+                    if tx.send(cap).is_err() || failed {
+                        break;
+                    }
+                }
+            });
+            for (si, name, stage_position, _, _, calibration) in jobs {
+                let Ok(cap) = rx.recv() else { break };
+                let cap = cap.map_err(Error::Param)?;
+                let st = &stations[*si];
+                let clock = std::time::Instant::now();
+                a.write_capture(&st.name, name, &cap, "rangebody simulate")?;
+                drop(cap);
+                let group = format!("captures/{}/{name}", st.name);
+                let what = if *calibration {
+                    a.mark_calibration_capture(&st.name, name)?;
+                    a.set_calibration_info(&st.name, name, stage_position, reference.as_deref())?;
+                    let plan = plan.as_ref().expect("calibration shots come from the plan");
+                    serde_json::json!({"calibration": plan.reference.name, "stage_position": stage_position, "rig": design, "render": params})
+                } else {
+                    serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "crop": args.crop, "warp": args.warp.map(|w| w.to_string()), "rig": design, "render": params, "floor": floor})
+                };
+                a.record_provenance("simulate", &group, what, &[], None)?;
+                log::debug!(
+                    "simulate: {group} written in {:.2} s",
+                    clock.elapsed().as_secs_f64()
+                );
+                pb.inc(1);
+            }
+            drop(rx);
+            renderer.join().expect("the renderer does not panic");
+            Ok(())
+        })?;
         // the truth and the designed rig are the simulator's outputs too
         let what = serde_json::json!({"subject": source, "subject_scale": args.subject_scale, "up": args.up, "crop": args.crop, "warp": args.warp.map(|w| w.to_string()), "rig": design, "floor": floor});
         a.record_provenance("simulate", "truth", what.clone(), &[], None)?;
