@@ -923,7 +923,9 @@ fn block_groups(f: &Fused, full: [usize; 3]) -> Vec<([usize; 3], [usize; 3], usi
     }
     for s in &f.surface {
         if (0..3).all(|k| s.voxel[k] >= 0 && (s.voxel[k] as usize) < full[k]) {
-            *weight.entry(s.voxel.map(|c| c.div_euclid(B as i32))).or_insert(0) += 1;
+            *weight
+                .entry(s.voxel.map(|c| c.div_euclid(B as i32)))
+                .or_insert(0) += 1;
         }
     }
     let mut keys: Vec<[i32; 3]> = weight.keys().copied().collect();
@@ -984,7 +986,9 @@ fn mesh_in_box(
     // a global grid point's index in the box (callers keep it inside)
     let at = |x: usize, y: usize, z: usize| (x - lo[0]) + n[0] * ((y - lo[1]) + n[1] * (z - lo[2]));
     // (blocks of other groups, outside the box, are not this box's)
-    let inside = |k: &[i32; 3]| (0..3).all(|c| k[c] >= 0 && k[c] as usize * B >= lo[c] && (k[c] as usize + 1) * B <= hi[c]);
+    let inside = |k: &[i32; 3]| {
+        (0..3).all(|c| k[c] >= 0 && k[c] as usize * B >= lo[c] && (k[c] as usize + 1) * B <= hi[c])
+    };
     for (k, l) in &f.coarse {
         if *l == Label::Object && inside(k) {
             let k = k.map(|c| c as usize);
@@ -1116,7 +1120,6 @@ fn mesh_in_box(
     // the outer skin: the level set also rings small pockets of unlabelled voxels
     crate::geometry::largest_component(&v, &t)
 }
-
 
 /// The measured points' summed weight `Σ wᵢ` at which a grid point's field is held: a
 /// surface sampled once per voxel gives `Σ ≈ π e^{−d²/h²}`, so 1 holds the points within

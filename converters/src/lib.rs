@@ -13,6 +13,7 @@
 //! | [`vtk_xml`]   | VTK XML (`.vtp`, `.vtu`, `.vti`)| —   | yes   |
 //! | [`vtkhdf`]    | VTKHDF (ImageData, PolyData, UnstructuredGrid) | — | yes |
 
+pub mod h5chunks;
 pub mod obj;
 pub mod ply;
 pub mod stl;

@@ -35,36 +35,48 @@ fn fixed_ascii(g: &hdf5::Group, name: &str, s: &str) -> hdf5::Result<()> {
     }
 }
 
-/// Writes a dataset of `shape` from `values`, compressed when large enough to chunk.
+/// Writes a dataset of `shape` from `values`, compressed when large enough to chunk
+/// (shuffle + deflate, the chunks compressed on the pool: [`crate::h5chunks`]).
 fn put_values(g: &hdf5::Group, name: &str, values: &Values, shape: &[usize]) -> hdf5::Result<()> {
-    macro_rules! go {
-        ($v:expr) => {{
-            let arr = ndarray::ArrayView::from_shape(ndarray::IxDyn(shape), &$v[..])
-                .map_err(|e| hdf5::Error::from(e.to_string()))?;
-            let b = g.new_dataset_builder();
-            if $v.len() >= 1024 {
-                let mut chunk = shape.to_vec();
+    fn put<T: hdf5::H5Type + Copy>(
+        g: &hdf5::Group,
+        name: &str,
+        v: &[T],
+        shape: &[usize],
+    ) -> hdf5::Result<()> {
+        let arr = ndarray::ArrayView::from_shape(ndarray::IxDyn(shape), v)
+            .map_err(|e| hdf5::Error::from(e.to_string()))?;
+        let bytes = crate::h5chunks::number_bytes(v);
+        match bytes {
+            Some(bytes) if v.len() >= 1024 => {
                 // about 1 Mi elements a chunk, along the first axis
                 let row: usize = shape[1..].iter().product::<usize>().max(1);
+                let mut chunk = shape.to_vec();
                 chunk[0] = (1usize << 20).div_ceil(row).clamp(1, shape[0].max(1));
-                b.with_data(&arr)
-                    .chunk(chunk)
+                let ds = g
+                    .new_dataset::<T>()
+                    .shape(shape)
+                    .chunk(chunk.clone())
                     .shuffle()
                     .deflate(4)
                     .create(name)?;
-            } else {
-                b.with_data(&arr).create(name)?;
+                let elem = std::mem::size_of::<T>();
+                crate::h5chunks::write_deflated_chunks(&ds, bytes, elem, chunk[0], row * elem, 4)
+                    .map_err(|e| hdf5::Error::from(format!("{name}: {e}")))
             }
-            Ok(())
-        }};
+            _ => {
+                g.new_dataset_builder().with_data(&arr).create(name)?;
+                Ok(())
+            }
+        }
     }
     match values {
-        Values::F32(v) => go!(v),
-        Values::F64(v) => go!(v),
-        Values::U8(v) => go!(v),
-        Values::U16(v) => go!(v),
-        Values::I32(v) => go!(v),
-        Values::U32(v) => go!(v),
+        Values::F32(v) => put(g, name, v, shape),
+        Values::F64(v) => put(g, name, v, shape),
+        Values::U8(v) => put(g, name, v, shape),
+        Values::U16(v) => put(g, name, v, shape),
+        Values::I32(v) => put(g, name, v, shape),
+        Values::U32(v) => put(g, name, v, shape),
     }
 }
 

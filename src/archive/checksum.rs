@@ -299,7 +299,7 @@ impl Archive {
 #[cfg(test)]
 mod tests {
     use super::unshuffle;
-    use crate::archive::codec::shuffled;
+    use converters::h5chunks::shuffled;
 
     /// Undoing the shuffle gives back the elements, for every element size we store.
     #[test]

@@ -18,38 +18,7 @@ pub(crate) const GZIP_LEVEL: u8 = 4;
 /// level 4's size at twice its speed.
 const PREFILTERED_LEVEL: i32 = 1;
 
-/// `bytes` (elements of `elem` bytes) as HDF5's shuffle filter lays them out: byte 0 of
-/// every element, then byte 1, ...
-pub(crate) fn shuffled(bytes: &[u8], elem: usize) -> Vec<u8> {
-    if elem == 1 {
-        return bytes.to_vec();
-    }
-    let n = bytes.len() / elem;
-    let mut out = vec![0u8; bytes.len()];
-    for (i, e) in bytes.chunks_exact(elem).enumerate() {
-        for (j, &b) in e.iter().enumerate() {
-            out[j * n + i] = b;
-        }
-    }
-    out
-}
-
-/// The little-endian bytes of a slice of plain numbers (`None` for any other type).
-pub(crate) fn number_bytes<T: H5Type>(v: &[T]) -> Option<&[u8]> {
-    let numeric = matches!(
-        T::type_descriptor(),
-        TypeDescriptor::Integer(_) | TypeDescriptor::Unsigned(_) | TypeDescriptor::Float(_)
-    );
-    if !numeric
-        || !cfg!(target_endian = "little")
-        || T::type_descriptor().size() != std::mem::size_of::<T>()
-    {
-        return None;
-    }
-    // SAFETY: T is a primitive integer or float (no padding, every byte initialised);
-    // the slice covers exactly the elements' bytes.
-    Some(unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<u8>(), std::mem::size_of_val(v)) })
-}
+pub(crate) use converters::h5chunks::number_bytes;
 
 /// The schema's dtype name of a dataset.
 pub(crate) fn dtype_name(ds: &hdf5::Dataset) -> String {
@@ -405,50 +374,15 @@ impl Archive {
         chunk_rows: usize,
         row_bytes: usize,
     ) -> Result<()> {
-        use rayon::prelude::*;
-        let full = chunk_rows * row_bytes;
-        let n = bytes.len().div_ceil(full.max(1));
-        let rank = ds.ndim();
-        // batches bound the memory held by compressed chunks
-        for batch in (0..n).collect::<Vec<_>>().chunks(8) {
-            let packed: Vec<Vec<u8>> = batch
-                .par_iter()
-                .map(|&i| {
-                    let part = &bytes[i * full..((i + 1) * full).min(bytes.len())];
-                    let mut raw = part.to_vec();
-                    raw.resize(full, 0);
-                    let raw = shuffled(&raw, elem);
-                    // libdeflate (a zlib stream, as HDF5's deflate filter reads it): about
-                    // twice zlib's speed at the same level
-                    let mut c = libdeflater::Compressor::new(
-                        libdeflater::CompressionLvl::new(PREFILTERED_LEVEL).expect("level"),
-                    );
-                    let mut z = vec![0u8; c.zlib_compress_bound(raw.len())];
-                    let n = c.zlib_compress(&raw, &mut z).expect("bound is enough");
-                    z.truncate(n);
-                    z
-                })
-                .collect();
-            for (&i, c) in batch.iter().zip(&packed) {
-                let mut offset = vec![0 as hdf5_metno_sys::h5::hsize_t; rank];
-                offset[0] = (i * chunk_rows) as u64;
-                let rc = hdf5::sync::sync(|| unsafe {
-                    // SAFETY: ds is an open dataset of this file; `offset` has its rank;
-                    // `c` outlives the call.
-                    hdf5_metno_sys::h5d::H5Dwrite_chunk(
-                        ds.id(),
-                        hdf5_metno_sys::h5p::H5P_DEFAULT,
-                        0,
-                        offset.as_ptr(),
-                        c.len(),
-                        c.as_ptr().cast(),
-                    )
-                });
-                if rc < 0 {
-                    return Err(self.err(path, format!("writing chunk {i} failed")));
-                }
-            }
-        }
+        converters::h5chunks::write_deflated_chunks(
+            ds,
+            bytes,
+            elem,
+            chunk_rows,
+            row_bytes,
+            PREFILTERED_LEVEL,
+        )
+        .map_err(|m| self.err(path, m))?;
         Ok(())
     }
 }

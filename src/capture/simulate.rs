@@ -321,7 +321,10 @@ pub fn render_with(
     if rays.n.len() != cam.width as usize * cam.height as usize * if rays.fine { 9 } else { 1 }
         || (!scene.boards.is_empty() && !rays.fine)
     {
-        return Err("render: pixel rays of another camera, or without the sub-pixel grid a board needs".into());
+        return Err(
+            "render: pixel rays of another camera, or without the sub-pixel grid a board needs"
+                .into(),
+        );
     }
     let (rows, cols) = (cam.height as usize, cam.width as usize);
     let w = station.station_to_world;
@@ -494,7 +497,13 @@ pub fn render_with(
             };
             let constant = |v: f32| -> Vec<f32> {
                 geo.iter()
-                    .map(|g| if g.lit > 0.0 { g.base + g.lit * v } else { g.base })
+                    .map(|g| {
+                        if g.lit > 0.0 {
+                            g.base + g.lit * v
+                        } else {
+                            g.base
+                        }
+                    })
                     .collect()
             };
             let mut img: Vec<f32> = match *role {
@@ -535,7 +544,12 @@ pub fn render_with(
             }
             let k = img.len() / 4;
             let h = noise_hash(seed, k as u64);
-            for (j, (o, &v)) in o4.into_remainder().iter_mut().zip(v4.remainder()).enumerate() {
+            for (j, (o, &v)) in o4
+                .into_remainder()
+                .iter_mut()
+                .zip(v4.remainder())
+                .enumerate()
+            {
                 *o = quantise(v, table[((h >> (16 * j)) & 0xFFFF) as usize]);
             }
             out
@@ -643,7 +657,9 @@ mod tests {
     fn frame_noise_is_standard_normal_and_uncorrelated() {
         use super::{noise_hash, noise_table};
         let t = noise_table();
-        let draw = |seed: u64, i: usize| t[((noise_hash(seed, (i / 4) as u64) >> (16 * (i % 4))) & 0xFFFF) as usize];
+        let draw = |seed: u64, i: usize| {
+            t[((noise_hash(seed, (i / 4) as u64) >> (16 * (i % 4))) & 0xFFFF) as usize]
+        };
         let n = 400_000usize;
         let a: Vec<f64> = (0..n).map(|i| draw(11, i)).collect();
         let b: Vec<f64> = (0..n).map(|i| draw(12, i)).collect();
@@ -653,10 +669,18 @@ mod tests {
         let kurt = a.iter().map(|x| x.powi(4)).sum::<f64>() / k;
         assert!(mean.abs() < 4.0 / k.sqrt(), "mean {mean}");
         assert!((var - 1.0).abs() < 4.0 * (2.0 / k).sqrt(), "variance {var}");
-        assert!((kurt - 3.0).abs() < 4.0 * (96.0 / k).sqrt(), "fourth moment {kurt}");
+        assert!(
+            (kurt - 3.0).abs() < 4.0 * (96.0 / k).sqrt(),
+            "fourth moment {kurt}"
+        );
         let p3 = a.iter().filter(|x| x.abs() > 3.0).count() as f64 / k;
-        assert!((p3 - 0.0027).abs() < 4.0 * (0.0027f64 * 0.9973 / k).sqrt(), "{p3}");
-        let corr = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>() / x.len() as f64;
+        assert!(
+            (p3 - 0.0027).abs() < 4.0 * (0.0027f64 * 0.9973 / k).sqrt(),
+            "{p3}"
+        );
+        let corr = |x: &[f64], y: &[f64]| {
+            x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>() / x.len() as f64
+        };
         let lim = 4.0 / k.sqrt();
         for lag in [1usize, 2, 3, 4, 5, 1280] {
             let c = corr(&a[..n - lag], &a[lag..]);
