@@ -883,8 +883,8 @@ pub fn surface_mesh(f: &Fused) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     // its sweeps' neighbours — joins them), with a margin of 8 grid points past its
     // blocks, clamped to the grid. Inside its box every value, sum and order is the whole
     // grid's, so the largest component found in the boxes is the whole grid's, triangle
-    // for triangle; a leg fused at 1 mm takes its box of 9 million points instead of the
-    // grid's 1 000 million (stray points of the floor and the background spread the grid).
+    // for triangle; the demo's leg fused at 1 mm takes its box of 23 million points instead
+    // of the grid's 930 million (stray points of the floor and the background spread the grid).
     let full = f.blocks.map(|b| b * B);
     let groups = block_groups(f, full);
     let most = groups.first().map_or(0, |g| g.2);
