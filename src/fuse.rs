@@ -917,7 +917,7 @@ fn block_groups(f: &Fused, full: [usize; 3]) -> Vec<([usize; 3], [usize; 3], usi
         }
     }
     for (k, ls) in &f.leaves {
-        if ls.iter().any(|&l| l == Label::Object as u8) {
+        if ls.contains(&(Label::Object as u8)) {
             *weight.entry(*k).or_insert(0) += 1;
         }
     }

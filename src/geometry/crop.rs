@@ -8,6 +8,7 @@
 //! surface closes over it, so that the anatomy is fitted only where the skin was measured.
 
 use super::vec3::{cross, dot, norm, sub};
+use rayon::prelude::*;
 use std::collections::HashMap;
 
 /// A mesh: vertices and counter-clockwise (outward) triangles.
@@ -258,18 +259,25 @@ pub fn coverage(mesh: &Mesh) -> Coverage {
             (lo.min(p[2]), hi.max(p[2]))
         });
     let tol = FLAT_TOL.max(0.01 * (zmax - bottom));
-    // boundary edges: used by one triangle
-    let mut uses: HashMap<(u32, u32), u32> = HashMap::new();
-    for t in &mesh.triangles {
-        for k in 0..3 {
-            let (a, b) = (t[k], t[(k + 1) % 3]);
-            *uses.entry((a.min(b), a.max(b))).or_default() += 1;
-        }
-    }
-    let rim: Vec<f64> = uses
+    // boundary edges: used by one triangle (the edges sorted, so that the rim's heights
+    // are summed in one order: a hash map's iteration order, random per process, made
+    // the rim's mean differ in its last bits between runs; and sorting 3.6 M edges of a
+    // fused leg takes a fifth of the map's time)
+    let mut edges: Vec<(u32, u32)> = mesh
+        .triangles
         .iter()
-        .filter(|(_, &n)| n == 1)
-        .flat_map(|(&(a, b), _)| [v[a as usize][2], v[b as usize][2]])
+        .flat_map(|t| {
+            (0..3).map(move |k| {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                (a.min(b), a.max(b))
+            })
+        })
+        .collect();
+    edges.par_sort_unstable();
+    let rim: Vec<f64> = edges
+        .chunk_by(|a, b| a == b)
+        .filter(|run| run.len() == 1)
+        .flat_map(|run| [v[run[0].0 as usize][2], v[run[0].1 as usize][2]])
         .filter(|&z| z > zmax - tol)
         .collect();
     if !rim.is_empty() {
@@ -333,9 +341,12 @@ fn top_faces(mesh: &Mesh) -> Vec<(f64, f64, f64, bool)> {
 
 /// The area of the upward flat faces wholly within [h − [`FLAT_TOL`], h].
 fn cap_at(faces: &[(f64, f64, f64, bool)], h: f64) -> f64 {
-    faces
+    // the faces wholly below h start where the sorted highest vertices fall to h (found by
+    // bisection: skipping them one by one for every level tried made the flat-top search
+    // quadratic, 1-2 s of a fused leg's fit)
+    let from = faces.partition_point(|f| f.1 > h);
+    faces[from..]
         .iter()
-        .skip_while(|f| f.1 > h)
         .take_while(|f| f.1 >= h - FLAT_TOL)
         .filter(|f| f.3 && f.0 >= h - FLAT_TOL)
         .map(|f| f.2)
