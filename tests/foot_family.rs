@@ -148,7 +148,8 @@ fn archive(tmp: &std::path::Path, name: &str) -> std::path::PathBuf {
     }
 }
 
-/// Checks a case's fitted archive `a` against its truth's joints: every joint fitted
+/// Checks a case's fitted archive `a` against its truth's joints: its skin net
+/// edge-manifold, every joint fitted
 /// within its limit and inside its bones, nothing above the cut, no calf on a cut; then
 /// bends it 20° at the ankle and the MTPs and back: volume within ±3 %, no
 /// skin node inside a bone, back within 0.1 mm, no inverted face, and every bone its
@@ -169,6 +170,13 @@ fn check(
     let an = ar.read_anatomy().unwrap();
     drop(ar);
     let env = SkinQuery::new(&net.nodes, &net.faces).unwrap();
+    // the net a bend moves is edge-manifold: every edge shared by exactly two faces
+    let (_, odd) = rangebody::geometry::edge_sharing(&net.faces);
+    if odd > 0 {
+        bad.push(format!(
+            "{label}: skin net has {odd} edges not shared by exactly two faces"
+        ));
+    }
     let cut_at = cut.unwrap_or(f64::INFINITY);
     // where the measured skin ends (a fused skin's cap lies up to 3 mm above the cut)
     let top = if cut.is_some() {
