@@ -204,40 +204,6 @@ fn gauss_pair(seed: u64, pair: u64) -> (f64, f64) {
     }
 }
 
-/// The sensor noise's table: 2¹⁶ standard normal deviates ([`gauss_pair`]'s, seed 0),
-/// shifted and scaled to mean 0 and variance 1 exactly.
-fn noise_table() -> &'static [f64] {
-    static TABLE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
-    TABLE.get_or_init(|| {
-        let n = 1usize << 16;
-        let mut t: Vec<f64> = (0..n as u64 / 2)
-            .flat_map(|i| {
-                let (a, b) = gauss_pair(0, i);
-                [a, b]
-            })
-            .collect();
-        let mean = t.iter().sum::<f64>() / n as f64;
-        let sd = (t.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
-        for x in t.iter_mut() {
-            *x = (*x - mean) / sd;
-        }
-        t
-    })
-}
-
-/// The noise of pixels 4k..4k+3 of a frame whose noise is keyed by `seed`: four 16-bit
-/// indices into [`noise_table`], the halves of one SplitMix64 output (the stream's
-/// `k`-th value, started at `seed`). Counter-based, so a pixel's noise depends on
-/// (seed, pixel) only, not on the thread that draws it; one hash per four pixels instead
-/// of a logarithm and a square root per two (a frame's noise was half the simulator's
-/// time).
-fn noise_hash(seed: u64, k: u64) -> u64 {
-    let mut z = seed.wrapping_add(k.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// 5-point Gauss–Hermite nodes and weights (for ∫ f(x) e^{−x²} dx, weights / √π).
 const GH: [(f64, f64); 5] = [
     (-2.020_182_870_456_086, 0.011_257_411_327_721),
@@ -523,7 +489,6 @@ pub fn render_with(
                 ^ key.wrapping_mul(0xA24B_AED4_963E_E407)
                 ^ (f as u64).wrapping_mul(0x9FB2_1C65_1E98_DF25);
             let mut out = vec![0u8; img.len()];
-            let table = noise_table();
             let noise = p.noise;
             // round half up (as `round` for the positive values kept), saturating
             let quantise = |v: f32, g: f64| -> u8 {
@@ -534,23 +499,11 @@ pub fn render_with(
                     0
                 }
             };
-            let mut o4 = out.chunks_exact_mut(4);
-            let mut v4 = img.chunks_exact(4);
-            for (k, (o, v)) in (&mut o4).zip(&mut v4).enumerate() {
-                let h = noise_hash(seed, k as u64);
-                for j in 0..4 {
-                    o[j] = quantise(v[j], table[((h >> (16 * j)) & 0xFFFF) as usize]);
+            for (k, (o, v)) in out.chunks_mut(2).zip(img.chunks(2)).enumerate() {
+                let (g0, g1) = gauss_pair(seed, k as u64);
+                for (j, (oo, &vv)) in o.iter_mut().zip(v).enumerate() {
+                    *oo = quantise(vv, if j == 0 { g0 } else { g1 });
                 }
-            }
-            let k = img.len() / 4;
-            let h = noise_hash(seed, k as u64);
-            for (j, (o, &v)) in o4
-                .into_remainder()
-                .iter_mut()
-                .zip(v4.remainder())
-                .enumerate()
-            {
-                *o = quantise(v, table[((h >> (16 * j)) & 0xFFFF) as usize]);
             }
             out
         })
@@ -647,46 +600,5 @@ mod tests {
         );
         assert_eq!(gauss_pair(7, 12345), gauss_pair(7, 12345));
         assert_ne!(gauss_pair(7, 12345), gauss_pair(8, 12345));
-    }
-
-    /// A frame's noise as the simulator draws it (the table through the counter hash):
-    /// mean, variance, fourth moment and tails of 400 000 pixels within a few standard
-    /// errors of N(0, 1)'s; neighbours (within a hash's four and across hashes) and the
-    /// same pixel in two frames uncorrelated; the same (seed, pixel) the same deviate.
-    #[test]
-    fn frame_noise_is_standard_normal_and_uncorrelated() {
-        use super::{noise_hash, noise_table};
-        let t = noise_table();
-        let draw = |seed: u64, i: usize| {
-            t[((noise_hash(seed, (i / 4) as u64) >> (16 * (i % 4))) & 0xFFFF) as usize]
-        };
-        let n = 400_000usize;
-        let a: Vec<f64> = (0..n).map(|i| draw(11, i)).collect();
-        let b: Vec<f64> = (0..n).map(|i| draw(12, i)).collect();
-        let k = n as f64;
-        let mean = a.iter().sum::<f64>() / k;
-        let var = a.iter().map(|x| x * x).sum::<f64>() / k;
-        let kurt = a.iter().map(|x| x.powi(4)).sum::<f64>() / k;
-        assert!(mean.abs() < 4.0 / k.sqrt(), "mean {mean}");
-        assert!((var - 1.0).abs() < 4.0 * (2.0 / k).sqrt(), "variance {var}");
-        assert!(
-            (kurt - 3.0).abs() < 4.0 * (96.0 / k).sqrt(),
-            "fourth moment {kurt}"
-        );
-        let p3 = a.iter().filter(|x| x.abs() > 3.0).count() as f64 / k;
-        assert!(
-            (p3 - 0.0027).abs() < 4.0 * (0.0027f64 * 0.9973 / k).sqrt(),
-            "{p3}"
-        );
-        let corr = |x: &[f64], y: &[f64]| {
-            x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>() / x.len() as f64
-        };
-        let lim = 4.0 / k.sqrt();
-        for lag in [1usize, 2, 3, 4, 5, 1280] {
-            let c = corr(&a[..n - lag], &a[lag..]);
-            assert!(c.abs() < lim, "lag {lag}: {c}");
-        }
-        assert!(corr(&a, &b).abs() < lim, "two frames");
-        assert_eq!(draw(11, 777), a[777]);
     }
 }
