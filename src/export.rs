@@ -158,8 +158,7 @@ pub fn export(
         return Ok(vec![out.to_path_buf()]);
     }
     if art == "fusion/mesh" {
-        let f = a.read_fusion()?;
-        let m = fusion_mesh(&f);
+        let m = fusion_mesh(&a.read_fusion_mesh(None)?);
         export_mesh(&m, out, &ext, opt)?;
         return Ok(vec![out.to_path_buf()]);
     }
@@ -467,7 +466,7 @@ pub fn subject_blocks(a: &Archive) -> Result<Vec<(String, converters::vtkhdf::Bl
             "fusion/fusion_points".into(),
             Block::Poly(PolyData::from(&fusion_cloud(&f))),
         ));
-        let m = fusion_mesh(&f);
+        let m = fusion_mesh(&a.read_fusion_mesh(Some(&f))?);
         blocks.push(("fusion/fusion_mesh".into(), Block::Poly(PolyData::from(&m))));
         blocks.push((
             "fusion/fusion_labels".into(),
@@ -643,18 +642,16 @@ pub fn fusion_cloud(f: &crate::fuse::Fused) -> PointCloud {
 /// The labels as ImageData cell data (0 unseen, 1 space, 2 surface, 3 object): one cell
 /// per voxel, or per block (`blocks`: a split block shows as surface when it holds
 /// surface voxels, else as its most common label).
-/// The fused solid's closed surface mesh (`fuse::surface_mesh`), with point data
-/// `observed` (`fuse::observed`: 1 where a view measured it, 0 where it closes the unseen).
-pub fn fusion_mesh(f: &crate::fuse::Fused) -> converters::TriMesh {
-    let (v, t) = crate::fuse::surface_mesh(f);
-    let obs = crate::fuse::observed(f, &v);
+/// The fused solid's closed surface mesh (`/fusion/mesh`), with point data `observed`
+/// (`fuse::observed`: 1 where a view measured it, 0 where it closes the unseen).
+pub fn fusion_mesh(m: &crate::fuse::SurfaceMesh) -> converters::TriMesh {
     converters::TriMesh {
         points: PointCloud {
-            positions: v,
-            scalars: vec![observed(&obs)],
+            positions: m.vertices.clone(),
+            scalars: vec![observed(&m.observed)],
             ..Default::default()
         },
-        triangles: t,
+        triangles: m.triangles.clone(),
         cell_data: vec![],
     }
 }

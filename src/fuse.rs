@@ -1226,6 +1226,31 @@ fn smooth_unmeasured(
     }
 }
 
+/// The fused solid's closed surface as `run fuse` stores it (`/fusion/mesh`): the mesh of
+/// [`surface_mesh`] and which of its vertices a view measured ([`observed`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SurfaceMesh {
+    /// Vertices, world mm.
+    pub vertices: Vec<[f32; 3]>,
+    /// Triangles, outward by the right-hand rule.
+    pub triangles: Vec<[u32; 3]>,
+    /// Per vertex: within 1.5 voxels of a measured surface point.
+    pub observed: Vec<bool>,
+}
+
+impl SurfaceMesh {
+    /// The surface of `f`: [`surface_mesh`] and [`observed`].
+    pub fn of(f: &Fused) -> Self {
+        let (vertices, triangles) = surface_mesh(f);
+        let observed = observed(f, &vertices);
+        SurfaceMesh {
+            vertices,
+            triangles,
+            observed,
+        }
+    }
+}
+
 /// Whether each of `vertices` lies within one and a half voxels of a measured surface
 /// point: the part of the fused surface a view saw; the rest closes what no view saw.
 pub fn observed(f: &Fused, vertices: &[[f32; 3]]) -> Vec<bool> {

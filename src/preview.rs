@@ -123,7 +123,11 @@ pub fn preview(a: &Archive, out: &Path, mut progress: impl FnMut(&str)) -> Resul
     }
     if a.exists("fusion") {
         let f = a.read_fusion()?;
-        let (v, t) = crate::fuse::surface_mesh(&f);
+        let crate::fuse::SurfaceMesh {
+            vertices: v,
+            triangles: t,
+            ..
+        } = a.read_fusion_mesh(Some(&f))?;
         glance.push((
             "fusion".into(),
             format!(

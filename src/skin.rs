@@ -224,22 +224,25 @@ pub fn net_from_mesh(
 }
 
 /// Samples the fused surface into a skin net (see the module docs): the fused solid's
-/// closed surface ([`crate::fuse::surface_mesh`]) remeshed to `spacing`, its vertices the
-/// nodes, its edges and across-edge diagonals the springs ([`net_from_mesh`]).
-pub fn net_from_fusion(f: &Fused, spacing: f64) -> Result<SkinNet, String> {
+/// closed surface `m` ([`crate::fuse::SurfaceMesh::of`] `f`) remeshed to `spacing`, its
+/// vertices the nodes, its edges and across-edge diagonals the springs ([`net_from_mesh`]).
+pub fn net_from_fusion(
+    f: &Fused,
+    m: &crate::fuse::SurfaceMesh,
+    spacing: f64,
+) -> Result<SkinNet, String> {
     if !(spacing.is_finite() && spacing > 0.0) {
         return Err(format!("spacing {spacing} mm: must be positive"));
     }
     if f.surface.is_empty() {
         return Err("the fusion holds no surface points".into());
     }
-    let (v, t) = crate::fuse::surface_mesh(f);
-    if t.is_empty() {
+    if m.triangles.is_empty() {
         return Err("the fusion encloses no solid".into());
     }
     let mesh = crate::geometry::crop::Mesh {
-        vertices: v.iter().map(|p| p.map(f64::from)).collect(),
-        triangles: t,
+        vertices: m.vertices.iter().map(|p| p.map(f64::from)).collect(),
+        triangles: m.triangles.clone(),
     };
     let mesh = crate::geometry::remesh::isotropic(&mesh, spacing)?;
     let (mut net, _) = net_from_mesh(&mesh.vertices, None, &mesh.triangles)?;

@@ -62,10 +62,30 @@ fn bunny_scans_fuse_onto_the_reference_surface() {
             &"floor=none",
         ]);
         ok(&[&"validate", &f]);
-        let fused = rangebody::archive::Archive::open(&f)
-            .unwrap()
-            .read_fusion()
-            .unwrap();
+        let ar = rangebody::archive::Archive::open(&f).unwrap();
+        let fused = ar.read_fusion().unwrap();
+        // the closed surface `run fuse` stored is the one computed from its labels and
+        // points, closed and manifold, its observed part on bun_zipper
+        let stored = ar.read_fusion_mesh(None).unwrap();
+        assert!(ar.exists("fusion/mesh"));
+        drop(ar);
+        assert!(
+            stored == rangebody::fuse::SurfaceMesh::of(&fused),
+            "/fusion/mesh is not the fusion's surface"
+        );
+        assert!(rangebody::geometry::is_closed_manifold(&stored.triangles));
+        let mut mesh_err: Vec<f64> = stored
+            .vertices
+            .iter()
+            .zip(&stored.observed)
+            .filter(|(_, &o)| o)
+            .map(|(q, _)| {
+                let v = parry3d::math::Vector::new(q[0], q[1], q[2]);
+                (scene.mesh.project_local_point(v, false).point - v).length() as f64
+            })
+            .collect();
+        let mesh_med = percentile(&mut mesh_err, 0.5);
+        assert!(mesh_med <= 0.6, "stored mesh's observed median {mesh_med}");
         let pts: Vec<[f32; 3]> = fused.surface.iter().map(|s| s.point).collect();
         let mut err: Vec<f64> = pts
             .iter()

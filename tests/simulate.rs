@@ -381,7 +381,8 @@ fn fused_against_truth(a: &std::path::Path) {
     );
     // the skin net sampled at 2 mm: on the true skin, 3 to 32 springs per node (twice a
     // node's valence: its edges and the diagonals across them), a manifold triangulation
-    let net = rangebody::skin::net_from_fusion(&f, 2.0).unwrap();
+    let net =
+        rangebody::skin::net_from_fusion(&f, &rangebody::fuse::SurfaceMesh::of(&f), 2.0).unwrap();
     let mut nerr: Vec<f64> = net
         .nodes
         .iter()

@@ -305,8 +305,18 @@ class Archive:
 
     @cached_property
     def fusion_mesh(self) -> pv.PolyData:
-        """The fused solid's closed surface, point data ``observed`` (computed by the binary)."""
-        return self._exported("fusion/mesh", "vtp")
+        """The fused solid's closed surface (``/fusion/mesh``), point data ``observed``; for an
+        archive fused before ``run fuse`` stored it, computed by the binary."""
+        with self._h5() as h:
+            if "fusion/mesh" not in h:
+                g = None
+            else:
+                g = h["fusion/mesh"]
+                m = _mesh(g["vertices"][()], g["faces"][()])
+                m.point_data["observed"] = g["observed"][()].astype(np.uint8)
+        if g is None:
+            return self._exported("fusion/mesh", "vtp")
+        return self._field(m)
 
     @cached_property
     def fusion_labels(self) -> pv.ImageData:

@@ -6,7 +6,6 @@ use super::{Ctx, Invocation, Job, Stage};
 use crate::anatomy::{Anatomy, FitParams, SkinQuery, Template};
 use crate::archive::Archive;
 use crate::error::{Error, Result};
-use crate::fuse::Fused;
 use crate::skin::SkinNet;
 use serde::{Deserialize, Serialize};
 
@@ -68,7 +67,7 @@ impl Params {
 
 pub struct Input {
     net: SkinNet,
-    fused: Option<Fused>,
+    fused: Option<crate::fuse::SurfaceMesh>,
     template: Template,
     landmarks: crate::anatomy::Landmarks,
 }
@@ -115,7 +114,7 @@ impl Stage for Fit {
 
     fn jobs(a: &Archive, _: &Invocation, _: &Options) -> Result<Vec<Job>> {
         let mut inputs = a.datasets_under("skin/net");
-        inputs.extend(a.datasets_of("fusion"));
+        inputs.extend(a.datasets_under("fusion"));
         Ok(vec![Job {
             output: "anatomy".into(),
             inputs,
@@ -130,7 +129,7 @@ impl Stage for Fit {
         // the envelope the bones must stay inside: the fused surface, or, for a skin
         // imported without a fusion (`import mesh --as skin`), the skin's own faces
         let fused = if a.exists("fusion") {
-            Some(a.read_fusion()?)
+            Some(a.read_fusion_mesh(None)?)
         } else {
             None
         };
@@ -145,11 +144,9 @@ impl Stage for Fit {
     fn compute(i: Input, _: &Options, p: &Params, cx: &Ctx) -> Result<Self::Work> {
         let net = SkinQuery::new(&i.net.nodes, &i.net.faces).map_err(cx.fail())?;
         let (envelope, source) = match i.fused {
-            Some(fused) => {
-                let (ev, et) = crate::fuse::surface_mesh(&fused);
-                drop(fused);
+            Some(m) => {
                 (
-                    Some(SkinQuery::from_f32(&ev, &et).map_err(cx.fail())?),
+                    Some(SkinQuery::from_f32(&m.vertices, &m.triangles).map_err(cx.fail())?),
                     "/skin/net, /fusion",
                 )
             }

@@ -32,9 +32,10 @@ impl Default for Params {
     }
 }
 
-/// The fusion, the range images it fused, the floor removed.
+/// The fusion and its closed surface, the range images it fused, the floor removed.
 pub struct Work {
     fused: Fused,
+    mesh: crate::fuse::SurfaceMesh,
     names: Vec<String>,
     floor: Option<f64>,
 }
@@ -156,9 +157,12 @@ impl Stage for Fuse {
 
     fn compute(i: Input, _: &NoOptions, p: &Params, cx: &Ctx) -> Result<Work> {
         let fused = crate::fuse::fuse(&i.views, &resolved(p, i.floor)).map_err(cx.fail())?;
+        // the closed surface, once: skin, fit, the exports and the preview read it
+        let mesh = crate::fuse::SurfaceMesh::of(&fused);
         cx.bar.inc(1);
         Ok(Work {
             fused,
+            mesh,
             names: i.names,
             floor: i.floor,
         })
@@ -167,24 +171,27 @@ impl Stage for Fuse {
     fn write(a: &Archive, _: &Job, _: &NoOptions, p: &Params, w: &Work) -> Result<Value> {
         let params = resolved(p, w.floor);
         a.write_fusion(&w.fused, &params, &w.names)?;
+        a.write_fusion_mesh(&w.mesh)?;
         Ok(serde_json::to_value(params).expect("json"))
     }
 
     fn summary(_: &Job, _: &NoOptions, p: &Params, w: &Work) -> String {
         let Work {
             fused,
+            mesh,
             names,
             floor,
         } = w;
         let (sparse, dense) = fused.label_bytes();
         format!(
-            "fused {} range images at {} mm: {} surface points, {} split and {} coarse blocks ({:.1}% of a dense grid's bytes){}",
+            "fused {} range images at {} mm: {} surface points, {} split and {} coarse blocks ({:.1}% of a dense grid's bytes), a closed surface of {} triangles{}",
             names.len(),
             p.fuse.voxel,
             fused.surface.len(),
             fused.leaves.len(),
             fused.coarse.len(),
             100.0 * sparse as f64 / dense as f64,
+            mesh.triangles.len(),
             floor.map_or(String::new(), |f| format!(", floor at z = {f:.1} mm removed"))
         )
     }

@@ -46,22 +46,24 @@ impl Stage for Skin {
     ];
     type Options = NoOptions;
     type Params = SkinParams;
-    type Input = Fused;
+    type Input = (Fused, crate::fuse::SurfaceMesh);
     type Work = SkinNet;
 
     fn jobs(a: &Archive, _: &Invocation, _: &NoOptions) -> Result<Vec<Job>> {
         Ok(vec![Job {
             output: "skin/net".into(),
-            inputs: a.datasets_of("fusion"),
+            inputs: a.datasets_under("fusion"),
             ..Default::default()
         }])
     }
 
-    fn read(a: &Archive, _: &Job, _: &NoOptions, _: &SkinParams) -> Result<Fused> {
-        a.read_fusion()
+    fn read(a: &Archive, _: &Job, _: &NoOptions, _: &SkinParams) -> Result<Self::Input> {
+        let f = a.read_fusion()?;
+        let m = a.read_fusion_mesh(Some(&f))?;
+        Ok((f, m))
     }
 
-    fn estimate(f: &Fused, p: &SkinParams) -> Option<(u64, String)> {
+    fn estimate((f, _): &Self::Input, p: &SkinParams) -> Option<(u64, String)> {
         // nodes: one per spacing² of the surface, which its points sample at one per voxel²
         let voxel = f.voxel;
         let nodes = f.surface.len() as f64 * (voxel / p.spacing).powi(2).max(1.0 / 64.0);
@@ -72,8 +74,13 @@ impl Stage for Skin {
         ))
     }
 
-    fn compute(f: Fused, _: &NoOptions, p: &SkinParams, cx: &Ctx) -> Result<SkinNet> {
-        let net = crate::skin::net_from_fusion(&f, p.spacing).map_err(cx.fail())?;
+    fn compute(
+        (f, m): Self::Input,
+        _: &NoOptions,
+        p: &SkinParams,
+        cx: &Ctx,
+    ) -> Result<SkinNet> {
+        let net = crate::skin::net_from_fusion(&f, &m, p.spacing).map_err(cx.fail())?;
         cx.bar.inc(1);
         Ok(net)
     }

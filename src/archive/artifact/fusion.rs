@@ -130,4 +130,66 @@ impl Archive {
                 .collect(),
         })
     }
+
+    /// Writes the fused solid's closed surface under `/fusion/mesh` (after
+    /// [`Archive::write_fusion`], which replaces `/fusion` with all it holds).
+    pub fn write_fusion_mesh(&self, m: &crate::fuse::SurfaceMesh) -> Result<()> {
+        let g = "fusion/mesh";
+        self.fresh_group(g, "fusion_mesh")?;
+        let v = &m.vertices;
+        let t = &m.triangles;
+        self.write_array(
+            g,
+            "vertices",
+            Array2::from_shape_fn((v.len(), 3), |(i, j)| v[i][j]).view(),
+            None,
+        )?;
+        self.write_array(
+            g,
+            "faces",
+            Array2::from_shape_fn((t.len(), 3), |(i, j)| t[i][j]).view(),
+            None,
+        )?;
+        self.write_array(
+            g,
+            "observed",
+            Array1::from(m.observed.iter().map(|&o| o as u8).collect::<Vec<_>>()).view(),
+            None,
+        )
+    }
+
+    /// The fused solid's closed surface: `/fusion/mesh` as `run fuse` stored it, or, in an
+    /// archive fused before it was stored, computed from the fusion (the same mesh; `f`
+    /// when the caller has read it already).
+    pub fn read_fusion_mesh(
+        &self,
+        f: Option<&crate::fuse::Fused>,
+    ) -> Result<crate::fuse::SurfaceMesh> {
+        let g = "fusion/mesh";
+        if !self.exists(g) {
+            return Ok(match f {
+                Some(f) => crate::fuse::SurfaceMesh::of(f),
+                None => crate::fuse::SurfaceMesh::of(&self.read_fusion()?),
+            });
+        }
+        let k = "fusion_mesh";
+        let mut sy = BTreeMap::new();
+        let v: Array2<f32> = self.read_checked(g, k, "vertices", &mut sy)?;
+        let t: Array2<u32> = self.read_checked(g, k, "faces", &mut sy)?;
+        let o: Array1<u8> = self.read_checked(g, k, "observed", &mut sy)?;
+        let n = v.nrows();
+        if let Some(bad) = t.iter().find(|&&i| i as usize >= n) {
+            return Err(self.err(
+                format!("/{g}/faces"),
+                format!("vertex index {bad}: expected below the {n} vertices"),
+            ));
+        }
+        Ok(crate::fuse::SurfaceMesh {
+            vertices: (0..n).map(|i| [v[(i, 0)], v[(i, 1)], v[(i, 2)]]).collect(),
+            triangles: (0..t.nrows())
+                .map(|i| [t[(i, 0)], t[(i, 1)], t[(i, 2)]])
+                .collect(),
+            observed: o.iter().map(|&b| b != 0).collect(),
+        })
+    }
 }
