@@ -101,7 +101,14 @@ pub struct Sweep {
     tangents: Vec<[f64; 3]>,
     /// Second derivatives in s of each angle's radius, per section.
     m2: Vec<Vec<f64>>,
-    /// The dense mesh for nearest-point queries, with each vertex's (s, φ).
+    /// The dense mesh for nearest-point queries, with each vertex's (s, φ): built at the
+    /// first query ([`Sweep::query`]; most sweeps a fit tries are never queried).
+    query: std::sync::OnceLock<QueryMesh>,
+}
+
+/// A sweep's dense query mesh (parry's BVH over its triangles) and each vertex's (s, φ).
+#[derive(Debug, Clone)]
+struct QueryMesh {
     bvh: parry3d::shape::TriMesh,
     params: Vec<(f64, f64)>,
 }
@@ -157,7 +164,7 @@ impl Sweep {
                     .collect()
             })
             .collect::<Vec<Vec<f64>>>();
-        let mut sw = Sweep {
+        Ok(Sweep {
             control,
             axis,
             sections,
@@ -165,29 +172,27 @@ impl Sweep {
             normals,
             tangents,
             m2,
-            bvh: parry3d::shape::TriMesh::new(
-                vec![
-                    parry3d::math::Vector::new(0.0, 0.0, 0.0),
-                    parry3d::math::Vector::new(1.0, 0.0, 0.0),
-                    parry3d::math::Vector::new(0.0, 1.0, 0.0),
-                ],
-                vec![[0, 1, 2]],
+            query: std::sync::OnceLock::new(),
+        })
+    }
+
+    /// The dense query mesh: rings every [`QUERY_RING_MM`] at four times the sweep's
+    /// angles, built once.
+    fn query(&self) -> &QueryMesh {
+        self.query.get_or_init(|| {
+            let m = self.sections[0].radii.len();
+            let rings = ((self.length() / QUERY_RING_MM).ceil() as usize).max(2) + 1;
+            let (v, t, params) = self.mesh_with_params(rings, 4 * m);
+            let bvh = parry3d::shape::TriMesh::with_flags(
+                v.iter()
+                    .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
+                    .collect(),
+                t,
+                parry3d::shape::TriMeshFlags::ORIENTED,
             )
-            .map_err(|e| Error::Param(format!("sweep mesh: {e:?}")))?,
-            params: Vec::new(),
-        };
-        let rings = ((sw.length() / QUERY_RING_MM).ceil() as usize).max(2) + 1;
-        let (v, t, params) = sw.mesh_with_params(rings, 4 * m);
-        sw.bvh = parry3d::shape::TriMesh::with_flags(
-            v.iter()
-                .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
-                .collect(),
-            t,
-            parry3d::shape::TriMeshFlags::ORIENTED,
-        )
-        .map_err(|e| Error::Param(format!("sweep mesh: {e:?}")))?;
-        sw.params = params;
-        Ok(sw)
+            .expect("a sweep's mesh has triangles and finite vertices");
+            QueryMesh { bvh, params }
+        })
     }
 
     /// A sweep of `profiles` keyed at fractions `at` ∈ [0, 1] of the axis, sampled at `m`
@@ -306,7 +311,7 @@ impl Sweep {
     /// (fast, and wrong beside a carved notch: see [`Sweep::contains`]).
     pub fn probe(&self, q: [f64; 3]) -> (f64, bool) {
         let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
-        let pr = self.bvh.project_local_point(qp, false);
+        let pr = self.query().bvh.project_local_point(qp, false);
         let p = pr.point;
         (
             norm(sub(q, [p.x as f64, p.y as f64, p.z as f64])),
@@ -322,7 +327,7 @@ impl Sweep {
         let mut o = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
         let mut n = 0;
         while n < 256 {
-            match self.bvh.cast_local_ray(&Ray::new(o, dir), f32::MAX, false) {
+            match self.query().bvh.cast_local_ray(&Ray::new(o, dir), f32::MAX, false) {
                 Some(t) => {
                     o += dir * (t + 1e-3);
                     n += 1;
@@ -381,7 +386,7 @@ impl Sweep {
     /// The distance from `q` to the query mesh's bounding box: a lower bound of
     /// [`Sweep::coarse_distance`] (0 inside the box).
     pub fn box_distance(&self, q: [f64; 3]) -> f64 {
-        let b = self.bvh.local_aabb();
+        let b = self.query().bvh.local_aabb();
         let (lo, hi) = (
             [b.mins.x, b.mins.y, b.mins.z],
             [b.maxs.x, b.maxs.y, b.maxs.z],
@@ -397,7 +402,7 @@ impl Sweep {
     /// The distance from `q` to the dense query mesh: within a few µm of the surface's.
     pub fn coarse_distance(&self, q: [f64; 3]) -> f64 {
         let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
-        let p = self.bvh.project_local_point(qp, false).point;
+        let p = self.query().bvh.project_local_point(qp, false).point;
         norm(sub(q, [p.x as f64, p.y as f64, p.z as f64]))
     }
 
@@ -471,7 +476,7 @@ impl Sweep {
     /// dense mesh's nearest point refined on the parametric surface.
     pub fn nearest(&self, q: [f64; 3]) -> ([f64; 3], f64) {
         let qp = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
-        let (proj, feature) = self.bvh.project_local_point_and_get_feature(qp);
+        let (proj, feature) = self.query().bvh.project_local_point_and_get_feature(qp);
         let coarse = [
             proj.point.x as f64,
             proj.point.y as f64,
@@ -517,10 +522,10 @@ impl Sweep {
         // and the generating parameters of the mesh triangle's corners: where the surface
         // folds (a bent bone's inner side) the nearest axis point is not the section's
         if let parry3d::shape::FeatureId::Face(f) = feature {
-            let n = self.bvh.indices().len() as u32;
-            let t = self.bvh.indices()[(f % n) as usize];
+            let n = self.query().bvh.indices().len() as u32;
+            let t = self.query().bvh.indices()[(f % n) as usize];
             for &v in &t {
-                let (sv, phi) = self.params[v as usize];
+                let (sv, phi) = self.query().params[v as usize];
                 if phi.is_finite() {
                     starts.push((sv, phi));
                 }
@@ -605,10 +610,10 @@ impl Sweep {
             // last resort: the mesh point's own parameters, interpolated from its
             // triangle's corners, on the surface (farther by at most the chord error)
             if let parry3d::shape::FeatureId::Face(f) = feature {
-                let n = self.bvh.indices().len() as u32;
-                let t = self.bvh.indices()[(f % n) as usize];
+                let n = self.query().bvh.indices().len() as u32;
+                let t = self.query().bvh.indices()[(f % n) as usize];
                 let pv = |i: u32| {
-                    let v = self.bvh.vertices()[i as usize];
+                    let v = self.query().bvh.vertices()[i as usize];
                     [v.x as f64, v.y as f64, v.z as f64]
                 };
                 let (a, b, c) = (pv(t[0]), pv(t[1]), pv(t[2]));
@@ -618,7 +623,7 @@ impl Sweep {
                 let den = (d00 * d11 - d01 * d01).max(1e-300);
                 let (wb, wc) = ((d11 * d20 - d01 * d21) / den, (d00 * d21 - d01 * d20) / den);
                 let w = [1.0 - wb - wc, wb, wc];
-                let ps: Vec<(f64, f64)> = t.iter().map(|&i| self.params[i as usize]).collect();
+                let ps: Vec<(f64, f64)> = t.iter().map(|&i| self.query().params[i as usize]).collect();
                 if ps.iter().all(|p| p.1.is_finite()) {
                     // unwrap the angles about the first corner's
                     let base = ps[0].1;
