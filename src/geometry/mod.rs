@@ -123,6 +123,37 @@ pub fn voxelize_into(
     }
 }
 
+/// One thread's buffers for the 1-D transforms of lines of `n` values.
+struct DtScratch {
+    f: Vec<f64>,
+    d: Vec<f64>,
+    v: Vec<usize>,
+    z: Vec<f64>,
+}
+
+impl DtScratch {
+    fn new(n: usize) -> Self {
+        DtScratch {
+            f: vec![0.0; n],
+            d: vec![0.0; n],
+            v: vec![0; n],
+            z: vec![0.0; n + 1],
+        }
+    }
+
+    /// Transforms column `x` of the `n` rows of `width` in `tile` (read whole, then
+    /// written).
+    fn column(&mut self, tile: &mut [f64], n: usize, width: usize, x: usize) {
+        for t in 0..n {
+            self.f[t] = tile[t * width + x];
+        }
+        dt1(&self.f, &mut self.d, &mut self.v, &mut self.z);
+        for t in 0..n {
+            tile[t * width + x] = self.d[t];
+        }
+    }
+}
+
 /// 1-D squared distance transform (Felzenszwalb & Huttenlocher) of `f` into `d`.
 fn dt1(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
     let n = f.len();
@@ -187,26 +218,38 @@ pub fn distance_transform(grid: &Grid, sites: &[bool]) -> Vec<f32> {
         let (mut v, mut z) = (vec![0usize; nx], vec![0f64; nx + 1]);
         dt1(&f, row, &mut v, &mut z);
     });
-    // along y and z: gather lines
-    for axis in [1usize, 2] {
-        let (n, stride) = if axis == 1 { (ny, nx) } else { (nz, nx * ny) };
-        let lines: Vec<usize> = (0..nx * ny * nz)
-            .filter(|&i| (i / stride) % n == 0)
-            .collect();
-        let results: Vec<(usize, Vec<f64>)> = lines
-            .par_iter()
-            .map(|&start| {
-                let f: Vec<f64> = (0..n).map(|t| g[start + t * stride]).collect();
-                let mut d = vec![0f64; n];
-                let (mut v, mut z) = (vec![0usize; n], vec![0f64; n + 1]);
-                dt1(&f, &mut d, &mut v, &mut z);
-                (start, d)
-            })
-            .collect();
-        for (start, d) in results {
-            for (t, val) in d.into_iter().enumerate() {
-                g[start + t * stride] = val;
+    // along y: each z-slab alone, its lines (one per x) its columns
+    g.par_chunks_mut(nx * ny).for_each_init(
+        || DtScratch::new(ny),
+        |w, slab| {
+            for x in 0..nx {
+                w.column(slab, ny, nx, x);
             }
+        },
+    );
+    // along z: per y, the tile of its nz rows of nx (each row contiguous in g), its lines
+    // (one per x) transformed in the tile, the rows copied back
+    let tiles: Vec<Vec<f64>> = (0..ny)
+        .into_par_iter()
+        .map_init(
+            || DtScratch::new(nz),
+            |w, y| {
+                let mut tile = Vec::with_capacity(nz * nx);
+                for t in 0..nz {
+                    let at = t * nx * ny + y * nx;
+                    tile.extend_from_slice(&g[at..at + nx]);
+                }
+                for x in 0..nx {
+                    w.column(&mut tile, nz, nx, x);
+                }
+                tile
+            },
+        )
+        .collect();
+    for (y, tile) in tiles.iter().enumerate() {
+        for t in 0..nz {
+            let at = t * nx * ny + y * nx;
+            g[at..at + nx].copy_from_slice(&tile[t * nx..(t + 1) * nx]);
         }
     }
     g.into_iter().map(|v| (v.sqrt() * grid.h) as f32).collect()
