@@ -59,6 +59,37 @@ if sim:
     for r in sim:
         print(f"| {r['stacks']} | {r['frames_per_stack']} | {r['skin_triangles']} | {r['phantom_seconds']} | {r['render_seconds']} |")
 
+rc = [r for r in rows if r["bench"] == "raycast"]
+if rc:
+    ours = next((r for r in rc if r["impl"].startswith("rangebody")), None)
+    print("\n## Ray casting\n")
+    print("Simulate's geometry kernel (`Scene::hit`: the nearest hit and its normal, parry3d's BVH) on the VHF")
+    print("phantom's skin, the primary rays of the default rig's 8 stacks (every other pixel of 1280×1024: the")
+    print("rays the simulator casts once per capture, then once more towards the projector), 2 threads. The")
+    print("peers cast the same rays on the same mesh: Open3D's `RaycastingScene.cast_rays` and trimesh's")
+    print("Embree intersector (embreex, first hit). `agree`: the share of rays where hit or miss is ours;")
+    print("the distance differences are over the rays both hit. Build: the BVH (Open3D's and trimesh's at")
+    print("their first query).\n")
+    print("| implementation | rays | build s | cast s | Mrays/s | agree | Δt p99 / max mm | rays/s ÷ rangebody |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rc:
+        ratio = r["rays_per_second"] / ours["rays_per_second"] if ours else float("nan")
+        diff = "—" if "agree" not in r else f"{r['diff_p99_mm']} / {r['diff_max_mm']}"
+        agree = "—" if "agree" not in r else f"{100 * r['agree']:.3f} %"
+        print(f"| {r['impl']} | {r['rays']} | {r['build_seconds']} | {r['cast_seconds']} | "
+              f"{r['rays_per_second'] / 1e6:.2f} | {agree} | {diff} | {ratio:.2f} |")
+
+fit = [r for r in rows if r["bench"] == "fit"]
+if fit:
+    print("\n## Fit\n")
+    print("`rangebody run fit` (the template's bones, joints, calf and fat springs fitted to the skin net and")
+    print("the fused surface; whole command, read to commit), 2 threads, on the archives named. No peer fits")
+    print("this model; the figures are absolute, per 10 k skin nodes so that nets of other sizes compare.\n")
+    print("| archive | skin nodes | s | s per 10 k nodes |")
+    print("|---|---|---|---|")
+    for r in fit:
+        print(f"| {r['archive']} | {r['nodes']} | {r['seconds']} | {r['seconds'] / r['nodes'] * 1e4:.2f} |")
+
 fz = [r for r in rows if r["bench"] == "fuse" and r["impl"] != "rangebody"]
 if fz:
     print("\n## Fuse\n")

@@ -127,7 +127,9 @@ impl Scene {
     }
 
     /// The nearest hit along a ray: (distance, unit normal facing the ray origin, is floor).
-    fn hit(
+    /// The simulator's geometry kernel (one primary and one shadow ray per pixel; bench/raycast.rs
+    /// times it against Open3D's and Embree's).
+    pub fn hit(
         &self,
         o: &Vector3<f64>,
         d: &Vector3<f64>,

@@ -327,7 +327,11 @@ impl Sweep {
         let mut o = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
         let mut n = 0;
         while n < 256 {
-            match self.query().bvh.cast_local_ray(&Ray::new(o, dir), f32::MAX, false) {
+            match self
+                .query()
+                .bvh
+                .cast_local_ray(&Ray::new(o, dir), f32::MAX, false)
+            {
                 Some(t) => {
                     o += dir * (t + 1e-3);
                     n += 1;
@@ -623,7 +627,8 @@ impl Sweep {
                 let den = (d00 * d11 - d01 * d01).max(1e-300);
                 let (wb, wc) = ((d11 * d20 - d01 * d21) / den, (d00 * d21 - d01 * d20) / den);
                 let w = [1.0 - wb - wc, wb, wc];
-                let ps: Vec<(f64, f64)> = t.iter().map(|&i| self.query().params[i as usize]).collect();
+                let ps: Vec<(f64, f64)> =
+                    t.iter().map(|&i| self.query().params[i as usize]).collect();
                 if ps.iter().all(|p| p.1.is_finite()) {
                     // unwrap the angles about the first corner's
                     let base = ps[0].1;

@@ -144,12 +144,10 @@ impl Stage for Fit {
     fn compute(i: Input, _: &Options, p: &Params, cx: &Ctx) -> Result<Self::Work> {
         let net = SkinQuery::new(&i.net.nodes, &i.net.faces).map_err(cx.fail())?;
         let (envelope, source) = match i.fused {
-            Some(m) => {
-                (
-                    Some(SkinQuery::from_f32(&m.vertices, &m.triangles).map_err(cx.fail())?),
-                    "/skin/net, /fusion",
-                )
-            }
+            Some(m) => (
+                Some(SkinQuery::from_f32(&m.vertices, &m.triangles).map_err(cx.fail())?),
+                "/skin/net, /fusion",
+            ),
             None => (None, "/skin/net"),
         };
         // the bones kept inside the fused surface and the net, or the net alone

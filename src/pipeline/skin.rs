@@ -74,12 +74,7 @@ impl Stage for Skin {
         ))
     }
 
-    fn compute(
-        (f, m): Self::Input,
-        _: &NoOptions,
-        p: &SkinParams,
-        cx: &Ctx,
-    ) -> Result<SkinNet> {
+    fn compute((f, m): Self::Input, _: &NoOptions, p: &SkinParams, cx: &Ctx) -> Result<SkinNet> {
         let net = crate::skin::net_from_fusion(&f, &m, p.spacing).map_err(cx.fail())?;
         cx.bar.inc(1);
         Ok(net)
