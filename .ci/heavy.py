@@ -25,8 +25,10 @@ from pathlib import Path
 
 # seconds each took in a full run (the order only; a test not named here counts 100 s)
 HINTS = {
-    "family_through_the_simulated_capture": 1540,
-    "family_through_the_command_line": 1380,
+    "family_through_the_simulated_capture_warps_0_to_2": 800,
+    "family_through_the_simulated_capture_warps_3_to_5": 800,
+    "family_through_the_command_line_warps_0_to_2": 390,
+    "family_through_the_command_line_warps_3_to_5": 390,
     "simulated_rig_calibrates_from_its_reference_captures": 200,
     "vhf_phantom_eight_range_images_against_the_true_skin": 190,
     "the_phantom_through_the_pipeline_and_bent": 180,

@@ -122,11 +122,14 @@ fn inside_by_rays(env: &SkinQuery, p: [f64; 3]) -> bool {
 }
 
 /// The cases `RB_FAMILY` picks (ids "warp index, crop index", e.g. `00,40`; all without it),
-/// of `crops` (indices into [`CROPS`]).
-fn cases(crops: &[usize]) -> Vec<(String, &'static str, Option<f64>)> {
+/// of the warps `warps` (indices into [`WARPS`]) and `crops` (indices into [`CROPS`]).
+fn cases(
+    warps: std::ops::Range<usize>,
+    crops: &[usize],
+) -> Vec<(String, &'static str, Option<f64>)> {
     let only = std::env::var("RB_FAMILY").ok();
     let mut out = Vec::new();
-    for (i, w) in WARPS.iter().enumerate() {
+    for (i, w) in WARPS.iter().enumerate().filter(|(i, _)| warps.contains(i)) {
         for &k in crops {
             let id = format!("{i}{k}");
             if only.as_ref().is_none_or(|o| o.split(',').any(|x| x == id)) {
@@ -290,15 +293,14 @@ fn check(
 
 /// The family through the command line, as a user with a scanner's STL would go: `import
 /// mesh --as skin` (remeshed to 2 mm), `run fit`, `run deform` 20° at the ankle and the MTPs
-/// and back, a picture; every case checked against its truth ([`check`]).
-#[test]
-#[ignore = "heavy: the warp × crop family through import, fit and deform (24 cases)"]
-fn family_through_the_command_line() {
+/// and back, a picture; every case of the warps `warps` checked against its truth
+/// ([`check`]). Table: target/foot-family/`table`, pictures `caseNN.png`.
+fn through_the_command_line(warps: std::ops::Range<usize>, table: &str) {
     use common::ok;
     let base = vhf();
     let mut bad = Vec::new();
     let mut rows = Vec::new();
-    for (id, w, c) in cases(&[0, 1, 2, 3]) {
+    for (id, w, c) in cases(warps, &[0, 1, 2, 3]) {
         let label = format!("{w} crop {}", c.map_or("none".into(), |c| format!("{c}")));
         let (skin, truth) = case(&base, w, c);
         let d = tempfile::tempdir().unwrap();
@@ -315,22 +317,34 @@ fn family_through_the_command_line() {
         eprintln!("{row}");
         rows.push(row);
     }
-    std::fs::write(out_dir().join("family.txt"), rows.join("\n") + "\n").unwrap();
+    std::fs::write(out_dir().join(table), rows.join("\n") + "\n").unwrap();
     assert!(bad.is_empty(), "{}", bad.join("\n"));
+}
+
+// The family's halves, each in two tests of three warps (the heavy cases run two tests at a
+// time: .ci/heavy.py)
+#[test]
+#[ignore = "heavy: the warp × crop family through import, fit and deform (warps 0–2, 12 cases)"]
+fn family_through_the_command_line_warps_0_to_2() {
+    through_the_command_line(0..3, "family-0-2.txt");
+}
+
+#[test]
+#[ignore = "heavy: the warp × crop family through import, fit and deform (warps 3–5, 12 cases)"]
+fn family_through_the_command_line_warps_3_to_5() {
+    through_the_command_line(3..6, "family-3-5.txt");
 }
 
 /// The family through the simulated capture, as the rig measures it: `simulate --phantom
 /// vhf --warp W [--crop MM]` (the default rig, Gray-code stacks with noise),
 /// decode, triangulate, `run fuse --voxel 1`, `run skin` (2 mm cloth), `run fit`, the bend
-/// and back; the truth from the archive's `/truth/joints` ([`check`]). Table:
-/// target/foot-family/simulated.txt, pictures `simNN.png`.
-#[test]
-#[ignore = "heavy: the warp × crop family through the simulated capture (24 cases)"]
-fn family_through_the_simulated_capture() {
+/// and back, for every case of the warps `warps`; the truth from the archive's
+/// `/truth/joints` ([`check`]). Table: target/foot-family/`table`, pictures `simNN.png`.
+fn through_the_simulated_capture(warps: std::ops::Range<usize>, table: &str) {
     use common::ok;
     let mut bad = Vec::new();
     let mut rows = Vec::new();
-    for (id, w, c) in cases(&[0, 1, 2, 3]) {
+    for (id, w, c) in cases(warps, &[0, 1, 2, 3]) {
         let label = format!(
             "{w} crop {} (simulated capture)",
             c.map_or("none".into(), |c| format!("{c}"))
@@ -350,8 +364,20 @@ fn family_through_the_simulated_capture() {
         eprintln!("{row}");
         rows.push(row);
     }
-    std::fs::write(out_dir().join("simulated.txt"), rows.join("\n") + "\n").unwrap();
+    std::fs::write(out_dir().join(table), rows.join("\n") + "\n").unwrap();
     assert!(bad.is_empty(), "{}", bad.join("\n"));
+}
+
+#[test]
+#[ignore = "heavy: the warp × crop family through the simulated capture (warps 0–2, 12 cases)"]
+fn family_through_the_simulated_capture_warps_0_to_2() {
+    through_the_simulated_capture(0..3, "simulated-0-2.txt");
+}
+
+#[test]
+#[ignore = "heavy: the warp × crop family through the simulated capture (warps 3–5, 12 cases)"]
+fn family_through_the_simulated_capture_warps_3_to_5() {
+    through_the_simulated_capture(3..6, "simulated-3-5.txt");
 }
 
 /// The VHF phantom's own tissue at the priors' places, beside the literature's ranges
