@@ -1,4 +1,6 @@
-//! What every benchmark binary parses: its positional arguments and BENCH_REPS.
+//! What every benchmark binary parses (its positional arguments and BENCH_REPS) and the
+//! pool of 2 threads the benchmarks run on.
+#![allow(dead_code)] // each benchmark binary uses some of these
 
 /// The positional arguments (cargo's own `--bench` flags left out), exiting with `usage`
 /// when there are fewer than `n`.
@@ -22,4 +24,12 @@ pub fn reps(default: usize) -> usize {
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
         .max(1)
+}
+
+/// The pool of 2 threads every benchmark runs on (the machine's cores; the peers get 2 too).
+pub fn two_threads() -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .expect("a pool of 2 threads")
 }

@@ -27,10 +27,7 @@ fn main() {
     let an = a.read_anatomy().unwrap();
     drop(a);
     let ankle = an.joints.iter().position(|j| j.name == "ankle").unwrap();
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap();
+    let pool = common::two_threads();
     let run = |method: Method| {
         pool.install(|| {
             let params = DeformParams {

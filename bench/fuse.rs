@@ -95,10 +95,7 @@ fn main() {
     )
     .unwrap();
 
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap();
+    let pool = common::two_threads();
     for voxel in [2.0, 1.0] {
         let params = FuseParams {
             voxel,

@@ -33,10 +33,7 @@ fn main() {
     std::fs::create_dir_all(&out).unwrap();
     let reps = common::reps(3);
     let data = rangebody::phantom::find_data_dir().expect("shared data");
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap();
+    let pool = common::two_threads();
     pool.install(|| {
         let ph = vhf(&data.join("vhf-lower-limb"), &PhantomParams::default()).unwrap();
         let s = &ph.skin;

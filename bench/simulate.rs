@@ -2,6 +2,8 @@
 //! 1280×1024 (4 stations × 2 stage positions; 10 column bits + inverses + white + black =
 //! 22 frames each), 2 threads. Prints one JSON object per line.
 
+mod common;
+
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -13,10 +15,7 @@ use std::time::Instant;
 
 fn main() {
     let data = rangebody::phantom::find_data_dir().expect("shared data");
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap();
+    let pool = common::two_threads();
     pool.install(|| {
         let t = Instant::now();
         let ph = vhf(&data.join("vhf-lower-limb"), &PhantomParams::default()).unwrap();

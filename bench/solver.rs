@@ -121,10 +121,7 @@ fn main() {
     )
     .unwrap();
 
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap();
+    let pool = common::two_threads();
     // the reference: each model's equilibrium at a tolerance of 10⁻⁶, for the peers too
     let apart = |x: &[[f64; 3]], r: &[[f64; 3]]| -> (f64, f64) {
         let mut d: Vec<f64> = x
