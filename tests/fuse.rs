@@ -81,7 +81,7 @@ fn bunny_scans_fuse_onto_the_reference_surface() {
             .filter(|(_, &o)| o)
             .map(|(q, _)| {
                 let v = parry3d::math::Vector::new(q[0], q[1], q[2]);
-                (scene.mesh.project_local_point(v, false).point - v).length() as f64
+                (scene.mesh().project_local_point(v, false).point - v).length() as f64
             })
             .collect();
         let mesh_med = percentile(&mut mesh_err, 0.5);
@@ -91,7 +91,7 @@ fn bunny_scans_fuse_onto_the_reference_surface() {
             .iter()
             .map(|q| {
                 let v = parry3d::math::Vector::new(q[0], q[1], q[2]);
-                (scene.mesh.project_local_point(v, false).point - v).length() as f64
+                (scene.mesh().project_local_point(v, false).point - v).length() as f64
             })
             .collect();
         let (med, p95) = (percentile(&mut err, 0.5), percentile(&mut err, 0.95));

@@ -83,7 +83,7 @@ fn mtp_joints_sit_in_the_metatarsal_heads(ph: &rangebody::phantom::Phantom) {
             .1;
         let q =
             parry3d::math::Vector::new(j.centre[0] as f32, j.centre[1] as f32, j.centre[2] as f32);
-        let proj = scene.mesh.project_local_point(q, true);
+        let proj = scene.mesh().project_local_point(q, true);
         let depth = (proj.point - q).length();
         let ml = dot(sub(j.centre, ankle.centre), ankle.axis);
         let toe = dot(sub(tip, j.centre), sub(tip, j.centre)).sqrt();
@@ -140,7 +140,7 @@ fn toes_are_separated(ph: &rangebody::phantom::Phantom) {
                     let u = s as f64 / 100.0;
                     let q = [0, 1, 2].map(|c| (a[c] + u * (b[c] - a[c])) as f32);
                     !scene
-                        .mesh
+                        .mesh()
                         .project_local_point(parry3d::math::Vector::new(q[0], q[1], q[2]), true)
                         .is_inside
                 })
@@ -305,7 +305,7 @@ fn thinnest_tissue(ph: &rangebody::phantom::Phantom) -> f64 {
         let mut thinnest = f64::MAX;
         for v in part.mesh.points.positions.iter().step_by(7) {
             let q = parry3d::math::Vector::new(v[0], v[1], v[2]);
-            let proj = scene.mesh.project_local_point(q, true);
+            let proj = scene.mesh().project_local_point(q, true);
             let d = (proj.point - q).length() as f64;
             if !proj.is_inside {
                 outside.push((part.name.clone(), d));

@@ -43,7 +43,7 @@ fn sphere_points_lie_on_the_true_surface() {
         .filter(|p| p[2] > 1.0) // the sphere, not the floor
         .map(|p| {
             let q = parry3d::math::Vector::new(p[0], p[1], p[2]);
-            let proj = scene.mesh.project_local_point(q, false);
+            let proj = scene.mesh().project_local_point(q, false);
             (proj.point - q).length() as f64
         })
         .collect();
@@ -305,7 +305,7 @@ fn fused_against_truth(a: &std::path::Path) {
         .iter()
         .map(|s| {
             let v = parry3d::math::Vector::new(s.point[0], s.point[1], s.point[2]);
-            (scene.mesh.project_local_point(v, false).point - v).length() as f64
+            (scene.mesh().project_local_point(v, false).point - v).length() as f64
         })
         .collect();
     let n = err.len();
@@ -344,7 +344,7 @@ fn fused_against_truth(a: &std::path::Path) {
                     _ => false,
                 };
                 let q = parry3d::math::Vector::new(c[0] as f32, c[1] as f32, c[2] as f32);
-                let inside = scene.mesh.contains_local_point(q);
+                let inside = scene.mesh().contains_local_point(q);
                 inter += (solid && inside) as usize;
                 union += (solid || inside) as usize;
             }
@@ -369,7 +369,7 @@ fn fused_against_truth(a: &std::path::Path) {
         .step_by(5)
         .map(|q| {
             let v = parry3d::math::Vector::new(q[0], q[1], q[2]);
-            (scene.mesh.project_local_point(v, false).point - v).length() as f64
+            (scene.mesh().project_local_point(v, false).point - v).length() as f64
         })
         .collect();
     let mmed = percentile(&mut merr, 0.5);
@@ -388,7 +388,7 @@ fn fused_against_truth(a: &std::path::Path) {
         .iter()
         .map(|q| {
             let v = parry3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32);
-            (scene.mesh.project_local_point(v, false).point - v).length() as f64
+            (scene.mesh().project_local_point(v, false).point - v).length() as f64
         })
         .collect();
     let nmed = percentile(&mut nerr, 0.5);
@@ -470,7 +470,7 @@ fn analytic_phantom_through_the_pipeline_with_one_station() {
         for v in &m.points.positions {
             let q = parry3d::math::Vector::new(v[0], v[1], v[2]);
             assert!(
-                parry3d::query::PointQuery::contains_local_point(&scene.mesh, q),
+                parry3d::query::PointQuery::contains_local_point(scene.mesh(), q),
                 "{name} vertex {v:?} outside the stored skin"
             );
         }

@@ -246,14 +246,17 @@ impl Archive {
         paths: &[String],
         recorded: &std::collections::BTreeMap<String, String>,
     ) -> Vec<Result<String>> {
+        let written = self.written_sums.lock().expect("not poisoned").clone();
         let known: Vec<Option<String>> = paths
             .iter()
             .map(|p| {
                 let key = format!("/{}", p.trim_start_matches('/'));
-                recorded
-                    .get(&key)
-                    .filter(|_| self.in_hashed_sidecar(p))
-                    .cloned()
+                written.get(&key).cloned().or_else(|| {
+                    recorded
+                        .get(&key)
+                        .filter(|_| self.in_hashed_sidecar(p))
+                        .cloned()
+                })
             })
             .collect();
         let todo: Vec<String> = paths

@@ -211,6 +211,7 @@ impl Archive {
     pub(crate) fn fresh_group(&self, group: &str, kind: &str) -> Result<hdf5::Group> {
         // a sidecar group gets a new, empty sidecar (the old one is left as it was)
         self.before_write(group, true)?;
+        self.forget_sums(group);
         if self.exists(group) && !self.is_external(group) {
             self.file.unlink(group).map_err(self.h5(group))?;
         }
@@ -235,6 +236,7 @@ impl Archive {
             .units;
         let g = self.ensure_group(group)?;
         let path = join(group, name);
+        self.forget_sums(&path);
         if g.link_exists(name) {
             g.unlink(name).map_err(self.h5(&path))?;
         }
@@ -383,7 +385,32 @@ impl Archive {
             PREFILTERED_LEVEL,
         )
         .map_err(|m| self.err(path, m))?;
+        // the checksum of what was just written, from the bytes in hand (as
+        // `dataset_checksum` defines it: dtype, shape, then the little-endian values, which
+        // `bytes` are on the little-endian hosts `number_bytes` admits)
+        let mut h = <sha2::Sha256 as sha2::Digest>::new();
+        sha2::Digest::update(
+            &mut h,
+            format!("{};{:?};", dtype_name(ds), ds.shape()).as_bytes(),
+        );
+        sha2::Digest::update(&mut h, bytes);
+        let sum = format!("sha256:{}", super::sidecar::hex(&sha2::Digest::finalize(h)));
+        self.written_sums
+            .lock()
+            .expect("not poisoned")
+            .insert(format!("/{}", path.trim_start_matches('/')), sum);
         Ok(())
+    }
+
+    /// Forgets the written checksums ([`Archive::written_sums`]) of `path` and everything
+    /// under it: the dataset or group is being replaced.
+    pub(crate) fn forget_sums(&self, path: &str) {
+        let key = format!("/{}", path.trim_matches('/'));
+        let inside = format!("{key}/");
+        self.written_sums
+            .lock()
+            .expect("not poisoned")
+            .retain(|k, _| *k != key && !k.starts_with(&inside));
     }
 }
 

@@ -38,6 +38,12 @@ pub struct Archive {
     /// archive was opened ([`sidecar::Files::Cached`]): then a dataset in one is what the
     /// record that wrote it says, and its recorded checksum stands for its bytes.
     pub(crate) sidecars_hashed: bool,
+    /// Checksums of datasets this `Archive` wrote from bytes in memory
+    /// ([`Archive::write_prefiltered`]: the simulator's and the importer's frames), by
+    /// `/path`: the provenance record that follows takes them instead of reading the
+    /// chunks back and inflating them. Forgotten when the dataset's group is made afresh
+    /// or the dataset replaced ([`Archive::forget_sums`]).
+    pub(crate) written_sums: std::sync::Mutex<std::collections::HashMap<String, String>>,
 }
 
 /// How every file of an archive is opened: without HDF5's own file lock. Writers are
@@ -177,6 +183,7 @@ impl Archive {
                 writer: None,
                 committed: None,
                 sidecars_hashed: false,
+                written_sums: Default::default(),
             };
             let s = Schema::get();
             a.set_str("/", "schema", &s.name)?;
@@ -232,6 +239,7 @@ impl Archive {
             writer: None,
             committed: None,
             sidecars_hashed: files == sidecar::Files::Cached,
+            written_sums: Default::default(),
         };
         match a.get_str("/", "schema") {
             Ok(s) if s == Schema::get().name => {
@@ -270,6 +278,7 @@ impl Archive {
                 writer: Some(std::sync::Mutex::new(sidecar::Writer::new(path))),
                 committed: Some(old.file.clone()),
                 sidecars_hashed: old.sidecars_hashed,
+                written_sums: Default::default(),
             };
             let out = f(&a)?;
             written = a.close_commit()?;
@@ -329,6 +338,7 @@ impl Archive {
             writer: None,
             committed: None,
             sidecars_hashed: false,
+            written_sums: Default::default(),
         };
         let prefix = format!("{}/", sidecar::folder_name(path));
         let mut m = sidecar::Manifest::new();

@@ -165,6 +165,7 @@ pub fn unpack(packed: &Path, out: &Path) -> Result<()> {
             writer: Some(std::sync::Mutex::new(sidecar::Writer::new(out))),
             committed: None,
             sidecars_hashed: false,
+            written_sums: Default::default(),
         };
         let bad = |m: String| Error::bad_input(packed, m);
         copy_attrs(&src.file, &a.file, "/").map_err(bad)?;

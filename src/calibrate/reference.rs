@@ -61,7 +61,14 @@ impl Board {
         if u < -1.0 || v < -1.0 || u > c || v > r {
             return Some(light);
         }
-        let parity = (u.floor() as i64 + v.floor() as i64).rem_euclid(2);
+        // ⌊u⌋ by truncation and a step down for negatives (|u| is small here): the
+        // simulator asks this for 9 points of every pixel on a board, and `f64::floor` is
+        // a call into libm on baseline x86-64
+        let floor = |x: f64| {
+            let i = x as i64;
+            i - ((i as f64) > x) as i64
+        };
+        let parity = (floor(u) + floor(v)).rem_euclid(2);
         Some(if parity == 0 { dark } else { light })
     }
 }

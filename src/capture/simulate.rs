@@ -2,10 +2,13 @@
 //! known scene, so that every later stage can be judged against the truth.
 //!
 //! Per camera pixel, one ray (through the undistorted pixel centre) is cast into the
-//! scene (a triangle mesh in a BVH, and optionally a floor plane). At the hit point the
-//! projector's pixel coordinate is found by projecting into the projector (with its
-//! distortion), and a shadow ray towards the projector centre decides whether the
-//! projector lights it. The pixel value of every frame is
+//! scene (a triangle mesh, and optionally a floor plane). At the hit point the projector's
+//! pixel coordinate is found by projecting into the projector (with its distortion), and a
+//! shadow ray towards the projector centre decides whether the projector lights it. The
+//! camera's rays all pass through its centre and the shadow rays through the projector's:
+//! each set is cast as one pencil ([`crate::geometry::pencil`]: the rays binned in an
+//! image plane, each triangle tested against the rays its projection covers), not ray by
+//! ray through a tree. The pixel value of every frame is
 //!
 //! `albedo · (ambient + gain · cos θ · (d₀ / d)² · pattern(u, v))`, then camera blur,
 //! Gaussian sensor noise and quantisation,
@@ -13,9 +16,11 @@
 //! where `pattern` is the frame's stripe pattern blurred by the projector's defocus
 //! (Gaussian, σ in projector pixels; integrated by 5-point Gauss–Hermite quadrature),
 //! θ the angle of incidence and d the distance to the projector. Geometry is computed
-//! once per capture; frames are rendered in parallel. The noise of each pixel and frame
-//! comes from a counter-based generator keyed by the seed, so the result does not depend
-//! on the thread count.
+//! once per capture (and each lit pixel's blurred stripe as a mask of quadrature nodes per
+//! bit); a frame is then a lookup, the blur and the noise per pixel, in bands of rows, the
+//! frames in parallel. The noise of each pixel and frame is a table lookup keyed by a
+//! counter-based hash of (seed, capture, frame, pixel) ([`noise_table`]), so the result
+//! does not depend on the thread count.
 
 use super::{Axis, Capture, CodeKind, FrameLayout, FrameRole, Frames};
 use crate::rig::Station;
@@ -66,8 +71,11 @@ impl Default for SimParams {
 
 /// What the camera sees.
 pub struct Scene {
-    /// The subject, world millimetres.
-    pub mesh: TriMesh,
+    /// The subject as parry3d's mesh: [`Scene::mesh`].
+    mesh: std::sync::OnceLock<TriMesh>,
+    /// The subject's corners (world mm) and triangles.
+    vertices: Vec<[f64; 3]>,
+    triangles: Vec<[u32; 3]>,
     /// Height of a floor plane (z = floor), if any.
     pub floor: Option<f64>,
     /// Chessboards printed on the subject's surface (world frame): their squares replace
@@ -102,27 +110,51 @@ impl Scene {
 }
 
 impl Scene {
-    /// A scene of one mesh (world millimetres).
+    /// A scene of one mesh (world millimetres). Refused: no triangles, a corner index past
+    /// the vertices, a non-finite vertex.
     pub fn from_mesh(
         positions: &[[f32; 3]],
         triangles: &[[u32; 3]],
         floor: Option<f64>,
     ) -> Result<Scene, String> {
-        let v: Vec<parry3d::math::Vector> = positions
+        if triangles.is_empty() {
+            return Err("subject mesh: no triangles".into());
+        }
+        if let Some(t) = triangles
             .iter()
-            .map(|p| parry3d::math::Vector::new(p[0], p[1], p[2]))
-            .collect();
-        // oriented (pseudo-normals): point containment then works on closed meshes
-        let mesh = TriMesh::with_flags(
-            v,
-            triangles.to_vec(),
-            parry3d::shape::TriMeshFlags::ORIENTED,
-        )
-        .map_err(|e| format!("subject mesh: {e:?}"))?;
+            .find(|t| t.iter().any(|&i| i as usize >= positions.len()))
+        {
+            return Err(format!(
+                "subject mesh: triangle {t:?} names a vertex past the {} given",
+                positions.len()
+            ));
+        }
+        if positions.iter().flatten().any(|c| !c.is_finite()) {
+            return Err("subject mesh: a vertex is not finite".into());
+        }
         Ok(Scene {
-            mesh,
+            mesh: std::sync::OnceLock::new(),
+            vertices: positions.iter().map(|p| p.map(f64::from)).collect(),
+            triangles: triangles.to_vec(),
             floor,
             boards: Vec::new(),
+        })
+    }
+
+    /// The subject as parry3d's mesh (its BVH and pseudo-normals, for point queries and
+    /// single rays), built on first use: the simulator casts its pencils without it.
+    pub fn mesh(&self) -> &TriMesh {
+        self.mesh.get_or_init(|| {
+            let v: Vec<parry3d::math::Vector> = self
+                .vertices
+                .iter()
+                .map(|p| parry3d::math::Vector::new(p[0] as f32, p[1] as f32, p[2] as f32))
+                .collect();
+            // oriented (pseudo-normals): point containment then works on closed meshes
+            let flags = parry3d::shape::TriMeshFlags::ORIENTED;
+            TriMesh::with_flags(v.clone(), self.triangles.clone(), flags)
+                .or_else(|_| TriMesh::new(v, self.triangles.clone()))
+                .expect("from_mesh checked the triangles (some, with valid corners)")
         })
     }
 
@@ -140,7 +172,7 @@ impl Scene {
             parry3d::math::Vector::new(d.x as f32, d.y as f32, d.z as f32),
         );
         let mut best = self
-            .mesh
+            .mesh()
             .cast_local_ray_and_get_normal(&ray, max as f32, false)
             .map(|h| {
                 (
@@ -166,6 +198,66 @@ impl Scene {
     }
 }
 
+impl Scene {
+    /// The nearest hits of a pencil of rays from `origin`: ray `i` is `origin + t·Rᵀ·dirs[i]`,
+    /// 0 < t < `max_t[i]`, with `R` the rotation `to_frame` (world to the pencil's frame)
+    /// and every `dirs[i].z > 0` (a camera's pixel rays in its own frame, say). The same
+    /// answer as [`Scene::hit`] per ray, (distance along the unit direction, unit normal
+    /// facing the ray's origin, is floor), cast by binning ([`crate::geometry::pencil`]).
+    /// With `any`, a hit is some hit within the limit, not the nearest (shadow rays).
+    pub fn hits_from(
+        &self,
+        origin: &Vector3<f64>,
+        to_frame: &nalgebra::Matrix3<f64>,
+        dirs: &[[f64; 3]],
+        max_t: &[f64],
+        any: bool,
+    ) -> Vec<Option<(f64, Vector3<f64>, bool)>> {
+        let o = *origin;
+        let r = *to_frame;
+        let frame = move |p: [f64; 3]| -> [f64; 3] { (r * (Vector3::from(p) - o)).into() };
+        let hits =
+            crate::geometry::pencil::cast(&self.vertices, &self.triangles, frame, dirs, max_t, any);
+        dirs.par_iter()
+            .zip(max_t.par_iter())
+            .zip(hits.par_iter())
+            .map(|((d, &max), h)| {
+                let dv = Vector3::from(*d);
+                let len = dv.norm();
+                let w = r.transpose() * dv;
+                if !(d[2] > 0.0 && len.is_finite()) {
+                    // not a ray of the pencil: cast alone
+                    return if len > 0.0 && len.is_finite() {
+                        self.hit(origin, &(w / len), max * len)
+                    } else {
+                        None
+                    };
+                }
+                let mut best = h.map(|h| {
+                    let [a, b, c] = self.triangles[h.triangle as usize]
+                        .map(|i| Vector3::from(self.vertices[i as usize]));
+                    let n = (b - a).cross(&(c - a)).normalize();
+                    (h.t, n, false)
+                });
+                if let Some(z) = self.floor {
+                    if w.z.abs() > 1e-12 * len {
+                        let t = (z - o.z) / w.z;
+                        if t > 0.0 && t < max && best.as_ref().is_none_or(|b| t < b.0) {
+                            best = Some((t, Vector3::new(0.0, 0.0, 1.0), true));
+                        }
+                    }
+                }
+                best.map(|(t, mut n, fl)| {
+                    if n.dot(&w) > 0.0 {
+                        n = -n;
+                    }
+                    (t * len, n, fl)
+                })
+            })
+            .collect()
+    }
+}
+
 /// Per-pixel result of the geometry pass.
 #[derive(Clone, Copy)]
 struct Px {
@@ -178,32 +270,79 @@ struct Px {
     v: f32,
 }
 
-/// Counter-based pair of independent standard normal deviates (splitmix64 + Marsaglia's
-/// polar method): pixel `i` of a frame takes `.0` or `.1` of pair `i / 2`.
-///
-/// Attempt `k` of pair `p` hashes `(p, k)` to a point (u, v) uniform in [−1, 1)²; the first
-/// with 0 < s = u² + v² < 1 (π/4 of them) gives (u, v) · √(−2 ln s / s), two exact normal
-/// deviates without the sine and cosine of Box–Muller.
-fn gauss_pair(seed: u64, pair: u64) -> (f64, f64) {
-    let mix = |mut z: u64| {
-        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+/// splitmix64's finaliser: a bijection of u64 whose outputs pass as independent uniform bits.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The sensor noise's random bits for pixels `4k .. 4k + 3` of a frame (16 each), counter
+/// based: a function of (seed, k) alone, so the frames do not depend on the thread count.
+fn noise_word(seed: u64, k: u64) -> u64 {
+    mix(seed ^ mix(k))
+}
+
+/// The sensor noise's deviates: [`noise_table`], built once.
+static NOISE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+
+/// 65 536 standard normal deviates indexed by 16 random bits: the quantiles
+/// `Φ⁻¹((k + ½) / 65 536)` (Acklam's rational approximation, relative error 1.2·10⁻⁹),
+/// scaled to unit variance (the table's tails stop at ±4.3σ, which a sensor's 8-bit DN at
+/// σ ≈ 1 cannot tell from a Gaussian's). A lookup per pixel instead of a logarithm and a
+/// square root per pair: the noise was a third of the simulator's time.
+fn noise_table() -> Vec<f32> {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    let tail = |q: f64| {
+        let t = (-2.0 * q.ln()).sqrt();
+        (((((C[0] * t + C[1]) * t + C[2]) * t + C[3]) * t + C[4]) * t + C[5])
+            / ((((D[0] * t + D[1]) * t + D[2]) * t + D[3]) * t + 1.0)
     };
-    let mut k = 0u64;
-    loop {
-        let h = mix(seed ^ mix(pair.wrapping_mul(64).wrapping_add(k)));
-        let scale = 1.0 / (1u64 << 31) as f64;
-        let u = (h >> 32) as f64 * scale - 1.0;
-        let v = (h & 0xFFFF_FFFF) as f64 * scale - 1.0;
-        let s = u * u + v * v;
-        if s > 0.0 && s < 1.0 {
-            let f = (-2.0 * s.ln() / s).sqrt();
-            return (u * f, v * f);
+    let inv = |p: f64| -> f64 {
+        if p < 0.02425 {
+            tail(p)
+        } else if p > 1.0 - 0.02425 {
+            -tail(1.0 - p)
+        } else {
+            let q = p - 0.5;
+            let r = q * q;
+            (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+                / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
         }
-        k += 1;
-    }
+    };
+    let n = 1usize << 16;
+    let z: Vec<f64> = (0..n).map(|k| inv((k as f64 + 0.5) / n as f64)).collect();
+    let var = z.iter().map(|x| x * x).sum::<f64>() / n as f64;
+    z.iter().map(|x| (x / var.sqrt()) as f32).collect()
 }
 
 /// 5-point Gauss–Hermite nodes and weights (for ∫ f(x) e^{−x²} dx, weights / √π).
@@ -300,20 +439,32 @@ pub fn render_with(
     let proj_c = w.apply(&(-(rcp.transpose() * tcp)));
     let lens = &station.projector.lens;
     let clock = std::time::Instant::now();
-    let geo: Vec<Px> = (0..rows * cols)
+    // the primary rays: a pencil through the camera centre, in the camera's frame
+    let to_cam = w.r.transpose();
+    let dirs: Vec<[f64; 3]> = (0..rows * cols)
         .into_par_iter()
-        .map(|i| {
+        .map(|i| rays.at(i % cols, i / cols, 1, 1).into())
+        .collect();
+    let primary = scene.hits_from(&w.t, &to_cam, &dirs, &vec![1e6; dirs.len()], false);
+    drop(dirs);
+    let primary_s = clock.elapsed().as_secs_f64();
+    let none = Px {
+        base: 0.0,
+        lit: 0.0,
+        u: -1e9,
+        v: -1e9,
+    };
+    // shading up to the shadow test: a pixel the projector may light keeps the point its
+    // shadow ray starts from, in the projector's frame (the pencil through its centre)
+    let shade: Vec<(Px, Option<[f64; 3]>)> = primary
+        .par_iter()
+        .enumerate()
+        .map(|(i, hit)| {
             let (y, x) = (i / cols, i % cols);
+            let Some((t, nrm, floor)) = *hit else {
+                return (none, None);
+            };
             let dir = (w.r * rays.at(x, y, 1, 1)).normalize();
-            let none = Px {
-                base: 0.0,
-                lit: 0.0,
-                u: -1e9,
-                v: -1e9,
-            };
-            let Some((t, nrm, floor)) = scene.hit(&w.t, &dir, 1e6) else {
-                return none;
-            };
             let x_w = w.t + dir * t;
             let albedo = if floor {
                 p.floor_albedo
@@ -337,39 +488,66 @@ pub fn render_with(
                 acc / 9.0
             };
             let base = (albedo * p.ambient) as f32;
+            let unlit = (Px { base, ..none }, None);
             // projector pixel of the point
-            let x_c = w.r.transpose() * (x_w - w.t);
+            let x_c = to_cam * (x_w - w.t);
             let x_p = rcp * x_c + tcp;
             if x_p.z <= 0.0 {
-                return Px { base, ..none };
+                return unlit;
             }
             let q = lens.project(&x_p);
             let (pw, ph) = (lens.width as f64, lens.height as f64);
             if !(q.x >= -0.5 && q.x < pw - 0.5 && q.y >= -0.5 && q.y < ph - 0.5) {
-                return Px { base, ..none };
+                return unlit;
             }
-            // shadow: anything between the point and the projector
             let to_p = proj_c - x_w;
             let dist = to_p.norm();
             let l = to_p / dist;
             let cos = nrm.dot(&l);
             if cos <= 0.0 {
-                return Px { base, ..none };
-            }
-            let start = x_w + nrm * 1e-3 + l * 1e-3;
-            if scene.hit(&start, &l, dist - 2e-3).is_some() {
-                return Px { base, ..none };
+                return unlit;
             }
             let falloff = (p.reference_distance / dist).powi(2);
-            Px {
+            let px = Px {
                 base,
                 lit: (albedo * p.gain * cos * falloff) as f32,
                 u: q.x as f32,
                 v: q.y as f32,
-            }
+            };
+            // shadow: anything between the point (lifted off the surface) and the projector
+            let start = x_w + nrm * 1e-3 + l * 1e-3;
+            (px, Some((rcp * (to_cam * (start - w.t)) + tcp).into()))
         })
         .collect();
+    drop(primary);
+    let shade_s = clock.elapsed().as_secs_f64();
+    let (which, shadow_dirs): (Vec<usize>, Vec<[f64; 3]>) = shade
+        .iter()
+        .enumerate()
+        .filter_map(|(i, (_, s))| s.map(|s| (i, s)))
+        .unzip();
+    let blocked = scene.hits_from(
+        &proj_c,
+        &(rcp * to_cam),
+        &shadow_dirs,
+        &vec![1.0; shadow_dirs.len()],
+        true,
+    );
+    let mut geo: Vec<Px> = shade.into_iter().map(|(px, _)| px).collect();
+    for (&i, b) in which.iter().zip(&blocked) {
+        if b.is_some() {
+            geo[i] = Px {
+                base: geo[i].base,
+                ..none
+            };
+        }
+    }
     let geometry_s = clock.elapsed().as_secs_f64();
+    log::debug!(
+        "simulate: primary rays {primary_s:.3} s, shading {:.3} s, shadow rays {:.3} s",
+        shade_s - primary_s,
+        geometry_s - shade_s
+    );
     let roles = layout.roles();
     let max = 255.0f32;
     // per lit pixel and coded axis, the stripe code (as transmitted: Gray or binary) at
@@ -416,10 +594,12 @@ pub fn render_with(
                     let x = (if a.axis == Axis::Column { g.u } else { g.v }) as f64;
                     let mut codes = [OUT; 5];
                     for (c, &(dx, _)) in codes.iter_mut().zip(&nodes) {
-                        let pixel = (x + dx + 0.5).floor();
-                        if pixel >= 0.0 && pixel < a.resolution as f64 {
-                            let code =
-                                ((pixel as i64 - a.offset as i64).max(0) / a.step as i64) as u32;
+                        // the projector pixel ⌊x + dx + ½⌋, on the pattern when ≥ 0 (so
+                        // truncation is the floor)
+                        let at = x + dx + 0.5;
+                        if at >= 0.0 && at < a.resolution as f64 {
+                            let pixel = at as i64;
+                            let code = ((pixel - a.offset as i64).max(0) / a.step as i64) as u32;
                             *c = if a.code == CodeKind::Gray {
                                 code ^ (code >> 1)
                             } else {
@@ -443,84 +623,142 @@ pub fn render_with(
             (a.axis, per_bit)
         })
         .collect();
-    let frames: Vec<Vec<u8>> = roles
+    let masks_s = clock.elapsed().as_secs_f64();
+    // Each frame: the pixel values, the camera blur (separable; rows first, then columns,
+    // borders clamped, as `geometry::gaussian_blur` sums them) and the noise, in bands of
+    // rows held in small buffers; the frames in parallel.
+    let (r, kernel) = if p.camera_blur > 0.0 {
+        crate::geometry::gaussian_kernel(p.camera_blur)
+    } else {
+        (0, vec![1.0])
+    };
+    let r = r as usize;
+    let npx = rows * cols;
+    let (base, lit): (Vec<f32>, Vec<f32>) = geo
         .par_iter()
+        .map(|g| (g.base, if g.lit > 0.0 { g.lit } else { 0.0 }))
+        .unzip();
+    let mut data = vec![0u8; roles.len() * npx];
+    data.par_chunks_mut(npx)
+        .zip(roles.par_iter())
         .enumerate()
-        .map(|(f, role)| {
-            let lookup = |axis: Axis, bit: u32, lut: &[f32]| -> Vec<f32> {
-                let (_, per_bit) = masks
-                    .iter()
-                    .find(|(x, _)| *x == axis)
-                    .expect("role from layout");
-                geo.iter()
-                    .zip(&per_bit[bit as usize])
-                    .map(|(g, &m)| {
-                        if g.lit > 0.0 {
-                            g.base + g.lit * lut[m as usize]
-                        } else {
-                            g.base
+        .for_each(|(f, (out, role))| {
+            // the frame's light per pixel: a constant share of the projector's, or the
+            // blurred stripe's looked up from the pixel's node mask
+            let (mask, lut, level): (Option<&[u8]>, &[f32], f32) = match *role {
+                FrameRole::White => (None, &[], 1.0),
+                FrameRole::Black | FrameRole::Unused => (None, &[], 0.0),
+                FrameRole::Pattern { axis, bit } | FrameRole::Inverse { axis, bit } => {
+                    let (_, per_bit) = masks
+                        .iter()
+                        .find(|(x, _)| *x == axis)
+                        .expect("role from layout");
+                    let lut = if matches!(role, FrameRole::Pattern { .. }) {
+                        &pattern_lut
+                    } else {
+                        &inverse_lut
+                    };
+                    (Some(&per_bit[bit as usize][..]), &lut[..], 0.0)
+                }
+            };
+            // base + lit · share (lit is 0 where the projector does not light the pixel)
+            let value_row = |y: usize, line: &mut [f32]| {
+                let (b, l) = (
+                    &base[y * cols..(y + 1) * cols],
+                    &lit[y * cols..(y + 1) * cols],
+                );
+                match mask {
+                    Some(m) => {
+                        let m = &m[y * cols..(y + 1) * cols];
+                        for (((o, &b), &l), &m) in line.iter_mut().zip(b).zip(l).zip(m) {
+                            *o = b + l * lut[m as usize];
                         }
-                    })
-                    .collect()
-            };
-            let constant = |v: f32| -> Vec<f32> {
-                geo.iter()
-                    .map(|g| {
-                        if g.lit > 0.0 {
-                            g.base + g.lit * v
-                        } else {
-                            g.base
+                    }
+                    None => {
+                        for ((o, &b), &l) in line.iter_mut().zip(b).zip(l) {
+                            *o = b + l * level;
                         }
-                    })
-                    .collect()
+                    }
+                }
             };
-            let mut img: Vec<f32> = match *role {
-                FrameRole::White => constant(1.0),
-                FrameRole::Black | FrameRole::Unused => constant(0.0),
-                FrameRole::Pattern { axis, bit } => lookup(axis, bit, &pattern_lut),
-                FrameRole::Inverse { axis, bit } => lookup(axis, bit, &inverse_lut),
-            };
-            // a camera image is a grid of one z slice, spacing one pixel
-            let grid = crate::geometry::Grid {
-                origin: [0.0; 3],
-                h: 1.0,
-                dims: [cols, rows, 1],
-            };
-            crate::geometry::gaussian_blur(&grid, &mut img, p.camera_blur);
             let seed = p.seed
                 ^ key.wrapping_mul(0xA24B_AED4_963E_E407)
                 ^ (f as u64).wrapping_mul(0x9FB2_1C65_1E98_DF25);
-            let mut out = vec![0u8; img.len()];
-            let noise = p.noise;
-            // round half up (as `round` for the positive values kept), saturating
-            let quantise = |v: f32, g: f64| -> u8 {
-                let x = v as f64 + noise * g;
-                if x > 0.0 {
-                    (x + 0.5).min(max as f64) as u8
-                } else {
-                    0
+            let noise = p.noise as f32;
+            let table = NOISE.get_or_init(noise_table);
+            const BAND: usize = 32;
+            let mut line = vec![0f32; cols];
+            let mut acc = vec![0f32; cols];
+            let mut hb = vec![0f32; (BAND + 2 * r) * cols];
+            let inner = r.min(cols)..cols.saturating_sub(r);
+            for y0 in (0..rows).step_by(BAND) {
+                let y1 = (y0 + BAND).min(rows);
+                let lo = y0.saturating_sub(r);
+                let hi = (y1 + r).min(rows);
+                // along the rows: away from the borders a weight at a time over the run
+                for y in lo..hi {
+                    value_row(y, &mut line);
+                    let h = &mut hb[(y - lo) * cols..(y - lo + 1) * cols];
+                    if !inner.is_empty() {
+                        let run = &mut h[inner.clone()];
+                        let len = run.len();
+                        run.fill(0.0);
+                        for (j, w) in kernel.iter().enumerate() {
+                            let from = inner.start + j - r;
+                            for (o, v) in run.iter_mut().zip(&line[from..from + len]) {
+                                *o += w * v;
+                            }
+                        }
+                    }
+                    for x in (0..cols).filter(|x| !inner.contains(x)) {
+                        let mut a = 0.0f32;
+                        for (j, w) in kernel.iter().enumerate() {
+                            a += w * line[(x + j).saturating_sub(r).min(cols - 1)];
+                        }
+                        h[x] = a;
+                    }
                 }
-            };
-            for (k, (o, v)) in out.chunks_mut(2).zip(img.chunks(2)).enumerate() {
-                let (g0, g1) = gauss_pair(seed, k as u64);
-                for (j, (oo, &vv)) in o.iter_mut().zip(v).enumerate() {
-                    *oo = quantise(vv, if j == 0 { g0 } else { g1 });
+                // along the columns (whole rows a weight at a time), then the noise and
+                // the quantisation (round half up, saturating)
+                for y in y0..y1 {
+                    acc.fill(0.0);
+                    for (j, w) in kernel.iter().enumerate() {
+                        let yy = (y + j).saturating_sub(r).min(rows - 1) - lo;
+                        for (o, v) in acc.iter_mut().zip(&hb[yy * cols..(yy + 1) * cols]) {
+                            *o += w * v;
+                        }
+                    }
+                    // pixel i takes 16 bits (lane i mod 4) of word ⌊i / 4⌋
+                    let o = &mut out[y * cols..(y + 1) * cols];
+                    let quantise =
+                        |a: f32, g: f32| (a + noise * g + 0.5).clamp(0.0, max) as i32 as u8;
+                    if cols % 4 == 0 {
+                        for (k, (o4, a4)) in
+                            o.chunks_exact_mut(4).zip(acc.chunks_exact(4)).enumerate()
+                        {
+                            let word = noise_word(seed, (y * cols / 4 + k) as u64);
+                            for (j, (px, &a)) in o4.iter_mut().zip(a4).enumerate() {
+                                *px = quantise(a, table[(word >> (16 * j)) as usize & 0xFFFF]);
+                            }
+                        }
+                    } else {
+                        for (x, (px, &a)) in o.iter_mut().zip(&acc).enumerate() {
+                            let i = y * cols + x;
+                            let word = noise_word(seed, (i / 4) as u64);
+                            *px = quantise(a, table[(word >> (16 * (i % 4))) as usize & 0xFFFF]);
+                        }
+                    }
                 }
             }
-            out
-        })
-        .collect();
+        });
     log::debug!(
-        "simulate: {} × {} pixels, geometry {geometry_s:.2} s, {} frames {:.2} s",
+        "simulate: {} × {} pixels, geometry {geometry_s:.2} s, stripe masks {:.2} s, {} frames {:.2} s",
         cols,
         rows,
+        masks_s - geometry_s,
         roles.len(),
-        clock.elapsed().as_secs_f64() - geometry_s
+        clock.elapsed().as_secs_f64() - masks_s
     );
-    let mut data = Vec::with_capacity(frames.len() * rows * cols);
-    for f in frames {
-        data.extend_from_slice(&f);
-    }
     Ok(Capture {
         frames: Frames::U8(Array3::from_shape_vec((roles.len(), rows, cols), data).expect("sizes")),
         layout: layout.clone(),
@@ -557,28 +795,33 @@ pub fn shaded_view(scene: &Scene, station: &Station) -> Vec<u8> {
 
 #[cfg(test)]
 mod tests {
-    use super::gauss_pair;
+    use super::{noise_table, noise_word};
 
-    /// The sensor noise is standard normal: its moments and the tail fractions of 200 000
-    /// deviates within a few standard errors of N(0, 1)'s, the pair's halves uncorrelated,
-    /// and a pair depends only on (seed, index).
+    /// The sensor noise is standard normal: the moments and the tail fractions of 400 000
+    /// deviates (as the frames draw them: 16 bits of a counter's word each) within a few
+    /// standard errors of N(0, 1)'s, neighbours uncorrelated, and a word depends only on
+    /// (seed, counter).
     #[test]
     fn noise_deviates_are_standard_normal_and_counter_based() {
+        let table = noise_table();
         let n = 100_000u64;
         let (mut m1, mut m2, mut m4, mut cross, mut beyond2, mut beyond3) =
             (0.0, 0.0, 0.0, 0.0, 0usize, 0usize);
         for i in 0..n {
-            let (a, b) = gauss_pair(7, i);
-            for x in [a, b] {
+            let w = noise_word(7, i);
+            let g: Vec<f64> = (0..4)
+                .map(|k| table[(w >> (16 * k)) as usize & 0xFFFF] as f64)
+                .collect();
+            for &x in &g {
                 m1 += x;
                 m2 += x * x;
                 m4 += x * x * x * x;
                 beyond2 += (x.abs() > 2.0) as usize;
                 beyond3 += (x.abs() > 3.0) as usize;
             }
-            cross += a * b;
+            cross += g[0] * g[1] + g[2] * g[3];
         }
-        let k = (2 * n) as f64;
+        let k = (4 * n) as f64;
         let (mean, var, kurt) = (m1 / k, m2 / k, m4 / k);
         assert!(mean.abs() < 4.0 / k.sqrt(), "mean {mean}");
         assert!((var - 1.0).abs() < 4.0 * (2.0 / k).sqrt(), "variance {var}");
@@ -587,7 +830,7 @@ mod tests {
             "fourth moment {kurt}"
         );
         assert!(
-            (cross / n as f64).abs() < 4.0 / (n as f64).sqrt(),
+            (cross / (2 * n) as f64).abs() < 4.0 / ((2 * n) as f64).sqrt(),
             "correlation"
         );
         // P(|x| > 2) = 0.04550, P(|x| > 3) = 0.00270
@@ -600,7 +843,11 @@ mod tests {
             (p3 - 0.0027).abs() < 4.0 * (0.0027f64 * 0.9973 / k).sqrt(),
             "{p3}"
         );
-        assert_eq!(gauss_pair(7, 12345), gauss_pair(7, 12345));
-        assert_ne!(gauss_pair(7, 12345), gauss_pair(8, 12345));
+        // the table: symmetric quantiles, median 0, the 97.5 % point 1.96
+        assert!((table[32768] as f64 - 0.5 / 65536.0 * 2.5066).abs() < 1e-4);
+        assert!((table[(0.975 * 65536.0) as usize] - 1.96).abs() < 2e-3);
+        assert_eq!(table[0], -table[65535]);
+        assert_eq!(noise_word(7, 12345), noise_word(7, 12345));
+        assert_ne!(noise_word(7, 12345), noise_word(8, 12345));
     }
 }

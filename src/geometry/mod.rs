@@ -5,6 +5,7 @@
 
 pub mod crop;
 pub mod cylinder;
+pub mod pencil;
 pub mod plane;
 pub mod quality;
 pub mod remesh;
@@ -256,7 +257,7 @@ pub fn distance_transform(grid: &Grid, sites: &[bool]) -> Vec<f32> {
 }
 
 /// The normalised weights k_{−r..=r} of a Gaussian of σ = `s` cells, r = ⌈3s⌉.
-fn gaussian_kernel(s: f64) -> (isize, Vec<f32>) {
+pub(crate) fn gaussian_kernel(s: f64) -> (isize, Vec<f32>) {
     let r = (3.0 * s).ceil() as isize;
     let k: Vec<f32> = (-r..=r)
         .map(|i| (-(i * i) as f64 / (2.0 * s * s)).exp() as f32)

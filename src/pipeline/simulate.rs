@@ -290,7 +290,18 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
                     let st = station(*si).at_position(stage_position);
                     if rays.as_ref().is_none_or(|r| r.0 != *si) {
                         let fine = jobs.iter().any(|j| j.0 == *si && !j.3.boards.is_empty());
+                        let clock = std::time::Instant::now();
                         rays = Some((*si, PixelRays::new(&st.camera, fine)));
+                        log::debug!(
+                            "simulate: {}'s pixel rays{} in {:.2} s",
+                            st.name,
+                            if fine {
+                                " (with a 3 × 3 sub-pixel grid)"
+                            } else {
+                                ""
+                            },
+                            clock.elapsed().as_secs_f64()
+                        );
                     }
                     let r = &rays.as_ref().expect("set above").1;
                     let cap = render_with(scene, &st, r, &layout, &params, *key);

@@ -133,7 +133,7 @@ pub fn anatomy_against_truth(a: &std::path::Path) -> rangebody::anatomy::Anatomy
         for p in &v {
             let q = parry3d::math::Vector::new(p[0], p[1], p[2]);
             total += 1;
-            let pr = scene.mesh.project_local_point(q, false);
+            let pr = scene.mesh().project_local_point(q, false);
             if !pr.is_inside {
                 let d = (pr.point - q).length();
                 if observed([pr.point.x, pr.point.y, pr.point.z]) {

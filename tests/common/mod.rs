@@ -275,7 +275,7 @@ pub fn compare_to_truth(archive: &std::path::Path) -> (f64, f64, f64, usize) {
                 continue; // the floor
             }
             let v = parry3d::math::Vector::new(q[0], q[1], q[2]);
-            let proj = scene.mesh.project_local_point(v, false);
+            let proj = scene.mesh().project_local_point(v, false);
             err.push((proj.point - v).length() as f64);
             grid.entry(cell(q)).or_default().push(q);
         }
