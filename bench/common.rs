@@ -33,3 +33,17 @@ pub fn two_threads() -> rayon::ThreadPool {
         .build()
         .expect("a pool of 2 threads")
 }
+
+/// Runs `f` `reps` times (at least once): the median of its wall times in seconds, and
+/// what its last run returned.
+pub fn median_time<T>(reps: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+    let mut times = Vec::new();
+    let mut last = None;
+    for _ in 0..reps.max(1) {
+        let t = std::time::Instant::now();
+        last = Some(f());
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    (times[times.len() / 2], last.expect("ran at least once"))
+}

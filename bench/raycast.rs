@@ -40,6 +40,8 @@ fn main() {
         let s = &ph.skin;
         let t = Instant::now();
         let scene = Scene::from_mesh(&s.points.positions, &s.triangles, None).unwrap();
+        // parry's BVH is built on first use: here, inside the build time
+        scene.mesh();
         let build_s = t.elapsed().as_secs_f64();
         let zmax = s.points.positions.iter().map(|p| p[2]).fold(f32::MIN, f32::max) as f64;
         let stations = ring(&RigDesign::default(), nalgebra::Vector3::new(0.0, 0.0, zmax / 2.0));
@@ -83,24 +85,8 @@ fn main() {
                 })
                 .collect()
         };
-        let mut times = Vec::new();
-        let mut hits = Vec::new();
-        for _ in 0..reps {
-            let t = Instant::now();
-            hits = cast();
-            times.push(t.elapsed().as_secs_f64());
-        }
-        times.sort_by(f64::total_cmp);
-        let cast_s = times[times.len() / 2];
-        let mut ptimes = Vec::new();
-        let mut phits = Vec::new();
-        for _ in 0..reps {
-            let t = Instant::now();
-            phits = cast_pencils();
-            ptimes.push(t.elapsed().as_secs_f64());
-        }
-        ptimes.sort_by(f64::total_cmp);
-        let pencil_s = ptimes[ptimes.len() / 2];
+        let (cast_s, hits) = common::median_time(reps, cast);
+        let (pencil_s, phits) = common::median_time(reps, cast_pencils);
         // the two kernels' agreement (hit or miss, and |Δt| of the rays both hit)
         let both = hits.iter().zip(&phits).filter(|(a, b)| a.is_finite() && b.is_finite());
         let mut dt: Vec<f64> = both.map(|(a, b)| (a - b).abs() as f64).collect();
