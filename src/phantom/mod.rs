@@ -11,6 +11,7 @@
 //! Euclidean distance transforms of the voxelised solids; the level set is meshed by
 //! marching tetrahedra, so the skin is closed, manifold and free of self-intersections.
 
+pub mod cache;
 pub mod rays;
 pub mod warp;
 

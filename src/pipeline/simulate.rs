@@ -78,7 +78,7 @@ pub fn simulate(args: &Request, q: bool) -> Result<String> {
                         .into(),
                 )
                 })?;
-            let ph = crate::phantom::vhf(
+            let ph = crate::phantom::cache::vhf(
                 &data.join("vhf-lower-limb"),
                 &crate::phantom::PhantomParams::default(),
             )?;

@@ -29,10 +29,20 @@ pub fn board() -> PathBuf {
 pub fn run(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
     let mut c = Command::new(bin());
     c.arg("--quiet");
+    // the VHF phantom built once per program build, not by every `simulate --phantom vhf`
+    // (bit for bit the same phantom: phantom::cache)
+    if std::env::var_os(rangebody::phantom::cache::ENV).is_none() {
+        c.env(rangebody::phantom::cache::ENV, phantom_cache());
+    }
     for a in args {
         c.arg(a);
     }
     c.output().expect("run rangebody")
+}
+
+/// The tests' phantom cache: target/phantom-cache.
+pub fn phantom_cache() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("target/phantom-cache")
 }
 
 /// `verify --recompute` on one thread: every recorded stage re-run on a copy must give
