@@ -23,17 +23,20 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-# seconds each took in a full run (the order only; a test not named here counts 100 s)
+# seconds each took in a full run (the order only; a test not named here counts 100 s): CI's
+# run of 1853d61 (the family's simulated halves since about 140 s less each, the VHF phantom
+# read from target/phantom-cache). The VHF range images' test, hinted at 190 s, ran last and
+# alone for 235 s while the other core idled
 HINTS = {
-    "family_through_the_simulated_capture_warps_0_to_2": 800,
-    "family_through_the_simulated_capture_warps_3_to_5": 800,
-    "family_through_the_command_line_warps_0_to_2": 390,
-    "family_through_the_command_line_warps_3_to_5": 390,
-    "simulated_rig_calibrates_from_its_reference_captures": 200,
-    "vhf_phantom_eight_range_images_against_the_true_skin": 190,
-    "the_phantom_through_the_pipeline_and_bent": 180,
-    "foot_shaped_subject_gets_a_smooth_skin": 120,
-    "a_subject_that_is_not_the_template": 50,
+    "family_through_the_simulated_capture_warps_0_to_2": 720,
+    "family_through_the_simulated_capture_warps_3_to_5": 700,
+    "family_through_the_command_line_warps_0_to_2": 450,
+    "family_through_the_command_line_warps_3_to_5": 470,
+    "vhf_phantom_eight_range_images_against_the_true_skin": 430,
+    "the_phantom_through_the_pipeline_and_bent": 120,
+    "simulated_rig_calibrates_from_its_reference_captures": 110,
+    "foot_shaped_subject_gets_a_smooth_skin": 85,
+    "a_subject_that_is_not_the_template": 30,
     "phantom_tissue_at_the_priors_places": 5,
 }
 

@@ -776,8 +776,34 @@ fn axis_inside(
     Sweep::from_rings(&rings, s.up, s.angles()).map_err(|e| e.to_string())
 }
 
+/// [`SkinQuery::depth_from`] remembered by the query point's bits: [`keep_inside_by`]'s
+/// passes sample the same points again wherever no radius near them changed (and its fine
+/// pass repeats its coarse samples), so most of a pass's queries are answered from here,
+/// with the same bits.
+struct DepthMemo<'a> {
+    skin: &'a SkinQuery,
+    seen: rustc_hash::FxHashMap<[u64; 3], (f64, [f64; 3])>,
+}
+
+impl<'a> DepthMemo<'a> {
+    fn new(skin: &'a SkinQuery) -> Self {
+        DepthMemo {
+            skin,
+            seen: Default::default(),
+        }
+    }
+
+    fn depth_from(&mut self, p: [f64; 3]) -> (f64, [f64; 3]) {
+        *self
+            .seen
+            .entry(p.map(f64::to_bits))
+            .or_insert_with(|| self.skin.depth_from(p))
+    }
+}
+
 /// [`keep_inside`] with a minimum that varies over the skin ([`tissue::Regions`]).
 fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep, String> {
+    let mut memo = DepthMemo::new(skin);
     let mut sections = s.sections.clone();
     let m = s.angles();
     // four samples between sections until none lacks, then one pass at eight (the radii
@@ -805,7 +831,7 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
                 for j2 in 0..2 * m {
                     let phi = std::f64::consts::PI * j2 as f64 / m as f64;
                     let b = cur.surface_point(sv, phi);
-                    let (depth, q) = skin.depth_from(b);
+                    let (depth, q) = memo.depth_from(b);
                     let min_fat = min_fat(b, q);
                     if depth >= min_fat {
                         continue;
@@ -847,14 +873,14 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
         let mut moved = false;
         for (e, at_end) in [(0, false), (1, true)] {
             let tip = out.axis.point(if at_end { out.length() } else { 0.0 });
-            let (depth, q) = skin.depth_from(tip);
+            let (depth, q) = memo.depth_from(tip);
             let need = min_fat(tip, q) - depth;
             if need > 0.0 && pulled[e] + need <= (MAX_PULL_BACK * full).min(MAX_PULL_BACK_MM) {
                 if let Some(t) = pull_back(&out, at_end, need + 0.05) {
                     // kept only when the new tip lacks less (along a skin parallel to the
                     // axis, pulling back gains nothing)
                     let tip = t.axis.point(if at_end { t.length() } else { 0.0 });
-                    let (d, q) = skin.depth_from(tip);
+                    let (d, q) = memo.depth_from(tip);
                     let after = min_fat(tip, q) - d;
                     if after < need {
                         out = t;
