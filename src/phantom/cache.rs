@@ -56,7 +56,7 @@ pub fn vhf(data: &Path, p: &PhantomParams) -> Result<Phantom> {
     }
     let ph = super::vhf(data, p)?;
     if let Some(bytes) = encode(&ph) {
-        let tmp = dir.join(format!(".vhf-{}-{}.tmp", std::process::id(), unique()));
+        let tmp = dir.join(format!(".vhf-{}.tmp", crate::archive::sidecar::unique()));
         let kept = std::fs::create_dir_all(&dir)
             .and_then(|_| std::fs::write(&tmp, &bytes))
             .and_then(|_| std::fs::rename(&tmp, &file));
@@ -96,12 +96,6 @@ fn prune(dir: &Path) {
     for (_, f) in files.iter().rev().skip(KEEP) {
         let _ = std::fs::remove_file(f);
     }
-}
-
-/// A number no other call in this process gets (the temporary files' names).
-fn unique() -> u64 {
-    static N: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
 /// The cache file's key: see the module docs.
