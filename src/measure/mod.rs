@@ -348,7 +348,7 @@ pub fn frame(mesh: &Mesh, inp: &Inputs) -> Result<Frame, String> {
             .iter()
             .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p[0]), a.1.max(p[0])));
         f.heel_centre = f.point(0.15 * length, 0.5 * (lo + hi), 0.0);
-        let (toe, second) = match second_toe(&foot, &f) {
+        let (toe, second) = match second_toe(&front_surface(mesh, &f), &f) {
             Some(t) => (t, true),
             None => (tip, false),
         };
@@ -432,9 +432,46 @@ fn medial_side(
     }
 }
 
-/// The second toe's tip: the toes' front outline (the most anterior skin point per 1 mm
-/// across the axis, in the front 25 % of the length) has a peak per toe standing at
-/// least 1.5 mm proud of the valleys either side; the second from the medial side.
+/// The skin's surface in the front 25 % of the length and below the foot band, as points:
+/// the vertices and points along every edge at most [`OUTLINE_STEP`] apart. The toes'
+/// outline is the surface's, not its vertices': a net's nodes stand in columns about 2 mm
+/// apart across the axis, and a 1 mm bin between two columns holds only nodes on a toe's
+/// top and underside, 4 mm behind its tip (on the VHF phantom simulated at seed 3 that
+/// made a hallux of three peaks, took the hallux for the second toe and turned the foot
+/// axis 5°).
+fn front_surface(mesh: &Mesh, fr: &Frame) -> Vec<[f64; 3]> {
+    let v = &mesh.vertices;
+    let keep = |p: [f64; 3]| fr.x(p) > 0.75 * fr.length && fr.z(p) <= fr.band;
+    let mut out: Vec<[f64; 3]> = v.iter().copied().filter(|p| keep(*p)).collect();
+    for t in &mesh.triangles {
+        for (a, b) in [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])] {
+            // both ends in the band (an edge shared by two faces is sampled twice: the
+            // same points, and an open mesh's border edges are not missed)
+            let (a, b) = (a as usize, b as usize);
+            if a >= v.len() || b >= v.len() {
+                continue;
+            }
+            let (p, q) = (v[a], v[b]);
+            if fr.z(p) > fr.band || fr.z(q) > fr.band || !(keep(p) || keep(q)) {
+                continue;
+            }
+            let n = (norm(sub(q, p)) / OUTLINE_STEP).ceil() as usize;
+            out.extend((1..n).map(|k| {
+                let t = k as f64 / n as f64;
+                [0, 1, 2].map(|c| p[c] + t * (q[c] - p[c]))
+            }));
+        }
+    }
+    out
+}
+
+/// The most apart two points along an edge of [`front_surface`] stand (mm).
+const OUTLINE_STEP: f64 = 0.25;
+
+/// The second toe's tip: the toes' front outline (the most anterior point of `front`, the
+/// skin's surface sampled by [`front_surface`], per 1 mm across the axis, in the front 25 %
+/// of the length) has a peak per toe standing at least 1.5 mm proud of the valleys either
+/// side; the second from the medial side.
 fn second_toe(foot: &[[f64; 3]], fr: &Frame) -> Option<[f64; 3]> {
     let front: Vec<&[f64; 3]> = foot
         .iter()
@@ -1361,6 +1398,63 @@ mod tests {
             (t[1] - 58.0).abs() <= 1.0 && (t[0] - 198.0).abs() <= 1.0,
             "{t:?}"
         );
+    }
+
+    #[test]
+    fn the_toes_outline_is_the_surfaces_not_its_vertices() {
+        // the five toes of the slab above as a mesh whose nodes stand in columns 2 mm apart
+        // across the axis: the sole's columns (z 0) at even y reach the toes' front, the
+        // top's (z 8) at odd y stand 4 mm behind it, as a net's nodes on a toe's top do; by
+        // the vertices alone every odd 1 mm bin dips 4 mm and each toe is many peaks
+        let front = |y: f64| {
+            let toe = |c: f64, len: f64| {
+                if (y - c).abs() < 6.0 {
+                    len * (1.0 - ((y - c) / 6.0).powi(2))
+                } else {
+                    0.0
+                }
+            };
+            180.0
+                + toe(72.0, 20.0)
+                + toe(58.0, 18.0)
+                + toe(44.0, 14.0)
+                + toe(30.0, 10.0)
+                + toe(16.0, 6.0)
+        };
+        let mut m = Mesh::default();
+        for (first, z, back) in [(0.0, 0.0, 0.0), (1.0, 8.0, 4.0)] {
+            let cols: Vec<f64> = (0..40).map(|j| first + 2.0 * j as f64).collect();
+            let base = m.vertices.len() as u32;
+            for &y in &cols {
+                let x = front(y) - back;
+                m.vertices
+                    .extend([[0.0, y, z], [0.5 * x, y, z], [0.9 * x, y, z], [x, y, z]]);
+            }
+            for j in 0..cols.len() as u32 - 1 {
+                for r in 0..3 {
+                    let (a, b) = (base + 4 * j + r, base + 4 * (j + 1) + r);
+                    m.triangles.extend([[a, b, a + 1], [a + 1, b, b + 1]]);
+                }
+            }
+        }
+        let fr = Frame {
+            floor: 0.0,
+            fwd: [1.0, 0.0, 0.0],
+            medial: [0.0, 1.0, 0.0],
+            pternion: [0.0, 40.0, 0.0],
+            length: 200.0,
+            heel_centre: [0.0, 40.0, 0.0],
+            toe: [0.0; 3],
+            second_toe: false,
+            band: FOOT_BAND,
+        };
+        let t = second_toe(&front_surface(&m, &fr), &fr).unwrap();
+        assert!(
+            (t[1] - 58.0).abs() <= 1.0 && (t[0] - 198.0).abs() <= 1.0,
+            "{t:?}"
+        );
+        let by_vertices = second_toe(&m.vertices, &fr).unwrap();
+        assert!((by_vertices[1] - 58.0).abs() > 1.0, "{by_vertices:?}");
     }
 
     #[test]
