@@ -69,6 +69,21 @@ const SOLE_BAND: f64 = 15.0;
 /// A sole point is under a metatarsal head within this horizontal distance of its MTP
 /// joint's centre (mm).
 const HEAD_REACH: f64 = 12.0;
+/// The bone-to-skin direction counts as down where its downward share (the cosine from
+/// straight down) is at least this.
+const DOWN: f64 = 0.6;
+/// Beyond each of those edges a pad's prior fades linearly to the general minimum, over
+/// 5 mm of height, 3 mm of reach and 0.2 of the cosine, so that the minimum is continuous:
+/// a step from 2 to 3.9 mm at an edge made the fit's samples of a bone (8 per section gap)
+/// and a finer check of it (40 × 64) disagree by the whole step where a metatarsal head's
+/// side met the edges (the length=1.1 crop 100 simulated foot: toe5_rear 0.53 mm short of
+/// a 3.9 mm prior held at 2 mm a sample away). Inside the edges the prior is as before.
+const FADE: (f64, f64, f64) = (5.0, 3.0, 0.2);
+
+/// 1 at or below `edge`, falling linearly to 0 at `edge + fade`.
+fn fade(x: f64, edge: f64, fade: f64) -> f64 {
+    (1.0 - (x - edge) / fade).clamp(0.0, 1.0)
+}
 
 impl Regions {
     /// The regions of a foot with landmarks `lm` and MTP1…MTP5 centres `mtp`, under the
@@ -107,22 +122,26 @@ impl Regions {
         };
         let d = sub(q, b);
         let len = dot(d, d).sqrt().max(1e-9);
-        let under = q[2] < self.floor + SOLE_BAND && d[2] < -0.6 * len;
-        if !under {
+        // how much the skin point is sole below the bone: 1 within the band and down
+        let under = fade(q[2] - self.floor, SOLE_BAND, FADE.0) * fade(d[2] / len, -DOWN, FADE.2);
+        if !(under > 0.0) {
             return general;
         }
         let x = dot(q, self.fwd) - self.heel;
         let heel = x < 0.3 * (self.toe - self.heel);
-        match prior {
-            Prior::Heel if heel => base.max(self.priors.heel),
+        let (prior, w) = match prior {
+            Prior::Heel if heel => (self.priors.heel, under),
             Prior::Head(k) if !heel => match self.mtp[k] {
-                Some(m) if ((q[0] - m[0]).powi(2) + (q[1] - m[1]).powi(2)).sqrt() < HEAD_REACH => {
-                    base.max(self.priors.mth[k])
+                Some(m) => {
+                    let reach = ((q[0] - m[0]).powi(2) + (q[1] - m[1]).powi(2)).sqrt();
+                    (self.priors.mth[k], under * fade(reach, HEAD_REACH, FADE.1))
                 }
-                _ => general,
+                None => return general,
             },
-            _ => general,
-        }
+            _ => return general,
+        };
+        let full = base.max(prior);
+        general + w * (full - general).max(0.0)
     }
 }
 
@@ -203,4 +222,72 @@ pub fn at_landmarks(
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn regions() -> Regions {
+        Regions {
+            priors: Priors::default(),
+            floor: 0.0,
+            fwd: [1.0, 0.0, 0.0],
+            heel: 0.0,
+            toe: 250.0,
+            mtp: [None, None, None, None, Some([170.0, -30.0, 20.0])],
+        }
+    }
+
+    #[test]
+    fn a_pad_holds_its_prior_inside_its_edges_and_fades_beyond_them() {
+        let r = regions();
+        let m = |b: [f64; 3], q: [f64; 3]| r.minimum("toe5_rear", b, q, 1.0);
+        // straight under the fifth head: the prior; on the dorsum, beside the head, above
+        // the sole band, or under another ray: the general 2 mm
+        assert_eq!(m([170.0, -30.0, 12.0], [170.0, -30.0, 1.0]), 3.9);
+        assert_eq!(m([170.0, -30.0, 25.0], [170.0, -30.0, 30.0]), 2.0);
+        assert_eq!(m([170.0, -50.0, 12.0], [170.0, -50.0, 1.0]), 2.0);
+        assert_eq!(m([170.0, -30.0, 30.0], [170.0, -30.0, 21.0]), 2.0);
+        assert_eq!(
+            r.minimum("toe2_rear", [170.0, -30.0, 12.0], [170.0, -30.0, 1.0], 1.0),
+            2.0
+        );
+        // along paths crossing each edge (reach, height, the direction's tilt) the minimum
+        // changes by no more than its fades' slopes allow between points 0.01 apart: no step
+        let paths: [&dyn Fn(f64) -> ([f64; 3], [f64; 3]); 3] = [
+            &|t| {
+                (
+                    [170.0, -30.0 - 20.0 * t, 12.0],
+                    [170.0, -30.0 - 20.0 * t, 1.0],
+                )
+            },
+            &|t| {
+                (
+                    [170.0, -30.0, 10.0 + 15.0 * t],
+                    [170.0, -30.0, 10.0 + 15.0 * t - 4.0],
+                )
+            },
+            &|t| {
+                let a = 0.5 * std::f64::consts::PI * t;
+                (
+                    [170.0, -30.0, 12.0],
+                    [170.0, -30.0 - 4.0 * a.sin(), 12.0 - 4.0 * a.cos()],
+                )
+            },
+        ];
+        for (k, path) in paths.iter().enumerate() {
+            let vals: Vec<f64> = (0..=100)
+                .map(|i| path(i as f64 / 100.0))
+                .map(|(b, q)| m(b, q))
+                .collect();
+            assert_eq!(vals[0], 3.9, "path {k}");
+            assert_eq!(vals[100], 2.0, "path {k}");
+            let step = vals
+                .windows(2)
+                .map(|w| (w[1] - w[0]).abs())
+                .fold(0.0, f64::max);
+            assert!(step < 0.2, "path {k}: a step of {step:.2} mm");
+        }
+    }
 }
