@@ -1,6 +1,6 @@
-//! Ray-casting benchmark (run by bench/run): simulate's geometry kernel, `Scene::hit` (one
-//! ray at a time through parry3d's BVH), beside `Scene::hits_from` (a pencil of rays binned
-//! in its image plane, `geometry::pencil`), on the VHF phantom's skin and the
+//! Ray-casting benchmark (run by bench/run): simulate's geometry kernel, `Scene::hits_from`
+//! (a pencil of rays binned in its image plane, `geometry::pencil`), beside `Scene::hit` (one
+//! ray at a time through parry3d's BVH, the kernel before), on the VHF phantom's skin and the
 //! primary rays of the default rig's 8 stacks (4 stations × 2 stage positions, every other
 //! pixel of 1280×1024 along both axes: 2.6 M rays), 2 threads, median of BENCH_REPS runs.
 //! Writes the mesh, the rays and our hit distances for the peers (bench/peers_raycast.py:

@@ -2,10 +2,13 @@
 //! known scene, so that every later stage can be judged against the truth.
 //!
 //! Per camera pixel, one ray (through the undistorted pixel centre) is cast into the
-//! scene (a triangle mesh in a BVH, and optionally a floor plane). At the hit point the
-//! projector's pixel coordinate is found by projecting into the projector (with its
-//! distortion), and a shadow ray towards the projector centre decides whether the
-//! projector lights it. The pixel value of every frame is
+//! scene (a triangle mesh, and optionally a floor plane). At the hit point the projector's
+//! pixel coordinate is found by projecting into the projector (with its distortion), and a
+//! shadow ray towards the projector centre decides whether the projector lights it. The
+//! camera's rays all pass through its centre and the shadow rays through the projector's:
+//! each set is cast as one pencil ([`crate::geometry::pencil`]: the rays binned in an
+//! image plane, each triangle tested against the rays its projection covers), not ray by
+//! ray through a tree. The pixel value of every frame is
 //!
 //! `albedo · (ambient + gain · cos θ · (d₀ / d)² · pattern(u, v))`, then camera blur,
 //! Gaussian sensor noise and quantisation,
@@ -14,10 +17,10 @@
 //! (Gaussian, σ in projector pixels; integrated by 5-point Gauss–Hermite quadrature),
 //! θ the angle of incidence and d the distance to the projector. Geometry is computed
 //! once per capture (and each lit pixel's blurred stripe as a mask of quadrature nodes per
-//! bit); a frame is then a lookup, the blur, the noise and the quantisation per pixel, in
-//! bands of rows held in small buffers, the frames in parallel. The noise of each pixel and frame
-//! comes from a counter-based generator keyed by the seed, so the result does not depend
-//! on the thread count.
+//! bit); a frame is then a lookup, the blur and the noise per pixel, in bands of rows, the
+//! frames in parallel. The noise of each pixel and frame is a table lookup keyed by a
+//! counter-based hash of (seed, capture, frame, pixel) ([`noise_table`]), so the result
+//! does not depend on the thread count.
 
 use super::{Axis, Capture, CodeKind, FrameLayout, FrameRole, Frames};
 use crate::rig::Station;
@@ -202,11 +205,6 @@ impl Scene {
     /// answer as [`Scene::hit`] per ray, (distance along the unit direction, unit normal
     /// facing the ray's origin, is floor), cast by binning ([`crate::geometry::pencil`]).
     /// With `any`, a hit is some hit within the limit, not the nearest (shadow rays).
-    ///
-    /// Not yet the renderer's kernel: its hits agree with [`Scene::hit`]'s, but its f64
-    /// distances differ from parry3d's f32 ones in the last bits, which moves some pixels
-    /// by a DN, and two heavy checks downstream of the fit are not yet robust to such a
-    /// change of the captures (issue 49's third note). bench/raycast.rs times the two.
     pub fn hits_from(
         &self,
         origin: &Vector3<f64>,
@@ -272,32 +270,79 @@ struct Px {
     v: f32,
 }
 
-/// Counter-based pair of independent standard normal deviates (splitmix64 + Marsaglia's
-/// polar method): pixel `i` of a frame takes `.0` or `.1` of pair `i / 2`.
-///
-/// Attempt `k` of pair `p` hashes `(p, k)` to a point (u, v) uniform in [−1, 1)²; the first
-/// with 0 < s = u² + v² < 1 (π/4 of them) gives (u, v) · √(−2 ln s / s), two exact normal
-/// deviates without the sine and cosine of Box–Muller.
-fn gauss_pair(seed: u64, pair: u64) -> (f64, f64) {
-    let mix = |mut z: u64| {
-        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+/// splitmix64's finaliser: a bijection of u64 whose outputs pass as independent uniform bits.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The sensor noise's random bits for pixels `4k .. 4k + 3` of a frame (16 each), counter
+/// based: a function of (seed, k) alone, so the frames do not depend on the thread count.
+fn noise_word(seed: u64, k: u64) -> u64 {
+    mix(seed ^ mix(k))
+}
+
+/// The sensor noise's deviates: [`noise_table`], built once.
+static NOISE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+
+/// 65 536 standard normal deviates indexed by 16 random bits: the quantiles
+/// `Φ⁻¹((k + ½) / 65 536)` (Acklam's rational approximation, relative error 1.2·10⁻⁹),
+/// scaled to unit variance (the table's tails stop at ±4.3σ, which a sensor's 8-bit DN at
+/// σ ≈ 1 cannot tell from a Gaussian's). A lookup per pixel instead of a logarithm and a
+/// square root per pair: the noise was a third of the simulator's time.
+fn noise_table() -> Vec<f32> {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    let tail = |q: f64| {
+        let t = (-2.0 * q.ln()).sqrt();
+        (((((C[0] * t + C[1]) * t + C[2]) * t + C[3]) * t + C[4]) * t + C[5])
+            / ((((D[0] * t + D[1]) * t + D[2]) * t + D[3]) * t + 1.0)
     };
-    let mut k = 0u64;
-    loop {
-        let h = mix(seed ^ mix(pair.wrapping_mul(64).wrapping_add(k)));
-        let scale = 1.0 / (1u64 << 31) as f64;
-        let u = (h >> 32) as f64 * scale - 1.0;
-        let v = (h & 0xFFFF_FFFF) as f64 * scale - 1.0;
-        let s = u * u + v * v;
-        if s > 0.0 && s < 1.0 {
-            let f = (-2.0 * s.ln() / s).sqrt();
-            return (u * f, v * f);
+    let inv = |p: f64| -> f64 {
+        if p < 0.02425 {
+            tail(p)
+        } else if p > 1.0 - 0.02425 {
+            -tail(1.0 - p)
+        } else {
+            let q = p - 0.5;
+            let r = q * q;
+            (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+                / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
         }
-        k += 1;
-    }
+    };
+    let n = 1usize << 16;
+    let z: Vec<f64> = (0..n).map(|k| inv((k as f64 + 0.5) / n as f64)).collect();
+    let var = z.iter().map(|x| x * x).sum::<f64>() / n as f64;
+    z.iter().map(|x| (x / var.sqrt()) as f32).collect()
 }
 
 /// 5-point Gauss–Hermite nodes and weights (for ∫ f(x) e^{−x²} dx, weights / √π).
@@ -394,20 +439,32 @@ pub fn render_with(
     let proj_c = w.apply(&(-(rcp.transpose() * tcp)));
     let lens = &station.projector.lens;
     let clock = std::time::Instant::now();
-    let geo: Vec<Px> = (0..rows * cols)
+    // the primary rays: a pencil through the camera centre, in the camera's frame
+    let to_cam = w.r.transpose();
+    let dirs: Vec<[f64; 3]> = (0..rows * cols)
         .into_par_iter()
-        .map(|i| {
+        .map(|i| rays.at(i % cols, i / cols, 1, 1).into())
+        .collect();
+    let primary = scene.hits_from(&w.t, &to_cam, &dirs, &vec![1e6; dirs.len()], false);
+    drop(dirs);
+    let primary_s = clock.elapsed().as_secs_f64();
+    let none = Px {
+        base: 0.0,
+        lit: 0.0,
+        u: -1e9,
+        v: -1e9,
+    };
+    // shading up to the shadow test: a pixel the projector may light keeps the point its
+    // shadow ray starts from, in the projector's frame (the pencil through its centre)
+    let shade: Vec<(Px, Option<[f64; 3]>)> = primary
+        .par_iter()
+        .enumerate()
+        .map(|(i, hit)| {
             let (y, x) = (i / cols, i % cols);
+            let Some((t, nrm, floor)) = *hit else {
+                return (none, None);
+            };
             let dir = (w.r * rays.at(x, y, 1, 1)).normalize();
-            let none = Px {
-                base: 0.0,
-                lit: 0.0,
-                u: -1e9,
-                v: -1e9,
-            };
-            let Some((t, nrm, floor)) = scene.hit(&w.t, &dir, 1e6) else {
-                return none;
-            };
             let x_w = w.t + dir * t;
             let albedo = if floor {
                 p.floor_albedo
@@ -431,39 +488,66 @@ pub fn render_with(
                 acc / 9.0
             };
             let base = (albedo * p.ambient) as f32;
+            let unlit = (Px { base, ..none }, None);
             // projector pixel of the point
-            let x_c = w.r.transpose() * (x_w - w.t);
+            let x_c = to_cam * (x_w - w.t);
             let x_p = rcp * x_c + tcp;
             if x_p.z <= 0.0 {
-                return Px { base, ..none };
+                return unlit;
             }
             let q = lens.project(&x_p);
             let (pw, ph) = (lens.width as f64, lens.height as f64);
             if !(q.x >= -0.5 && q.x < pw - 0.5 && q.y >= -0.5 && q.y < ph - 0.5) {
-                return Px { base, ..none };
+                return unlit;
             }
-            // shadow: anything between the point and the projector
             let to_p = proj_c - x_w;
             let dist = to_p.norm();
             let l = to_p / dist;
             let cos = nrm.dot(&l);
             if cos <= 0.0 {
-                return Px { base, ..none };
-            }
-            let start = x_w + nrm * 1e-3 + l * 1e-3;
-            if scene.hit(&start, &l, dist - 2e-3).is_some() {
-                return Px { base, ..none };
+                return unlit;
             }
             let falloff = (p.reference_distance / dist).powi(2);
-            Px {
+            let px = Px {
                 base,
                 lit: (albedo * p.gain * cos * falloff) as f32,
                 u: q.x as f32,
                 v: q.y as f32,
-            }
+            };
+            // shadow: anything between the point (lifted off the surface) and the projector
+            let start = x_w + nrm * 1e-3 + l * 1e-3;
+            (px, Some((rcp * (to_cam * (start - w.t)) + tcp).into()))
         })
         .collect();
+    drop(primary);
+    let shade_s = clock.elapsed().as_secs_f64();
+    let (which, shadow_dirs): (Vec<usize>, Vec<[f64; 3]>) = shade
+        .iter()
+        .enumerate()
+        .filter_map(|(i, (_, s))| s.map(|s| (i, s)))
+        .unzip();
+    let blocked = scene.hits_from(
+        &proj_c,
+        &(rcp * to_cam),
+        &shadow_dirs,
+        &vec![1.0; shadow_dirs.len()],
+        true,
+    );
+    let mut geo: Vec<Px> = shade.into_iter().map(|(px, _)| px).collect();
+    for (&i, b) in which.iter().zip(&blocked) {
+        if b.is_some() {
+            geo[i] = Px {
+                base: geo[i].base,
+                ..none
+            };
+        }
+    }
     let geometry_s = clock.elapsed().as_secs_f64();
+    log::debug!(
+        "simulate: primary rays {primary_s:.3} s, shading {:.3} s, shadow rays {:.3} s",
+        shade_s - primary_s,
+        geometry_s - shade_s
+    );
     let roles = layout.roles();
     let max = 255.0f32;
     // per lit pixel and coded axis, the stripe code (as transmitted: Gray or binary) at
@@ -600,7 +684,8 @@ pub fn render_with(
             let seed = p.seed
                 ^ key.wrapping_mul(0xA24B_AED4_963E_E407)
                 ^ (f as u64).wrapping_mul(0x9FB2_1C65_1E98_DF25);
-            let noise = p.noise;
+            let noise = p.noise as f32;
+            let table = NOISE.get_or_init(noise_table);
             const BAND: usize = 32;
             let mut line = vec![0f32; cols];
             let mut acc = vec![0f32; cols];
@@ -643,24 +728,25 @@ pub fn render_with(
                             *o += w * v;
                         }
                     }
-                    // pixel i takes deviate i mod 2 of pair ⌊i / 2⌋; round half up (as
-                    // `round` for the positive values kept), saturating
+                    // pixel i takes 16 bits (lane i mod 4) of word ⌊i / 4⌋
                     let o = &mut out[y * cols..(y + 1) * cols];
-                    let quantise = |v: f32, g: f64| -> u8 {
-                        let x = v as f64 + noise * g;
-                        if x > 0.0 {
-                            (x + 0.5).min(max as f64) as u8
-                        } else {
-                            0
+                    let quantise =
+                        |a: f32, g: f32| (a + noise * g + 0.5).clamp(0.0, max) as i32 as u8;
+                    if cols % 4 == 0 {
+                        for (k, (o4, a4)) in
+                            o.chunks_exact_mut(4).zip(acc.chunks_exact(4)).enumerate()
+                        {
+                            let word = noise_word(seed, (y * cols / 4 + k) as u64);
+                            for (j, (px, &a)) in o4.iter_mut().zip(a4).enumerate() {
+                                *px = quantise(a, table[(word >> (16 * j)) as usize & 0xFFFF]);
+                            }
                         }
-                    };
-                    let mut pair = (0.0, 0.0);
-                    for (x, (px, &a)) in o.iter_mut().zip(&acc).enumerate() {
-                        let i = y * cols + x;
-                        if i % 2 == 0 || x == 0 {
-                            pair = gauss_pair(seed, (i / 2) as u64);
+                    } else {
+                        for (x, (px, &a)) in o.iter_mut().zip(&acc).enumerate() {
+                            let i = y * cols + x;
+                            let word = noise_word(seed, (i / 4) as u64);
+                            *px = quantise(a, table[(word >> (16 * (i % 4))) as usize & 0xFFFF]);
                         }
-                        *px = quantise(a, if i % 2 == 0 { pair.0 } else { pair.1 });
                     }
                 }
             }
@@ -709,28 +795,33 @@ pub fn shaded_view(scene: &Scene, station: &Station) -> Vec<u8> {
 
 #[cfg(test)]
 mod tests {
-    use super::gauss_pair;
+    use super::{noise_table, noise_word};
 
-    /// The sensor noise is standard normal: its moments and the tail fractions of 200 000
-    /// deviates within a few standard errors of N(0, 1)'s, the pair's halves uncorrelated,
-    /// and a pair depends only on (seed, index).
+    /// The sensor noise is standard normal: the moments and the tail fractions of 400 000
+    /// deviates (as the frames draw them: 16 bits of a counter's word each) within a few
+    /// standard errors of N(0, 1)'s, neighbours uncorrelated, and a word depends only on
+    /// (seed, counter).
     #[test]
     fn noise_deviates_are_standard_normal_and_counter_based() {
+        let table = noise_table();
         let n = 100_000u64;
         let (mut m1, mut m2, mut m4, mut cross, mut beyond2, mut beyond3) =
             (0.0, 0.0, 0.0, 0.0, 0usize, 0usize);
         for i in 0..n {
-            let (a, b) = gauss_pair(7, i);
-            for x in [a, b] {
+            let w = noise_word(7, i);
+            let g: Vec<f64> = (0..4)
+                .map(|k| table[(w >> (16 * k)) as usize & 0xFFFF] as f64)
+                .collect();
+            for &x in &g {
                 m1 += x;
                 m2 += x * x;
                 m4 += x * x * x * x;
                 beyond2 += (x.abs() > 2.0) as usize;
                 beyond3 += (x.abs() > 3.0) as usize;
             }
-            cross += a * b;
+            cross += g[0] * g[1] + g[2] * g[3];
         }
-        let k = (2 * n) as f64;
+        let k = (4 * n) as f64;
         let (mean, var, kurt) = (m1 / k, m2 / k, m4 / k);
         assert!(mean.abs() < 4.0 / k.sqrt(), "mean {mean}");
         assert!((var - 1.0).abs() < 4.0 * (2.0 / k).sqrt(), "variance {var}");
@@ -739,7 +830,7 @@ mod tests {
             "fourth moment {kurt}"
         );
         assert!(
-            (cross / n as f64).abs() < 4.0 / (n as f64).sqrt(),
+            (cross / (2 * n) as f64).abs() < 4.0 / ((2 * n) as f64).sqrt(),
             "correlation"
         );
         // P(|x| > 2) = 0.04550, P(|x| > 3) = 0.00270
@@ -752,7 +843,11 @@ mod tests {
             (p3 - 0.0027).abs() < 4.0 * (0.0027f64 * 0.9973 / k).sqrt(),
             "{p3}"
         );
-        assert_eq!(gauss_pair(7, 12345), gauss_pair(7, 12345));
-        assert_ne!(gauss_pair(7, 12345), gauss_pair(8, 12345));
+        // the table: symmetric quantiles, median 0, the 97.5 % point 1.96
+        assert!((table[32768] as f64 - 0.5 / 65536.0 * 2.5066).abs() < 1e-4);
+        assert!((table[(0.975 * 65536.0) as usize] - 1.96).abs() < 2e-3);
+        assert_eq!(table[0], -table[65535]);
+        assert_eq!(noise_word(7, 12345), noise_word(7, 12345));
+        assert_ne!(noise_word(7, 12345), noise_word(8, 12345));
     }
 }
