@@ -828,9 +828,10 @@ fn keep_inside_by(s: &Sweep, skin: &SkinQuery, min_fat: Minimum) -> Result<Sweep
                 } else {
                     sections[k].s
                 };
+                let section = cur.cross_section(sv);
                 for j2 in 0..2 * m {
                     let phi = std::f64::consts::PI * j2 as f64 / m as f64;
-                    let b = cur.surface_point(sv, phi);
+                    let b = section.point(phi);
                     let (depth, q) = memo.depth_from(b);
                     let min_fat = min_fat(b, q);
                     if depth >= min_fat {

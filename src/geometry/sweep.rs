@@ -90,6 +90,40 @@ const RAY_DIRECTIONS: [[f64; 3]; 3] = [
     [0.301_511_3, -0.904_534_0, 0.301_511_3],
 ];
 
+/// A sweep's cross-section at one arc length ([`Sweep::cross_section`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CrossSection {
+    o: [f64; 3],
+    n: [f64; 3],
+    b: [f64; 3],
+    radii: Vec<f64>,
+}
+
+impl CrossSection {
+    /// The surface point at angle `phi`: [`Sweep::surface_point`] at this arc length.
+    pub fn point(&self, phi: f64) -> [f64; 3] {
+        let r = around(self.radii.len(), phi, |j| self.radii[j]);
+        let (o, n, b) = (self.o, self.n, self.b);
+        add(o, add(scale(n, r * phi.cos()), scale(b, r * phi.sin())))
+    }
+}
+
+/// The radius at angle `phi` from the radii `r(j)` at the `m` angles 2πj/m: a periodic
+/// Catmull–Rom across the angles (C¹ about the axis), at least 1 µm.
+fn around(m: usize, phi: f64, r: impl Fn(usize) -> f64) -> f64 {
+    let x = phi.rem_euclid(2.0 * PI) / (2.0 * PI) * m as f64;
+    let j = (x.floor() as usize) % m;
+    let f = x - x.floor();
+    let r = |k: isize| r((j as isize + k).rem_euclid(m as isize) as usize);
+    let (p0, p1, p2, p3) = (r(-1), r(0), r(1), r(2));
+    let (f2, f3) = (f * f, f * f * f);
+    (0.5 * (2.0 * p1
+        + (p2 - p0) * f
+        + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * f2
+        + (3.0 * p1 - p0 - 3.0 * p2 + p3) * f3))
+        .max(1e-3)
+}
+
 /// A generalized cylinder with discrete sections (see the module docs).
 #[derive(Debug, Clone)]
 pub struct Sweep {
@@ -269,20 +303,8 @@ impl Sweep {
 
     /// The radius at arc length `s` and angle `phi`.
     pub fn radius(&self, s: f64, phi: f64) -> f64 {
-        let m = self.angles();
-        let x = phi.rem_euclid(2.0 * PI) / (2.0 * PI) * m as f64;
-        let j = (x.floor() as usize) % m;
-        let f = x - x.floor();
-        // periodic Catmull–Rom across the angles: C¹ about the axis
         let at = self.section_of(s);
-        let r = |k: isize| self.radius_j(at, (j as isize + k).rem_euclid(m as isize) as usize, s);
-        let (p0, p1, p2, p3) = (r(-1), r(0), r(1), r(2));
-        let (f2, f3) = (f * f, f * f * f);
-        (0.5 * (2.0 * p1
-            + (p2 - p0) * f
-            + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * f2
-            + (3.0 * p1 - p0 - 3.0 * p2 + p3) * f3))
-            .max(1e-3)
+        around(self.angles(), phi, |j| self.radius_j(at, j, s))
     }
 
     /// The surface point at arc length `s` and angle `phi`.
@@ -291,6 +313,25 @@ impl Sweep {
         let (o, _, n, b) = self.frame(s);
         let r = self.radius(s, phi);
         add(o, add(scale(n, r * phi.cos()), scale(b, r * phi.sin())))
+    }
+
+    /// The surface's cross-section at arc length `s` (clamped to the axis): its frame and
+    /// the radius at each of the sweep's angles there, computed once, so that
+    /// [`CrossSection::point`] gives [`Sweep::surface_point`]`(s, φ)`, bit for bit, at any
+    /// φ without the axis' and the sections' splines again (a grid of 128 angles at one
+    /// arc length costs one frame and [`Sweep::angles`] radii instead of 128 and 512).
+    pub fn cross_section(&self, s: f64) -> CrossSection {
+        let s = s.clamp(0.0, self.length());
+        let (o, _, n, b) = self.frame(s);
+        let at = self.section_of(s);
+        CrossSection {
+            o,
+            n,
+            b,
+            radii: (0..self.angles())
+                .map(|j| self.radius_j(at, j, s))
+                .collect(),
+        }
     }
 
     /// Whether `q` is inside: by the dense query mesh (closed, outward; parry's
@@ -359,9 +400,10 @@ impl Sweep {
         let mut params = Vec::with_capacity(rings * around + 2);
         for i in 0..rings {
             let s = len * i as f64 / (rings - 1) as f64;
+            let section = self.cross_section(s);
             for j in 0..around {
                 let phi = 2.0 * PI * j as f64 / around as f64;
-                v.push(self.surface_point(s, phi).map(|c| c as f32));
+                v.push(section.point(phi).map(|c| c as f32));
                 params.push((s, phi));
             }
         }
@@ -469,8 +511,9 @@ impl Sweep {
         self.sections
             .iter()
             .map(|sec| {
+                let section = self.cross_section(sec.s);
                 (0..m)
-                    .map(|j| self.surface_point(sec.s, 2.0 * PI * j as f64 / m as f64))
+                    .map(|j| section.point(2.0 * PI * j as f64 / m as f64))
                     .collect()
             })
             .collect()
@@ -657,9 +700,10 @@ impl Sweep {
         let mut found = (f64::INFINITY, lo, 0.0);
         let mut sv = lo;
         while sv <= hi {
+            let section = self.cross_section(sv);
             for j in 0..m {
                 let phi = 2.0 * PI * j as f64 / m as f64;
-                let d = norm(sub(q, self.surface_point(sv, phi)));
+                let d = norm(sub(q, section.point(phi)));
                 if d < found.0 {
                     found = (d, sv, phi);
                 }
@@ -717,8 +761,9 @@ impl Sweep {
             .sections
             .iter()
             .map(|sec| {
+                let section = self.cross_section(sec.s);
                 (0..m)
-                    .map(|j| self.surface_point(sec.s, 2.0 * PI * j as f64 / m as f64))
+                    .map(|j| section.point(2.0 * PI * j as f64 / m as f64))
                     .min_by(|a, b| norm(sub(q, *a)).total_cmp(&norm(sub(q, *b))))
                     .expect("points")
             })

@@ -142,12 +142,19 @@ impl Stage for Fit {
     }
 
     fn compute(i: Input, _: &Options, p: &Params, cx: &Ctx) -> Result<Self::Work> {
-        let net = SkinQuery::new(&i.net.nodes, &i.net.faces).map_err(cx.fail())?;
-        let (envelope, source) = match i.fused {
-            Some(m) => (
-                Some(SkinQuery::from_f32(&m.vertices, &m.triangles).map_err(cx.fail())?),
-                "/skin/net, /fusion",
-            ),
+        // the two BVHs (with their pseudo-normals) built side by side: a fifth of a foot's
+        // fit on one core
+        let (net, fused) = rayon::join(
+            || SkinQuery::new(&i.net.nodes, &i.net.faces),
+            || {
+                i.fused
+                    .as_ref()
+                    .map(|m| SkinQuery::from_f32(&m.vertices, &m.triangles))
+            },
+        );
+        let net = net.map_err(cx.fail())?;
+        let (envelope, source) = match fused {
+            Some(e) => (Some(e.map_err(cx.fail())?), "/skin/net, /fusion"),
             None => (None, "/skin/net"),
         };
         // the bones kept inside the fused surface and the net, or the net alone
