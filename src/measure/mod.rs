@@ -1356,33 +1356,27 @@ mod tests {
         );
     }
 
-    #[test]
-    fn toes_parting_in_the_outline_give_the_second_toe() {
-        // a flat slab whose front has five bumps (toes), the medial side at +y; the
-        // second bump from +y stands 2 mm behind the first
-        let mut pts = Vec::new();
-        for i in 0..=200 {
-            for j in 0..=80 {
-                let (x, y) = (i as f64, j as f64);
-                let toe = |c: f64, len: f64| {
-                    if (y - c).abs() < 6.0 {
-                        len * (1.0 - ((y - c) / 6.0).powi(2))
-                    } else {
-                        0.0
-                    }
-                };
-                let front = 180.0
-                    + toe(72.0, 20.0)
-                    + toe(58.0, 18.0)
-                    + toe(44.0, 14.0)
-                    + toe(30.0, 10.0)
-                    + toe(16.0, 6.0);
-                if x <= front {
-                    pts.push([x, y, 0.0]);
-                }
+    /// The front of a 200 mm slab at `y` (0–80 mm, medial +y): five bumps (toes), the
+    /// second from +y (at y 58, reaching x 198) 2 mm behind the first.
+    fn slab_toes(y: f64) -> f64 {
+        let toe = |c: f64, len: f64| {
+            if (y - c).abs() < 6.0 {
+                len * (1.0 - ((y - c) / 6.0).powi(2))
+            } else {
+                0.0
             }
-        }
-        let fr = Frame {
+        };
+        180.0
+            + toe(72.0, 20.0)
+            + toe(58.0, 18.0)
+            + toe(44.0, 14.0)
+            + toe(30.0, 10.0)
+            + toe(16.0, 6.0)
+    }
+
+    /// The slab's measuring frame: x along the axis from the heel at y 40, medial +y.
+    fn slab_frame() -> Frame {
+        Frame {
             floor: 0.0,
             fwd: [1.0, 0.0, 0.0],
             medial: [0.0, 1.0, 0.0],
@@ -1392,7 +1386,22 @@ mod tests {
             toe: [0.0; 3],
             second_toe: false,
             band: FOOT_BAND,
-        };
+        }
+    }
+
+    #[test]
+    fn toes_parting_in_the_outline_give_the_second_toe() {
+        // the slab filled with points 1 mm apart
+        let mut pts = Vec::new();
+        for i in 0..=200 {
+            for j in 0..=80 {
+                let (x, y) = (i as f64, j as f64);
+                if x <= slab_toes(y) {
+                    pts.push([x, y, 0.0]);
+                }
+            }
+        }
+        let fr = slab_frame();
         let t = second_toe(&pts, &fr).unwrap();
         assert!(
             (t[1] - 58.0).abs() <= 1.0 && (t[0] - 198.0).abs() <= 1.0,
@@ -1402,25 +1411,11 @@ mod tests {
 
     #[test]
     fn the_toes_outline_is_the_surfaces_not_its_vertices() {
-        // the five toes of the slab above as a mesh whose nodes stand in columns 2 mm apart
-        // across the axis: the sole's columns (z 0) at even y reach the toes' front, the
-        // top's (z 8) at odd y stand 4 mm behind it, as a net's nodes on a toe's top do; by
-        // the vertices alone every odd 1 mm bin dips 4 mm and each toe is many peaks
-        let front = |y: f64| {
-            let toe = |c: f64, len: f64| {
-                if (y - c).abs() < 6.0 {
-                    len * (1.0 - ((y - c) / 6.0).powi(2))
-                } else {
-                    0.0
-                }
-            };
-            180.0
-                + toe(72.0, 20.0)
-                + toe(58.0, 18.0)
-                + toe(44.0, 14.0)
-                + toe(30.0, 10.0)
-                + toe(16.0, 6.0)
-        };
+        // the slab's five toes as a mesh whose nodes stand in columns 2 mm apart across
+        // the axis: the sole's columns (z 0) at even y reach the toes' front, the top's (z 8)
+        // at odd y stand 4 mm behind it, as a net's nodes on a toe's top do; by the vertices
+        // alone every odd 1 mm bin dips 4 mm and each toe is many peaks
+        let front = slab_toes;
         let mut m = Mesh::default();
         for (first, z, back) in [(0.0, 0.0, 0.0), (1.0, 8.0, 4.0)] {
             let cols: Vec<f64> = (0..40).map(|j| first + 2.0 * j as f64).collect();
@@ -1437,17 +1432,7 @@ mod tests {
                 }
             }
         }
-        let fr = Frame {
-            floor: 0.0,
-            fwd: [1.0, 0.0, 0.0],
-            medial: [0.0, 1.0, 0.0],
-            pternion: [0.0, 40.0, 0.0],
-            length: 200.0,
-            heel_centre: [0.0, 40.0, 0.0],
-            toe: [0.0; 3],
-            second_toe: false,
-            band: FOOT_BAND,
-        };
+        let fr = slab_frame();
         let t = second_toe(&front_surface(&m, &fr), &fr).unwrap();
         assert!(
             (t[1] - 58.0).abs() <= 1.0 && (t[0] - 198.0).abs() <= 1.0,
