@@ -237,7 +237,12 @@ fn stl_round_trip_and_real_file() {
     // a real Visible Human bone: closed after merging (every edge shared by two triangles)
     let tal = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/vhf-lower-limb/bones");
     let f = std::fs::read_dir(&tal)
-        .unwrap()
+        .unwrap_or_else(|e| {
+            panic!(
+                "shared data not found at {}: {e} (the tests read ../shared/data beside the checkout)",
+                tal.display()
+            )
+        })
         .flatten()
         .find(|e| {
             e.file_name()
