@@ -234,6 +234,27 @@ fn the_phantom_through_the_pipeline_and_bent() {
     ok(&[&"export", &seeds[0].0, &"truth/skin", &stl]);
     let truth_a = imported(d.path(), "truth.h5", &stl);
     let truth = measured(&truth_a);
+    // the same skin mirrored (x → −x): a left foot, measured without a fitted anatomy
+    let mut left = rangebody::geometry::crop::Mesh::from(&converters::stl::read(&stl).unwrap());
+    for p in &mut left.vertices {
+        p[0] = -p[0];
+    }
+    for t in &mut left.triangles {
+        t.swap(1, 2);
+    }
+    let left_stl = d.path().join("left.stl");
+    common::write_stl(&left_stl, &left);
+    let left = measured(&imported(d.path(), "left.h5", &left_stl));
+    let mut mirrored = Vec::new();
+    for (name, t) in values(&truth, 0) {
+        let l = left.column(&name).unwrap()[0];
+        if (l - t).abs() > 0.5 {
+            mirrored.push(format!(
+                "{name}: {l:.2} on the left foot, {t:.2} on the right"
+            ));
+        }
+    }
+    assert!(mirrored.is_empty(), "{}", mirrored.join("\n"));
     // the true skin as it is, through the library
     let raw = converters::stl::read(&stl).unwrap();
     let raw = rangebody::geometry::crop::Mesh::from(&raw);

@@ -308,9 +308,7 @@ pub fn frame(mesh: &Mesh, inp: &Inputs) -> Result<Frame, String> {
         // the medial side: the hallux's
         let medial = match &inp.fixed {
             Some(f) => f.medial,
-            None if medial_side(&foot, &fwd, &left, xs(&pternion), length, floor, inp) > 0.0 => {
-                left
-            }
+            None if medial_side(&foot, &fwd, &left, xs(&pternion), length, inp) > 0.0 => left,
             None => [-left[0], -left[1], 0.0],
         };
         let mut f = Frame {
@@ -392,14 +390,16 @@ pub fn toes_seen(fr: &Frame, nodes: &[[f64; 3]], observed: &[bool]) -> Result<()
 
 /// +1 when the medial side is `left` of `fwd`, −1 when right: from the fitted MTP joints
 /// (the first's side), else the side of the midfoot (35–60 % of the length) with fewer
-/// skin points within 3 mm of the floor (the arch stands off it).
+/// skin points within 3 mm of the midfoot's lowest point (the arch stands off it, the
+/// lateral border is lowest). Not of the floor: the VHF foot's midfoot stands 17.6 mm
+/// above its heel and ball, no point was within 3 mm of the floor, and every foot was
+/// taken for a right one (its mirror image, a left foot, had MTP1 and MTP5 swapped).
 fn medial_side(
     foot: &[[f64; 3]],
     fwd: &[f64; 3],
     left: &[f64; 3],
     x0: f64,
     length: f64,
-    floor: f64,
     inp: &Inputs,
 ) -> f64 {
     let joint = |n: &str| inp.joints.iter().find(|(k, _)| k == n).map(|(_, c)| *c);
@@ -417,8 +417,9 @@ fn medial_side(
         return 1.0;
     }
     let c = mid.iter().map(|p| dot(**p, *left)).sum::<f64>() / mid.len() as f64;
+    let low = mid.iter().map(|p| p[2]).fold(f64::INFINITY, f64::min);
     let (mut l, mut r) = (0usize, 0usize);
-    for p in mid.iter().filter(|p| p[2] - floor < 3.0) {
+    for p in mid.iter().filter(|p| p[2] - low < 3.0) {
         if dot(**p, *left) > c {
             l += 1;
         } else {
